@@ -1,0 +1,3 @@
+"""Interlock: from a triangle mesh to a verified, printable recursive interlocking puzzle."""
+
+__version__ = "0.1.0"

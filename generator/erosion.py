@@ -1,0 +1,414 @@
+"""Exact erosion of a polycube piece by the print clearance, in a form that does not depend on the clearance.
+
+Every exposed face of a piece moves inward by ``clearance`` (also at concave edges and corners), so two
+different pieces end up at least ``2 * clearance`` apart everywhere. Each cell is split along every axis at
+``pitch * i + {0, c, pitch - c, pitch}`` into 3 x 3 x 3 sub-boxes; a sub-box is kept iff every cell it
+touches belongs to the piece (the centre sub-box touches only its cell, a face sub-box two cells, an edge
+sub-box four, a corner sub-box eight).
+
+Coordinates are kept *parametric*: a refined boundary index ``b`` stands for the plane
+``pitch * cell + clearance * sign`` with ``(cell, sign) = (b // 3, (0, +1, -1)[b % 3])`` (``b % 3 == 2``
+names the plane ``c`` below the next cell boundary, so its cell is ``b // 3 + 1``). The kept set, its box
+decomposition and its boundary faces are the same for every ``0 < clearance < pitch / 2``; only
+:meth:`ParametricBoxes.evaluate` and :func:`refined_to_mm` need the numbers.
+
+The kept set is a manifold solid: inside any 2 x 2 x 2 block of sub-boxes it is a down-set of a product of
+chains (a sub-box touching fewer cells is kept whenever a neighbour touching more is), so it never pinches
+along an edge or at a vertex. Face-adjacent cells stay connected (through their face sub-boxes); cells of a
+piece that meet only along an edge or at a corner come apart by ``2 * clearance``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import manifold3d
+import numpy as np
+import trimesh
+from numpy.typing import ArrayLike
+from scipy import ndimage
+
+__all__ = [
+    "ParametricBoxes",
+    "ParametricFace",
+    "refined_occupancy",
+    "eroded_boxes",
+    "eroded_volume",
+    "boundary_faces",
+    "refined_to_mm",
+    "PolygonFace",
+    "piece_polygons",
+    "piece_mesh",
+]
+
+#: sign of the clearance offset for refined boundary index ``b % 3``.
+_SIGN_OF_REMAINDER = np.array([0, 1, -1], dtype=np.int8)
+#: cell of refined boundary index ``b`` is ``b // 3 + _CELL_SHIFT[b % 3]``.
+_CELL_SHIFT = np.array([0, 0, 1], dtype=np.int64)
+
+
+def _split_boundary(b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Refined boundary indices -> (cell, sign) arrays."""
+    b = np.asarray(b, dtype=np.int64)
+    r = b % 3
+    return b // 3 + _CELL_SHIFT[r], _SIGN_OF_REMAINDER[r]
+
+
+def refined_to_mm(b: ArrayLike, pitch: float, clearance: float, origin: ArrayLike = (0.0, 0.0, 0.0)) -> np.ndarray:
+    """Model coordinates (mm) of refined boundary indices ``b`` of shape (..., 3)."""
+    cell, sign = _split_boundary(np.asarray(b))
+    return np.asarray(origin, dtype=np.float64) + pitch * cell.astype(np.float64) + clearance * sign.astype(np.float64)
+
+
+@dataclass(frozen=True)
+class ParametricBoxes:
+    """Axis-aligned boxes whose faces lie at pitch*n + clearance*s, s in {-1, 0, +1}; valid for any 0 < clearance < pitch/2."""
+
+    lo_cell: np.ndarray  # (m, 3) int64
+    lo_sign: np.ndarray  # (m, 3) int8: +1 for a face moved inward at the low side, 0 for a shared face
+    hi_cell: np.ndarray  # (m, 3) int64
+    hi_sign: np.ndarray  # (m, 3) int8: -1 for an inset at the high side, 0 for a shared face
+
+    def __len__(self) -> int:
+        return int(self.lo_cell.shape[0])
+
+    def evaluate(self, pitch: float, clearance: float, origin: ArrayLike = (0, 0, 0)) -> np.ndarray:
+        """The boxes in mm as an (m, 2, 3) array: ``[:, 0]`` is the min corner, ``[:, 1]`` the max corner."""
+        if not 0.0 < clearance < pitch / 2.0:
+            raise ValueError(f"clearance {clearance} must lie strictly between 0 and pitch/2 = {pitch / 2}")
+        o = np.asarray(origin, dtype=np.float64)
+        lo = o + pitch * self.lo_cell.astype(np.float64) + clearance * self.lo_sign.astype(np.float64)
+        hi = o + pitch * self.hi_cell.astype(np.float64) + clearance * self.hi_sign.astype(np.float64)
+        return np.stack([lo, hi], axis=1)
+
+    def volumes(self, pitch: float, clearance: float) -> np.ndarray:
+        """The volume of every box in mm^3."""
+        b = self.evaluate(pitch, clearance)
+        return np.prod(b[:, 1] - b[:, 0], axis=1)
+
+
+def _refine_axis(g: np.ndarray, axis: int) -> np.ndarray:
+    """Triple ``g`` along ``axis``: sub-index 0 needs the cell and its low neighbour, 1 the cell, 2 the cell and its high neighbour."""
+    g = np.moveaxis(g, axis, 0)
+    prev = np.zeros_like(g)
+    prev[1:] = g[:-1]
+    nxt = np.zeros_like(g)
+    nxt[:-1] = g[1:]
+    out = np.stack([g & prev, g, g & nxt], axis=1).reshape((3 * g.shape[0],) + g.shape[1:])
+    return np.moveaxis(out, 0, axis)
+
+
+def _as_cells(cells: ArrayLike) -> np.ndarray:
+    c = np.asarray(cells, dtype=np.int64).reshape(-1, 3)
+    if c.shape[0] == 0:
+        raise ValueError("a piece needs at least one cell")
+    return c
+
+
+def refined_occupancy(cells: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+    """The kept sub-boxes of one piece on its 3x-refined grid.
+
+    Returns ``(kept, offset)``: ``kept[r]`` is the sub-box whose refined index is ``r + offset`` (so its
+    faces lie at refined boundaries ``r + offset`` and ``r + offset + 1``). The grid has one empty cell of
+    padding on every side, so the outer layer of ``kept`` is always False.
+    """
+    c = _as_cells(cells)
+    lo = c.min(axis=0) - 1
+    shape = c.max(axis=0) - lo + 2
+    occ = np.zeros(tuple(int(s) for s in shape), dtype=bool)
+    idx = c - lo
+    occ[idx[:, 0], idx[:, 1], idx[:, 2]] = True
+    kept = occ
+    for axis in range(3):
+        kept = _refine_axis(kept, axis)
+    return kept, 3 * lo
+
+
+def _boxes_from_grid(kept: np.ndarray) -> np.ndarray:
+    """Disjoint boxes covering ``kept``: runs along x, equal runs merged along y, then along z.
+
+    Returns an (m, 2, 3) int array of [lo, hi) refined indices, sorted (z, y, x of the low corner).
+    """
+    # runs along x for every (y, z) line
+    pad = np.zeros((1,) + kept.shape[1:], dtype=bool)
+    d = np.diff(np.concatenate([pad, kept, pad], axis=0).astype(np.int8), axis=0)
+    starts = np.argwhere(d == 1)  # (x0, y, z)
+    ends = np.argwhere(d == -1)  # (x1, y, z) with the same (y, z) order
+    order_s = np.lexsort((starts[:, 0], starts[:, 1], starts[:, 2]))
+    order_e = np.lexsort((ends[:, 0], ends[:, 1], ends[:, 2]))
+    starts, ends = starts[order_s], ends[order_e]
+    runs = [(int(x0), int(x1), int(y), int(z)) for (x0, y, z), (x1, _, _) in zip(starts, ends)]
+
+    # merge runs with equal x extent along consecutive y (same z)
+    open_y: dict[tuple[int, int, int], list[int]] = {}
+    rects: list[list[int]] = []  # [x0, x1, y0, y1, z]
+    for x0, x1, y, z in sorted(runs, key=lambda r: (r[3], r[2], r[0])):
+        key = (x0, x1, z)
+        rect = open_y.get(key)
+        if rect is not None and rect[3] == y:
+            rect[3] = y + 1
+        else:
+            rect = [x0, x1, y, y + 1, z]
+            rects.append(rect)
+            open_y[key] = rect
+
+    # merge rectangles with equal (x, y) extent along consecutive z
+    open_z: dict[tuple[int, int, int, int], list[int]] = {}
+    boxes: list[list[int]] = []  # [x0, x1, y0, y1, z0, z1]
+    for x0, x1, y0, y1, z in sorted(rects, key=lambda r: (r[4], r[2], r[0])):
+        key = (x0, x1, y0, y1)
+        box = open_z.get(key)
+        if box is not None and box[5] == z:
+            box[5] = z + 1
+        else:
+            box = [x0, x1, y0, y1, z, z + 1]
+            boxes.append(box)
+            open_z[key] = box
+
+    arr = np.array(boxes, dtype=np.int64).reshape(-1, 6)
+    out = np.stack([arr[:, [0, 2, 4]], arr[:, [1, 3, 5]]], axis=1)
+    order = np.lexsort((out[:, 0, 0], out[:, 0, 1], out[:, 0, 2]))  # disjoint boxes: low corners differ
+    return out[order]
+
+
+def eroded_boxes(cells: np.ndarray) -> ParametricBoxes:
+    """The eroded piece as few disjoint parametric boxes (deterministic order: by low corner z, y, x).
+
+    ``cells`` is the (n, 3) integer array of ONE piece's cells; the erosion depends on the piece alone.
+    """
+    kept, offset = refined_occupancy(cells)
+    boxes = _boxes_from_grid(kept)
+    lo = boxes[:, 0] + offset
+    hi = boxes[:, 1] + offset
+    lo_cell, lo_sign = _split_boundary(lo)
+    hi_cell, hi_sign = _split_boundary(hi)
+    return ParametricBoxes(lo_cell=lo_cell, lo_sign=lo_sign, hi_cell=hi_cell, hi_sign=hi_sign)
+
+
+def eroded_volume(cells: np.ndarray, pitch: float, clearance: float) -> float:
+    """The exact volume (mm^3) of the eroded piece: the sum of its disjoint box volumes."""
+    return float(eroded_boxes(cells).volumes(pitch, clearance).sum())
+
+
+@dataclass(frozen=True)
+class ParametricFace:
+    """One planar face of the eroded piece: a 4-connected region of one boundary plane.
+
+    ``axis`` is the normal axis, ``normal`` its sign (+1 / -1, outward), ``plane`` the refined boundary index
+    of the plane along ``axis``. ``loops`` hold (k, 3) refined boundary indices of the polygon corners
+    (collinear points only where another face needs the vertex), wound counter-clockwise seen from
+    outside; ``loops[0]`` is the outer boundary, the rest are holes (wound clockwise).
+    """
+
+    axis: int
+    normal: int
+    plane: int
+    loops: tuple[np.ndarray, ...]
+
+
+# direction index -> (du, dv): 0 east, 1 north, 2 west, 3 south (counter-clockwise order)
+_DIRS = ((1, 0), (0, 1), (-1, 0), (0, -1))
+
+
+def _plane_loops(mask: np.ndarray) -> list[tuple[list[tuple[int, int]], tuple[int, int]]]:
+    """Trace the boundary of a 2D mask as loops with the region on the left.
+
+    Returns ``(points, cell)`` per loop: every unit-step vertex (u, v) of the loop in order, and one mask cell
+    of the loop's component. At a pinch vertex the loop turns left, so every loop stays on one 4-connected
+    component; a loop that still meets itself there (a ring closed through a vertex) is split in two.
+    """
+    m = np.pad(mask, 1)
+    # outgoing edges from each vertex, keyed by vertex; (direction, cell on the left)
+    out: dict[tuple[int, int], list[tuple[int, tuple[int, int]]]] = {}
+    core = m[1:-1, 1:-1]
+    # bottom edges: cell (i, j) filled, (i, j-1) empty -> (i, j) east
+    for (i, j) in np.argwhere(core & ~m[1:-1, :-2]):
+        out.setdefault((int(i), int(j)), []).append((0, (int(i), int(j))))
+    # right edges: (i+1, j) empty -> (i+1, j) north
+    for (i, j) in np.argwhere(core & ~m[2:, 1:-1]):
+        out.setdefault((int(i) + 1, int(j)), []).append((1, (int(i), int(j))))
+    # top edges: (i, j+1) empty -> (i+1, j+1) west
+    for (i, j) in np.argwhere(core & ~m[1:-1, 2:]):
+        out.setdefault((int(i) + 1, int(j) + 1), []).append((2, (int(i), int(j))))
+    # left edges: (i-1, j) empty -> (i, j+1) south
+    for (i, j) in np.argwhere(core & ~m[:-2, 1:-1]):
+        out.setdefault((int(i), int(j) + 1), []).append((3, (int(i), int(j))))
+
+    loops = []
+    for start in sorted(out):
+        while out.get(start):
+            d0, cell = out[start].pop(0)
+            pts = [start]
+            p, d = start, d0
+            while True:
+                q = (p[0] + _DIRS[d][0], p[1] + _DIRS[d][1])
+                cand = [(dd, n) for n, (dd, _) in enumerate(out.get(q, ()))]
+                if q == start:
+                    cand.append((d0, -1))  # the edge the loop began with
+                # at a pinch vertex turn left (then straight, then right) so loops stay on one component
+                prefs = ((d + 1) % 4, d, (d + 3) % 4)
+                dd, n = min(cand, key=lambda c: prefs.index(c[0]))
+                if n < 0:
+                    break
+                out[q].pop(n)
+                pts.append(q)
+                p, d = q, dd
+            loops.extend((simple, cell) for simple in _split_at_repeats(pts))
+    return loops
+
+
+def _split_at_repeats(pts: list[tuple[int, int]]) -> list[list[tuple[int, int]]]:
+    """Split a closed loop that touches itself at a vertex into simple loops (an outer boundary and a hole
+    that share that vertex), so every loop is a simple polygon."""
+    seen: dict[tuple[int, int], int] = {}
+    for j, q in enumerate(pts):
+        i = seen.get(q)
+        if i is not None:
+            return _split_at_repeats(pts[i:j]) + _split_at_repeats(pts[j:] + pts[:i])
+        seen[q] = j
+    return [pts]
+
+
+def _face_records(cells: ArrayLike) -> list[tuple[int, int, int, list[np.ndarray]]]:
+    """Every planar face as (axis, normal, plane, loops of full unit-step 3D refined points)."""
+    kept, offset = refined_occupancy(cells)
+    records = []
+    for axis in range(3):
+        u_ax, v_ax = (axis + 1) % 3, (axis + 2) % 3
+        k = np.moveaxis(kept, (axis, u_ax, v_ax), (0, 1, 2))
+        pos = k[:-1] & ~k[1:]  # normal +axis at boundary r + 1
+        neg = ~k[:-1] & k[1:]  # normal -axis
+        for normal, faces in ((1, pos), (-1, neg)):
+            for r in np.flatnonzero(faces.reshape(faces.shape[0], -1).any(axis=1)):
+                mask = faces[r]
+                labels, n = ndimage.label(mask)
+                per_comp: dict[int, list[np.ndarray]] = {i: [] for i in range(1, n + 1)}
+                for pts, cell in _plane_loops(mask):
+                    uv = np.array(pts, dtype=np.int64)
+                    p3 = np.empty((len(uv), 3), dtype=np.int64)
+                    p3[:, axis] = r + 1 + offset[axis]
+                    p3[:, u_ax] = uv[:, 0] + offset[u_ax]
+                    p3[:, v_ax] = uv[:, 1] + offset[v_ax]
+                    if normal < 0:
+                        p3 = p3[::-1]
+                    # outer loop (counter-clockwise in u, v) first
+                    area2 = np.sum(uv[:, 0] * np.roll(uv[:, 1], -1) - np.roll(uv[:, 0], -1) * uv[:, 1])
+                    comp = per_comp[int(labels[cell])]
+                    if area2 > 0:
+                        comp.insert(0, p3)
+                    else:
+                        comp.append(p3)
+                for i in range(1, n + 1):
+                    records.append((axis, normal, int(r + 1 + offset[axis]), per_comp[i]))
+    return records
+
+
+def _corner_mask(loop: np.ndarray) -> np.ndarray:
+    """True where a closed loop of unit steps turns."""
+    d_in = loop - np.roll(loop, 1, axis=0)
+    d_out = np.roll(loop, -1, axis=0) - loop
+    return np.any(d_in != d_out, axis=1)
+
+
+def _key(points: np.ndarray) -> np.ndarray:
+    """One int64 per 3D refined point (refined indices stay far below 2**20 in magnitude)."""
+    p = points + (1 << 20)
+    return (p[:, 0] << 42) | (p[:, 1] << 21) | p[:, 2]
+
+
+def boundary_faces(cells: ArrayLike) -> list[ParametricFace]:
+    """The merged planar faces of the eroded piece: one face per flat 4-connected region.
+
+    Loops keep their corners plus the collinear points where another face has a corner, so faces sharing an
+    edge list the same vertices along it (no T-junctions). Order: axis, normal (+ then -), plane, component.
+    """
+    records = _face_records(cells)
+    loops = [loop for _, _, _, ls in records for loop in ls]
+    if not loops:
+        return []
+    points = np.concatenate(loops)
+    corners = np.concatenate([_corner_mask(loop) for loop in loops])
+    keys = _key(points)
+    keep = np.isin(keys, np.unique(keys[corners]))
+    bounds = np.cumsum([0] + [len(loop) for loop in loops])
+    faces = []
+    n = 0
+    for axis, normal, plane, ls in records:
+        kept_loops = []
+        for loop in ls:
+            kept_loops.append(loop[keep[bounds[n]:bounds[n + 1]]])
+            n += 1
+        faces.append(ParametricFace(axis=axis, normal=normal, plane=plane, loops=tuple(kept_loops)))
+    return faces
+
+
+@dataclass(frozen=True)
+class PolygonFace:
+    """One planar face in an indexed polygon surface: outward ``normal`` (unit axis vector) and vertex-id loops.
+
+    ``loops[0]`` is the outer boundary, counter-clockwise seen from outside; the others are holes (clockwise).
+    """
+
+    axis: int
+    normal: int
+    loops: tuple[np.ndarray, ...]
+
+    @property
+    def normal_vector(self) -> np.ndarray:
+        n = np.zeros(3)
+        n[self.axis] = float(self.normal)
+        return n
+
+
+def piece_polygons(
+    cells: np.ndarray, pitch: float, clearance: float, origin: ArrayLike = (0.0, 0.0, 0.0)
+) -> tuple[np.ndarray, list[PolygonFace]]:
+    """The eroded piece as an indexed polygon surface in mm: ``(vertices (N, 3), faces)``.
+
+    Faces share vertex ids along common edges, so an exporter that writes polygons (OpenSCAD ``polyhedron``,
+    a B-rep shell) gets a closed, crack-free surface with one polygon per flat region.
+    """
+    if not 0.0 < clearance < pitch / 2.0:
+        raise ValueError(f"clearance {clearance} must lie strictly between 0 and pitch/2 = {pitch / 2}")
+    pfaces = boundary_faces(cells)
+    all_pts = np.concatenate([loop for f in pfaces for loop in f.loops])
+    keys, inverse = np.unique(_key(all_pts), return_inverse=True)
+    first = np.zeros(len(keys), dtype=np.int64)
+    first[inverse[::-1]] = np.arange(len(inverse))[::-1]
+    vertices = refined_to_mm(all_pts[first], pitch, clearance, origin)
+    faces = []
+    start = 0
+    for f in pfaces:
+        loops = []
+        for loop in f.loops:
+            loops.append(inverse[start:start + len(loop)].astype(np.int64))
+            start += len(loop)
+        faces.append(PolygonFace(axis=f.axis, normal=f.normal, loops=tuple(loops)))
+    return vertices, faces
+
+
+def piece_mesh(
+    cells: np.ndarray, pitch: float, clearance: float, origin: ArrayLike = (0.0, 0.0, 0.0)
+) -> trimesh.Trimesh:
+    """A watertight, outward-wound, manifold triangle mesh of the eroded piece in model coordinates (mm).
+
+    Each merged planar face is triangulated on its own corners (no interior vertices), and faces share the
+    vertices along common edges, so the mesh has no cracks or T-junctions. A piece whose cells meet only
+    along an edge or at a corner yields one body per face-connected part.
+    """
+    vertices, faces = piece_polygons(cells, pitch, clearance, origin)
+    tris = []
+    for f in faces:
+        u_ax, v_ax = (f.axis + 1) % 3, (f.axis + 2) % 3
+        polys = []
+        for ids in f.loops:
+            xy = vertices[ids][:, [u_ax, v_ax]]
+            if f.normal < 0:  # loops are CCW seen from outside, i.e. CW in (u, v): mirror u
+                xy = xy * np.array([-1.0, 1.0])
+            polys.append(np.ascontiguousarray(xy))
+        t = np.concatenate(f.loops)[np.asarray(manifold3d.triangulate(polys), dtype=np.int64).reshape(-1, 3)]
+        # a hole that touches the outer loop at a vertex lists that vertex twice; the zero-area slivers the
+        # triangulator puts between the two copies vanish once they are one vertex again
+        keep = (t[:, 0] != t[:, 1]) & (t[:, 1] != t[:, 2]) & (t[:, 2] != t[:, 0])
+        tris.append(t[keep])
+    return trimesh.Trimesh(vertices=vertices, faces=np.concatenate(tris), process=False)

@@ -1,0 +1,111 @@
+"""The puzzle as a parametric FreeCAD document: a macro (always) and the ``.FCStd`` it builds (when FreeCAD is here).
+
+``puzzle_freecad.py`` is rendered from ``cad_templates/puzzle_freecad.py.in``: a spreadsheet holds pitch and
+clearance, every eroded box is a ``Part::Box`` bound to it by expressions, and each piece is one refined
+``Part::MultiFuse``. :func:`build_fcstd` runs the macro through ``freecadcmd``. FreeCAD exits 0 even when a
+script raises, so the macro ends with status 1 on any error, and its output path is passed in the
+environment (extra command-line arguments would be opened as documents).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__
+from .erosion import eroded_boxes
+from .errors import BadInputError, OutputError
+from .export_stl import piece_stem
+from .export_scad import render_template
+from .palette import piece_colors
+from .plate import piece_label
+from .puzzle import Puzzle
+
+__all__ = ["macro_source", "write_freecad_macro", "build_fcstd", "freecad_command", "MISSING_FREECAD"]
+
+MISSING_FREECAD = "FreeCAD is not installed (freecadcmd not found); install it or drop fcstd from --formats"
+#: Environment variable through which the macro learns where to save the document.
+OUTPUT_ENV = "INTERLOCK_FCSTD"
+
+
+def _tuple(values) -> str:
+    return "(" + ", ".join(str(int(v)) for v in values) + ")"
+
+
+def macro_source(puzzle: Puzzle, clearance: float) -> str:
+    """The text of ``puzzle_freecad.py`` for a puzzle eroded by ``clearance`` mm (the sheet's default)."""
+    count = puzzle.piece_count
+    colors = piece_colors(count)
+    entries = []
+    for piece in range(1, count + 1):
+        boxes = eroded_boxes(puzzle.piece_voxels(piece))
+        rows = []
+        for m in range(len(boxes)):
+            rows.append("(" + ", ".join(_tuple(v[m]) for v in (boxes.lo_cell, boxes.lo_sign, boxes.hi_cell,
+                                                              boxes.hi_sign)) + ")")
+        rgb = "(" + ", ".join(f"{c:.4f}" for c in colors[piece - 1]) + ")"
+        entries.append(
+            f"    ({piece}, {piece_stem(piece, count).replace('-', '_')!r}, {piece_label(piece, count)!r}, {rgb}, [\n        "
+            + ",\n        ".join(rows) + "]),"
+        )
+    origin = np.asarray(puzzle.origin, dtype=np.float64)
+    values = {
+        "TITLE": f"Interlock puzzle: {count} pieces, pitch {puzzle.pitch:g} mm, grid "
+                 f"{' x '.join(str(s) for s in puzzle.labels.shape)}",
+        "VERSION": __version__,
+        "PITCH": repr(float(puzzle.pitch)),
+        "CLEARANCE": repr(float(clearance)),
+        "ORIGIN": "(" + ", ".join(repr(float(v)) for v in origin) + ")",
+        "PIECES": "[\n" + "\n".join(entries) + "\n]",
+    }
+    return render_template("puzzle_freecad.py.in", values)
+
+
+def write_freecad_macro(puzzle: Puzzle, clearance: float, out_dir: Path | str) -> Path:
+    """Write ``puzzle_freecad.py`` into ``out_dir`` and return its path."""
+    if not 0.0 < clearance < puzzle.pitch / 2.0:
+        raise BadInputError(f"clearance {clearance:g} mm must lie strictly between 0 and pitch/2 = "
+                            f"{puzzle.pitch / 2:g} mm")
+    out = Path(out_dir) / "puzzle_freecad.py"
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(macro_source(puzzle, clearance), encoding="utf-8")
+    except OSError as err:
+        raise OutputError(f"cannot write {out}: {err.strerror or err}") from err
+    return out
+
+
+def freecad_command() -> str | None:
+    """The path of ``freecadcmd`` (or ``FreeCADCmd``), or None when FreeCAD is not installed."""
+    return shutil.which("freecadcmd") or shutil.which("FreeCADCmd")
+
+
+def build_fcstd(macro_path: Path | str, timeout: float = 600.0) -> Path:
+    """Run the macro through ``freecadcmd`` and return the ``puzzle.FCStd`` saved next to it.
+
+    Raises :class:`BadInputError` when FreeCAD is missing and :class:`OutputError` when the macro fails
+    (with the last line FreeCAD printed).
+    """
+    macro_path = Path(macro_path).resolve()
+    command = freecad_command()
+    if command is None:
+        raise BadInputError(MISSING_FREECAD)
+    out = macro_path.with_name("puzzle.FCStd")
+    if out.exists():
+        out.unlink()
+    env = dict(os.environ)
+    env[OUTPUT_ENV] = str(out)
+    try:
+        proc = subprocess.run([command, str(macro_path)], cwd=str(macro_path.parent), env=env,
+                              stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=timeout)
+    except subprocess.TimeoutExpired as err:
+        raise OutputError(f"FreeCAD did not finish {macro_path.name} within {timeout:g} s") from err
+    if proc.returncode != 0 or not out.is_file():
+        lines = [line.strip() for line in (proc.stderr + "\n" + proc.stdout).splitlines() if line.strip()]
+        detail = lines[-1] if lines else f"exit status {proc.returncode}"
+        raise OutputError(f"FreeCAD failed to build {out.name} from {macro_path.name}: {detail}")
+    return out

@@ -1,0 +1,263 @@
+"""The puzzle as an editable, standalone OpenSCAD file whose clearance can be changed after the fact.
+
+Each piece is written as the union of its eroded boxes (:func:`generator.erosion.eroded_boxes`) with every
+coordinate spelled ``pitch*N + clearance*S``; OpenSCAD evaluates them, so editing ``clearance`` (or
+``pitch``) at the top of the file, or passing ``-D clearance=0.2``, re-makes the exact erosion. The file also
+holds the colours, the slide directions (exploded view) and the print-plate layout of :mod:`generator.plate`
+(rotations are exact; the plate positions are those computed at the export clearance, and the pieces are
+re-seated on z = 0 for any clearance).
+
+The template lives in ``cad_templates/``; :func:`template_path` finds it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Mapping
+
+import numpy as np
+
+from . import __version__
+from .erosion import ParametricBoxes, eroded_boxes, piece_mesh, refined_occupancy
+from .errors import BadInputError, OutputError
+from .export_stl import piece_stem
+from .palette import piece_colors
+from .plate import PlateLayout, layout_plates, piece_label
+from .puzzle import DIRECTION_VECTORS, Puzzle
+
+__all__ = [
+    "template_path",
+    "render_template",
+    "coordinate_expr",
+    "ConvexEdges",
+    "convex_edges",
+    "piece_meshes",
+    "scad_source",
+    "write_scad",
+]
+
+
+def template_path(name: str) -> Path:
+    """The path of a CAD template such as ``"puzzle.scad.in"``.
+
+    Looks in the installed package's ``cad_templates`` folder first, then in ``cad_templates/`` at the root of
+    the source checkout. Raises :class:`OutputError` when neither has it.
+    """
+    here = Path(__file__).resolve().parent
+    for folder in (here / "cad_templates", here.parent / "cad_templates"):
+        candidate = folder / name
+        if candidate.is_file():
+            return candidate
+    raise OutputError(f"CAD template {name!r} is missing (looked in {here / 'cad_templates'} and "
+                      f"{here.parent / 'cad_templates'}); reinstall interlock")
+
+
+def render_template(name: str, values: Mapping[str, str]) -> str:
+    """The template text with every ``@@KEY@@`` replaced; every key must be used and every marker filled."""
+    text = template_path(name).read_text(encoding="utf-8")
+    for key, value in values.items():
+        marker = f"@@{key}@@"
+        if marker not in text:
+            raise KeyError(f"template {name} has no {marker}")
+        text = text.replace(marker, value)
+    if "@@" in text:
+        start = text.index("@@")
+        raise KeyError(f"template {name} still has the marker {text[start:text.index('@@', start + 2) + 2]}")
+    return text
+
+
+def coordinate_expr(cell: int, sign: int, pitch: str = "pitch", clearance: str = "clearance") -> str:
+    """``pitch*N + clearance*S`` spelled out, e.g. ``pitch*3 - clearance*1``."""
+    op = "-" if sign < 0 else "+"
+    return f"{pitch}*{int(cell)} {op} {clearance}*{abs(int(sign))}"
+
+
+def _refined_corners(boxes: ParametricBoxes) -> tuple[np.ndarray, np.ndarray]:
+    """Box corners as refined boundary indices (3 * cell + sign), which order exactly like the planes."""
+    lo = 3 * boxes.lo_cell.astype(np.int64) + boxes.lo_sign.astype(np.int64)
+    hi = 3 * boxes.hi_cell.astype(np.int64) + boxes.hi_sign.astype(np.int64)
+    return lo, hi
+
+
+@dataclass(frozen=True)
+class ConvexEdges:
+    """The convex edges of one eroded piece as maximal straight runs, in refined boundary indices.
+
+    Run ``n`` lies along axis ``axis[n]`` from plane ``start[n]`` to ``stop[n]`` on the line where axes
+    ``b = (a+1) % 3`` and ``c = (a+2) % 3`` are at ``line[n] = (rb, rc)``; the piece is on the ``inward[n]``
+    = (db, dc) side (+1 / -1 per axis). A refined index ``r = 3 * cell + sign`` is the plane
+    ``pitch * cell + clearance * sign``.
+    """
+
+    axis: np.ndarray  # (e,) int
+    start: np.ndarray  # (e,) int
+    stop: np.ndarray  # (e,) int
+    line: np.ndarray  # (e, 2) int
+    inward: np.ndarray  # (e, 2) int
+
+    def __len__(self) -> int:
+        return int(self.axis.shape[0])
+
+
+def convex_edges(cells: np.ndarray) -> ConvexEdges:
+    """Every convex edge of the eroded piece, exactly and independent of the clearance.
+
+    On the refined grid (:func:`generator.erosion.refined_occupancy`) a grid line is on a convex edge where
+    exactly one of the four sub-boxes around it is kept; consecutive sub-boxes with the same kept quadrant
+    form one run.
+    """
+    kept, offset = refined_occupancy(cells)
+    rows: list[tuple[int, int, int, int, int, int, int]] = []
+    for a in range(3):
+        b, c = (a + 1) % 3, (a + 2) % 3
+        k = np.moveaxis(kept, (a, b, c), (0, 1, 2))
+        quads = {(qb, qc): k[:, qb:k.shape[1] - 1 + qb, qc:k.shape[2] - 1 + qc] for qb in (0, 1) for qc in (0, 1)}
+        count = sum(q.astype(np.int8) for q in quads.values())
+        for (qb, qc), q in quads.items():
+            lone = (count == 1) & q  # (na, nb-1, nc-1): the line between sub-boxes i, i+1 and j, j+1
+            pad = np.zeros((1,) + lone.shape[1:], dtype=np.int8)
+            d = np.diff(np.concatenate([pad, lone.astype(np.int8), pad], axis=0), axis=0)
+            starts = np.argwhere(d == 1)
+            stops = np.argwhere(d == -1)
+            starts = starts[np.lexsort((starts[:, 0], starts[:, 2], starts[:, 1]))]
+            stops = stops[np.lexsort((stops[:, 0], stops[:, 2], stops[:, 1]))]
+            for (t0, i, j), (t1, _, _) in zip(starts, stops):
+                rows.append((
+                    a,
+                    int(t0 + offset[a]),
+                    int(t1 + offset[a]),
+                    int(i + 1 + offset[b]),
+                    int(j + 1 + offset[c]),
+                    1 if qb == 1 else -1,
+                    1 if qc == 1 else -1,
+                ))
+    rows.sort()
+    arr = np.array(rows, dtype=np.int64).reshape(-1, 7)
+    return ConvexEdges(axis=arr[:, 0], start=arr[:, 1], stop=arr[:, 2], line=arr[:, 3:5], inward=arr[:, 5:7])
+
+
+def piece_meshes(puzzle: Puzzle, clearance: float) -> dict[int, object]:
+    """Eroded piece meshes in model coordinates, keyed by piece id."""
+    return {
+        piece: piece_mesh(puzzle.piece_voxels(piece), puzzle.pitch, clearance, puzzle.origin)
+        for piece in range(1, puzzle.piece_count + 1)
+    }
+
+
+def _num(value: float) -> str:
+    """The shortest text that reads back as the same double (``10`` for whole numbers)."""
+    value = float(value)
+    if value == 0.0:
+        return "0"
+    if value.is_integer() and abs(value) < 1e15:
+        return str(int(value))
+    return repr(value)
+
+
+def _vec(values) -> str:
+    return "[" + ", ".join(_num(v) for v in values) + "]"
+
+
+def _refined_expr(r: int) -> str:
+    """A refined boundary index ``3 * cell + sign`` as ``pitch*cell + clearance*sign``."""
+    cell = (int(r) + 1) // 3
+    return coordinate_expr(cell, int(r) - 3 * cell)
+
+
+def _module_name(piece: int, count: int) -> str:
+    """``piece_07``: the piece's file stem as an identifier."""
+    return piece_stem(piece, count).replace("-", "_")
+
+
+def _piece_module(piece: int, count: int, cells: np.ndarray) -> tuple[str, str]:
+    """(module source, bounding-box expression) of one piece."""
+    boxes = eroded_boxes(cells)
+    edges = convex_edges(cells)
+    lines = [f"// {piece_label(piece, count)}: {len(cells)} cells, {len(boxes)} boxes, {len(edges)} convex edges",
+             f"module {_module_name(piece, count)}() {{", "    _bevelled(["]
+    edge_rows = []
+    for n in range(len(edges)):
+        fields = [str(int(edges.axis[n])), _refined_expr(edges.start[n]), _refined_expr(edges.stop[n]),
+                  _refined_expr(edges.line[n, 0]), _refined_expr(edges.line[n, 1]),
+                  str(int(edges.inward[n, 0])), str(int(edges.inward[n, 1]))]
+        edge_rows.append("        [" + ", ".join(fields) + "]")
+    lines.append(",\n".join(edge_rows))
+    lines += ["    ]) union() {"]
+    for m in range(len(boxes)):
+        lo = ", ".join(coordinate_expr(boxes.lo_cell[m, k], boxes.lo_sign[m, k]) for k in range(3))
+        hi = ", ".join(coordinate_expr(boxes.hi_cell[m, k], boxes.hi_sign[m, k]) for k in range(3))
+        lines.append(f"        _box([{lo}], [{hi}]);")
+    lines += ["    }", "}", ""]
+
+    rlo, rhi = _refined_corners(boxes)
+    bmin, bmax = rlo.min(axis=0), rhi.max(axis=0)
+    bbox = ("[[" + ", ".join(_refined_expr(r) for r in bmin) + "], ["
+            + ", ".join(_refined_expr(r) for r in bmax) + "]]")
+    return "\n".join(lines), bbox
+
+
+def scad_source(puzzle: Puzzle, clearance: float, layout: PlateLayout | None = None) -> str:
+    """The text of ``puzzle.scad`` for a puzzle eroded by ``clearance`` mm (the file's default)."""
+    count = puzzle.piece_count
+    if not 0.0 < clearance < puzzle.pitch / 2.0:
+        raise BadInputError(f"clearance {clearance:g} mm must lie strictly between 0 and pitch/2 = "
+                            f"{puzzle.pitch / 2:g} mm")
+    if layout is None:
+        try:
+            layout = layout_plates(piece_meshes(puzzle, clearance))
+        except BadInputError:  # a piece larger than the default plate: the file just has no plate part
+            layout = PlateLayout(placements=(), plate_size=(220.0, 220.0), gap=5.0)
+    modules, bboxes = [], []
+    for piece in range(1, count + 1):
+        source, bbox = _piece_module(piece, count, puzzle.piece_voxels(piece))
+        modules.append(source)
+        bboxes.append(bbox)
+    dispatch = "\n".join(f"    if (i == {p}) {_module_name(p, count)}();" for p in range(1, count + 1))
+    colors = "[\n    " + ",\n    ".join(_vec(np.round(c, 4)) for c in piece_colors(count)) + "\n]"
+    directions = []
+    for piece in range(1, count + 1):
+        d = puzzle.direction_of(piece)
+        directions.append(_vec(DIRECTION_VECTORS[d] if d else (0, 0, 0)))
+    layout_rows = []
+    for p in sorted(layout.placements, key=lambda p: p.piece):
+        rot = "[" + ", ".join("[" + ", ".join(str(int(v)) for v in row) + "]" for row in p.rotation) + "]"
+        layout_rows.append(f"[{p.piece}, {p.plate + 1}, {_vec(p.corner)}, {rot}]")
+    extent = float(np.max(puzzle.labels.shape)) * puzzle.pitch
+    values = {
+        "TITLE": f"Interlock puzzle: {count} pieces, pitch {_num(puzzle.pitch)} mm, grid "
+                 f"{' x '.join(str(s) for s in puzzle.labels.shape)}",
+        "VERSION": __version__,
+        "PLATE_W": _num(layout.plate_size[0]),
+        "PLATE_D": _num(layout.plate_size[1]),
+        "PITCH": _num(puzzle.pitch),
+        "CLEARANCE": _num(clearance),
+        "EXPLODE": _num(round(extent, 3)),
+        "ORIGIN": _vec(np.asarray(puzzle.origin, dtype=np.float64)),
+        "PIECE_COUNT": str(count),
+        "PLATE_COUNT": str(layout.plate_count),
+        "COLORS": colors,
+        "DIRECTIONS": "[" + ", ".join(directions) + "]",
+        "BBOXES": "[\n    " + ",\n    ".join(bboxes) + "\n]",
+        "LAYOUT": "[\n    " + ",\n    ".join(layout_rows) + "\n]",
+        "PIECE_MODULES": "\n".join(modules),
+        "DISPATCH": dispatch,
+    }
+    return render_template("puzzle.scad.in", values)
+
+
+def write_scad(puzzle: Puzzle, clearance: float, out_dir: Path | str,
+               layout: PlateLayout | None = None) -> list[Path]:
+    """Write ``puzzle.scad`` into ``out_dir`` and return ``[path]``.
+
+    ``layout`` is the print-plate layout to embed (pass the one used for ``plate.3mf``); it is computed with
+    the default plate when omitted (and left empty when a piece does not fit on that plate).
+    """
+    out = Path(out_dir) / "puzzle.scad"
+    text = scad_source(puzzle, clearance, layout)
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(text, encoding="utf-8")
+    except OSError as err:
+        raise OutputError(f"cannot write {out}: {err.strerror or err}") from err
+    return [out]

@@ -1,0 +1,104 @@
+"""STEP files of the eroded piece solids: one file per piece and one coloured, named assembly."""
+
+from __future__ import annotations
+
+import colorsys
+import io
+import re
+from collections.abc import Mapping
+from pathlib import Path
+
+from build123d import Color, Compound, Solid, export_step
+
+from generator.errors import OutputError
+from generator.export_stl import PIECES_DIR, piece_filename, piece_stem
+
+__all__ = ["default_piece_colors", "piece_label", "write_piece_steps", "write_assembly_step"]
+
+#: Fixed header time stamp, so the same solids always give the same bytes.
+_TIMESTAMP = "2000-01-01T00:00:00"
+
+
+def default_piece_colors(piece_count: int) -> dict[int, tuple[float, float, float]]:
+    """Well-separated RGB colours (0..1) for pieces 1..K: hues spaced by the golden angle."""
+    colors = {}
+    for piece in range(1, piece_count + 1):
+        hue = ((piece - 1) * 0.381966) % 1.0
+        colors[piece] = colorsys.hsv_to_rgb(hue, 0.65, 0.9)
+    return colors
+
+
+def piece_label(piece: int, piece_count: int, key: int) -> str:
+    """The name of a piece in CAD files: ``piece-01 (key)`` for the key, ``piece-02`` for the others."""
+    stem = piece_stem(piece, piece_count)
+    return f"{stem} (key)" if piece == key else stem
+
+
+def _labelled(solid: Solid, label: str, rgb: tuple[float, float, float] | None) -> Solid:
+    """A new Solid on the same shape, carrying a label and an optional colour (the input is left alone)."""
+    out = Solid(solid.wrapped)
+    out.label = label
+    if rgb is not None:
+        out.color = Color(*(float(c) for c in rgb))
+    return out
+
+
+#: OCCT numbers assembly occurrences with a counter that lives as long as the process (and wraps the
+#: line by its length), so each occurrence entity is rewritten with its rank in the file, on one line.
+_NAUO = re.compile(rb"NEXT_ASSEMBLY_USAGE_OCCURRENCE\('\d+'(.*?)\);", re.DOTALL)
+
+
+def _step_bytes(shape) -> bytes:
+    """The STEP text of a shape or assembly, the same bytes for the same input in any process."""
+    buf = io.BytesIO()
+    export_step(shape, buf, timestamp=_TIMESTAMP)
+    counter = iter(range(1, 1 << 31))
+
+    def renumber(m: re.Match) -> bytes:
+        tail = re.sub(rb"\r?\n *", b"", m.group(1))
+        return b"NEXT_ASSEMBLY_USAGE_OCCURRENCE('%d'%s);" % (next(counter), tail)
+
+    return _NAUO.sub(renumber, buf.getvalue())
+
+
+def _write(shape, path: Path) -> None:
+    data = _step_bytes(shape)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_bytes(data)
+    except OSError as err:
+        raise OutputError(f"cannot write {path}: {err.strerror or err}") from err
+
+
+def write_piece_steps(solids: Mapping[int, Solid], out_dir: Path, key: int) -> dict[int, Path]:
+    """Write ``out_dir/pieces/piece-NN.step``, one named solid per file, in model coordinates. Returns id -> path."""
+    count = max(solids) if solids else 0
+    colors = default_piece_colors(count)
+    paths: dict[int, Path] = {}
+    for piece in sorted(solids):
+        path = Path(out_dir) / PIECES_DIR / piece_filename(piece, count, "step")
+        _write(_labelled(solids[piece], piece_label(piece, count, key), colors[piece]), path)
+        paths[piece] = path
+    return paths
+
+
+def write_assembly_step(
+    solids: Mapping[int, Solid],
+    path: Path,
+    key: int,
+    colors: Mapping[int, tuple[float, float, float]] | None = None,
+) -> Path:
+    """Write every piece in place as one STEP assembly: a part per piece, named and coloured.
+
+    ``colors`` maps piece id -> RGB in 0..1 (default: :func:`default_piece_colors`).
+    """
+    count = max(solids) if solids else 0
+    palette = dict(default_piece_colors(count))
+    if colors:
+        palette.update(colors)
+    children = [_labelled(solids[p], piece_label(p, count, key), palette.get(p)) for p in sorted(solids)]
+    assembly = Compound(children=children)
+    assembly.label = "interlock puzzle"
+    path = Path(path)
+    _write(assembly, path)
+    return path

@@ -1,0 +1,730 @@
+"""Cut a voxel solid into a recursive interlocking puzzle (Song, Fu, Cohen-Or, SIGGRAPH Asia 2012).
+
+The solid S is split as S -> [P1, R1] -> [P1, P2, R2] -> ... -> [P1, ..., PK]. Piece P1 (the key) slides out
+along ``key_direction``; after it, P2 slides out along d2, and so on; the last piece stays.
+
+What each new piece must satisfy
+--------------------------------
+For the key B = P1 leaving along d with remainder C:
+
+* (r) B slides to infinity along d without meeting C (no voxel of C on a ray from B along d);
+* (c) B is blocked by C along every other direction e != d (some voxel of B has its e-neighbour in C).
+
+For a later piece B = P_{i+1} leaving along d, with the previous piece A = P_i and the new remainder C:
+
+* (r) and (c) as above (B is the key of its own stage once A has gone);
+* (a) B is blocked by A along d: B is seeded next to A, across a face whose normal d is perpendicular to A's
+  direction, so B cannot move before A has left;
+* (b) A and B cannot slide out together along d: some voxel of A has its d-neighbour in C. Along every other
+  direction (b) follows from (c).
+
+With B and C 6-connected these conditions are enough: any group of pieces that could move in the new
+assembly either already could in the previous one, or contains B without C, and then it is stopped by (a),
+(b) or (c). So every stage stays interlocking with its key as the only movable part; the independent
+checker in :mod:`generator.verify` confirms this for every puzzle that is written.
+
+How a piece is grown (Song 2012, section 4)
+-------------------------------------------
+* Accessibility a0 = number of neighbours in the remainder, a_j = a_{j-1} + alpha^j * sum of the neighbours'
+  a_{j-1}, alpha = 0.1, j = 1..3; low accessibility means a voxel is likely to be cut off, so growth takes
+  such voxels first.
+* A voxel joins a piece together with the contiguous run of remainder voxels beyond it along d, so the piece
+  stays removable; a voxel whose ray leaves and re-enters the remainder cannot join.
+* Blocking: for every direction a requirement must hold, an *anchor* voxel of the remainder is fixed at the
+  far end of a contiguous line of remainder voxels starting next to the piece. Anchors (and every voxel whose
+  run would swallow them) never join the piece, so however it grows the first non-piece voxel on that line
+  still blocks it. A direction with no such line yet gets a *blocking path*: the shortest path of cheap voxels
+  from the piece to a voxel whose neighbour can serve.
+* Expansion adds adjacent voxels with probability proportional to s^-beta, s the accessibility sum of what
+  the voxel brings along, until the piece has its target size m = |R| / (pieces left).
+* The remainder must stay connected; small pockets cut off by the piece are absorbed into it when that keeps
+  it valid. A failed piece is retried from other seeds, then the previous piece is re-cut, then the whole
+  search restarts with another random stream, until ``time_limit``.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+from scipy import ndimage
+
+from .errors import BadInputError, UnreachableError
+from .puzzle import DIRECTION_NAMES, DisassemblyStep, Puzzle, VoxelGrid
+
+#: (axis, sign) of each direction index, in the order of DIRECTION_NAMES: +x -x +y -y +z -z.
+_AXIS_SIGN = ((0, 1), (0, -1), (1, 1), (1, -1), (2, 1), (2, -1))
+_FACE_STRUCTURE = ndimage.generate_binary_structure(3, 1)
+
+#: How many seeds and expansions one piece tries before the search backs up.
+SEEDS_PER_PIECE = 8
+GROWTHS_PER_SEED = 2
+#: How many blocking-path candidates (nearest first) are compared by accessibility cost.
+BLOCKING_CANDIDATES = 24
+
+
+@dataclass(frozen=True)
+class PartitionOptions:
+    """Knobs of the partitioner. ``pieces`` is K; the rest have the defaults of the command line."""
+
+    pieces: int = 6
+    seed: int = 0
+    beta: float = 3.0
+    key_direction: str = "+z"
+    time_limit: float = 120.0
+    alpha: float = 0.1
+    accessibility_passes: int = 3
+
+
+ProgressCallback = Callable[[int, int], None]
+
+
+def accessibility(mask: np.ndarray, alpha: float = 0.1, passes: int = 3) -> np.ndarray:
+    """Song 2012 accessibility of every voxel of ``mask`` (0 outside it).
+
+    a0(x) is the number of face neighbours of x inside the mask; a_j = a_{j-1} + alpha^j * (sum of the
+    neighbours' a_{j-1}). Low values mark voxels at thin or protruding places.
+    """
+    inside = mask.astype(np.float64)
+    value = _neighbour_sum(inside) * inside
+    for j in range(1, passes + 1):
+        value = value + alpha**j * _neighbour_sum(value) * inside
+    return value
+
+
+def _neighbour_sum(values: np.ndarray) -> np.ndarray:
+    total = np.zeros_like(values)
+    for axis in range(3):
+        lead = [slice(None)] * 3
+        trail = [slice(None)] * 3
+        lead[axis], trail[axis] = slice(1, None), slice(None, -1)
+        total[tuple(lead)] += values[tuple(trail)]
+        total[tuple(trail)] += values[tuple(lead)]
+    return total
+
+
+def ray_counts(mask: np.ndarray, axis: int, sign: int) -> tuple[np.ndarray, np.ndarray]:
+    """For every cell: how many mask cells lie strictly beyond it along (axis, sign), and how many of those
+    form one contiguous run starting at its neighbour. Equal counts mean the ray has no gap."""
+    oriented = mask if sign > 0 else np.flip(mask, axis)
+    cumulative = np.cumsum(oriented, axis=axis, dtype=np.int32)
+    total = np.take(cumulative, [-1], axis=axis)
+    beyond = total - cumulative
+    run = np.zeros_like(cumulative)
+    length = oriented.shape[axis]
+    for t in range(length - 2, -1, -1):
+        here = [slice(None)] * 3
+        nxt = [slice(None)] * 3
+        here[axis], nxt[axis] = t, t + 1
+        run[tuple(here)] = np.where(oriented[tuple(nxt)], run[tuple(nxt)] + 1, 0)
+    if sign < 0:
+        beyond, run = np.flip(beyond, axis), np.flip(run, axis)
+    return beyond, run
+
+
+class _Geometry:
+    """Flat indexing of the grid padded by one empty cell on every side, so neighbours never wrap."""
+
+    def __init__(self, shape: tuple[int, int, int]):
+        self.shape = shape
+        self.padded = (shape[0] + 2, shape[1] + 2, shape[2] + 2)
+        sy, sz = self.padded[1], self.padded[2]
+        self.offsets = (sy * sz, -sy * sz, sz, -sz, 1, -1)
+        self.size = int(np.prod(self.padded))
+        # The 26 cells around a cell, and which of them are face neighbours of each other, for the local
+        # test that removing a cell keeps the remainder connected.
+        around = [(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1) if (a, b, c) != (0, 0, 0)]
+        self.around = tuple(a * sy * sz + b * sz + c for a, b, c in around)
+        position = {cell: n for n, cell in enumerate(around)}
+        self.around_links = tuple(
+            tuple(position[(a + da, b + db, c + dc)]
+                  for da, db, dc in ((1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1))
+                  if (a + da, b + db, c + dc) in position)
+            for a, b, c in around)
+        self.around_faces = tuple(position[f] for f in ((1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1)))
+
+    def pad(self, array: np.ndarray) -> np.ndarray:
+        return np.pad(array, 1)
+
+    def unpad(self, flat: np.ndarray) -> np.ndarray:
+        return flat.reshape(self.padded)[1:-1, 1:-1, 1:-1]
+
+    def coords(self, flat_index: int) -> tuple[int, int, int]:
+        i, rest = divmod(flat_index, self.padded[1] * self.padded[2])
+        j, k = divmod(rest, self.padded[2])
+        return i, j, k
+
+
+class _RemainderView:
+    """Everything the growth of one piece needs about the current remainder R, for a removal direction d.
+
+    Hot loops read plain Python lists: a per-element numpy read costs more than the work it guards.
+    """
+
+    def __init__(self, geometry: _Geometry, remainder: np.ndarray, access: np.ndarray, direction: int):
+        self.geometry = geometry
+        self.remainder = remainder
+        self.direction = direction
+        axis, sign = _AXIS_SIGN[direction]
+        beyond, run = ray_counts(remainder, axis, sign)
+        behind, _ = ray_counts(remainder, axis, -sign)
+        self.in_r = remainder.ravel().tolist()
+        self.run = run.ravel().tolist()
+        self.beyond = beyond.ravel().tolist()
+        self.behind = behind.ravel().tolist()
+        self.gapfree = (beyond == run).ravel().tolist()
+        self.access = access.ravel().tolist()
+        self.step = geometry.offsets[direction]
+
+    def closure(self, voxel: int) -> list[int]:
+        """The voxel and every remainder voxel beyond it along d: what must leave with it."""
+        return [voxel] + self._walk(voxel, self.step, self.beyond[voxel])
+
+    def shadow(self, voxel: int) -> list[int]:
+        """The voxel and every remainder voxel behind it along d: whatever would drag it along."""
+        return [voxel] + self._walk(voxel, -self.step, self.behind[voxel])
+
+    def _walk(self, voxel: int, step: int, count: int) -> list[int]:
+        found: list[int] = []
+        u = voxel
+        in_r = self.in_r
+        while len(found) < count:
+            u += step
+            if in_r[u]:
+                found.append(u)
+        return found
+
+
+class _Growth:
+    """One attempt at growing piece B inside the remainder, with its anchors."""
+
+    def __init__(self, view: _RemainderView, target: int, cap: int, beta: float, rng: np.random.Generator):
+        self.view = view
+        self.target = target
+        self.cap = cap
+        self.beta = beta
+        self.rng = rng
+        self.members: list[int] = []
+        self.in_piece = bytearray(view.geometry.size)
+        self.forbidden = bytearray(view.geometry.size)
+        self.anchors: list[int] = []
+
+    # -- membership -----------------------------------------------------------------------------------
+    def allowed(self, voxel: int) -> bool:
+        v = self.view
+        return bool(v.in_r[voxel] and not self.in_piece[voxel] and not self.forbidden[voxel])
+
+    def added_by(self, voxel: int) -> list[int] | None:
+        """What taking ``voxel`` brings along: its ray closure, plus short paths that join any part of the
+        closure lying beyond a gap back to the piece. None when such a part cannot be joined."""
+        view = self.view
+        closure = view.closure(voxel)
+        added = [u for u in closure if not self.in_piece[u]]
+        step = view.step
+        if all(b - a == step for a, b in zip(closure, closure[1:])):
+            return added
+        return self.join_segments(added)
+
+    def join_segments(self, added: list[int]) -> list[int] | None:
+        offsets = self.view.geometry.offsets
+        group = set(added)
+        attached: set[int] = set()
+        # Grow the attached set from the voxels that touch the piece (or the first voxel, for a seed).
+        frontier = [u for u in added if any(self.in_piece[u + o] for o in offsets)] or added[:1]
+        while frontier:
+            u = frontier.pop()
+            if u in attached:
+                continue
+            attached.add(u)
+            frontier.extend(w for w in (u + o for o in offsets) if w in group and w not in attached)
+        loose = [u for u in added if u not in attached]
+        extra: list[int] = []
+        while loose:
+            path = self.short_path(loose[0], group | attached)
+            if path is None:
+                return None
+            for w in path:
+                for x in self.view.closure(w):
+                    if not self.in_piece[x] and x not in group:
+                        group.add(x)
+                        extra.append(x)
+            frontier = [loose[0]] + path
+            while frontier:
+                u = frontier.pop()
+                if u in attached:
+                    continue
+                attached.add(u)
+                frontier.extend(w for w in (u + o for o in offsets) if w in group and w not in attached)
+            loose = [u for u in group if u not in attached]
+        return extra + added
+
+    def short_path(self, start: int, taken: set[int], depth: int = 4) -> list[int] | None:
+        """Gap-free voxels joining ``start`` to the piece or to an attached voxel, at most ``depth`` long."""
+        view = self.view
+        offsets = view.geometry.offsets
+        parent = {start: -1}
+        level = [start]
+        for _ in range(depth):
+            nxt = []
+            for u in level:
+                for o in offsets:
+                    w = u + o
+                    if w in parent:
+                        continue
+                    if self.in_piece[w] or (w in taken and w != start and parent[u] != -1):
+                        path = []
+                        while u != start:
+                            path.append(u)
+                            u = parent[u]
+                        return path
+                    if self.allowed(w) and view.gapfree[w] and w not in taken:
+                        parent[w] = u
+                        nxt.append(w)
+            level = nxt
+        return None
+
+    def add(self, voxels: list[int]) -> None:
+        for u in voxels:
+            if not self.in_piece[u]:
+                self.in_piece[u] = 1
+                self.members.append(u)
+
+    def in_rest(self, voxel: int) -> bool:
+        return bool(self.view.in_r[voxel] and not self.in_piece[voxel])
+
+    def keeps_rest_connected(self, voxel: int) -> bool:
+        """Local test: the remainder neighbours of ``voxel`` stay face-connected inside its 3x3x3 block
+        once it is taken. Sufficient for the whole remainder to stay connected."""
+        g = self.view.geometry
+        rest = [self.in_rest(voxel + o) for o in g.around]
+        faces = [n for n in g.around_faces if rest[n]]
+        if len(faces) <= 1:
+            return True
+        reached = {faces[0]}
+        stack = [faces[0]]
+        while stack:
+            n = stack.pop()
+            for m in g.around_links[n]:
+                if rest[m] and m not in reached:
+                    reached.add(m)
+                    stack.append(m)
+        return all(f in reached for f in faces)
+
+    def try_add(self, voxels: list[int]) -> bool:
+        """Add ``voxels`` (a voxel and its run, in that order) only if the remainder stays connected."""
+        taken = []
+        for u in reversed(voxels):
+            if self.in_piece[u]:
+                continue
+            if not self.keeps_rest_connected(u):
+                for t in taken:
+                    self.in_piece[t] = 0
+                return False
+            self.in_piece[u] = 1
+            taken.append(u)
+        self.members.extend(reversed(taken))
+        return True
+
+    # -- anchors ----------------------------------------------------------------------------------------
+    def shadow_ok(self, anchor: int, extra: set[int] | None = None) -> bool:
+        """True when no piece voxel (or voxel of ``extra``) would drag ``anchor`` along when leaving."""
+        for u in self.view.shadow(anchor):
+            if self.in_piece[u] or (extra is not None and u in extra):
+                return False
+        return True
+
+    def fix_anchor(self, anchor: int) -> None:
+        """Keep ``anchor`` in the remainder for good, and everything whose ray along d would reach it."""
+        self.anchors.append(anchor)
+        for u in self.view.shadow(anchor):
+            self.forbidden[u] = 1
+
+    def line_anchor(self, start: int, direction: int, extra: set[int] | None = None) -> tuple[int, int]:
+        """Walk from ``start`` (a remainder voxel next to the piece) along ``direction`` while the voxels stay
+        in the remainder and free; return (anchor, line length). Along d itself the nearest voxel is the only
+        safe anchor, since a later run from the line would swallow a farther one."""
+        v = self.view
+        if direction == v.direction:
+            return start, 1
+        offset = v.geometry.offsets[direction]
+        anchor, length = start, 1
+        u = start + offset
+        while v.in_r[u] and not self.in_piece[u] and not (extra and u in extra) and self.shadow_ok(u, extra):
+            anchor, length = u, length + 1
+            u += offset
+        return anchor, length
+
+    def anchor_from(self, movers: list[int], direction: int, exclude_fixed: bool = False) -> bool:
+        """Block ``direction`` with a line anchored next to one of ``movers``; the longest line wins."""
+        v = self.view
+        offset = v.geometry.offsets[direction]
+        best: tuple[int, int] | None = None
+        for p in movers:
+            q = p + offset
+            if not v.in_r[q] or self.in_piece[q]:
+                continue
+            if not self.shadow_ok(q):
+                continue
+            anchor, length = self.line_anchor(q, direction)
+            score = length + self.rng.random() * 0.5
+            if best is None or score > best[1]:
+                best = (anchor, score)
+        if best is None:
+            return False
+        self.fix_anchor(best[0])
+        return True
+
+    def blocked_by_remainder(self, direction: int) -> bool:
+        """Is the piece already blocked along ``direction`` by an anchored line? (bookkeeping shortcut)"""
+        offset = self.view.geometry.offsets[direction]
+        return any(self.forbidden[p + offset] for p in self.members)
+
+    def blocking_path(self, direction: int) -> bool:
+        """Grow a cheap shortest path from the piece to a voxel whose ``direction``-neighbour can be anchored."""
+        v = self.view
+        offsets = v.geometry.offsets
+        offset = offsets[direction]
+        parent: dict[int, int] = {}
+        queue: deque[int] = deque()
+        for p in self.members:
+            for o in offsets:
+                u = p + o
+                if u not in parent and self.allowed(u) and v.gapfree[u]:
+                    parent[u] = -1
+                    queue.append(u)
+        candidates: list[tuple[float, float, list[int], int]] = []
+        while queue and len(candidates) < BLOCKING_CANDIDATES:
+            u = queue.popleft()
+            q = u + offset
+            if v.in_r[q] and not self.in_piece[q]:
+                path = [u]
+                while parent[path[-1]] != -1:
+                    path.append(parent[path[-1]])
+                added: list[int] = []
+                seen: set[int] = set()
+                for w in path:
+                    for x in self.view.closure(w):
+                        if x not in seen and not self.in_piece[x]:
+                            seen.add(x)
+                            added.append(x)
+                if q not in seen and len(self.members) + len(added) <= self.cap and self.shadow_ok(q, seen):
+                    anchor, _ = self.line_anchor(q, direction, seen)
+                    cost = sum(v.access[x] for x in added)
+                    candidates.append((cost, self.rng.random(), added, anchor))
+            for o in offsets:
+                w = u + o
+                if w not in parent and self.allowed(w) and v.gapfree[w]:
+                    parent[w] = u
+                    queue.append(w)
+        for cost, _, added, anchor in sorted(candidates, key=lambda c: (c[0], c[1])):
+            if self.try_add(added):
+                self.fix_anchor(anchor)
+                return True
+        return False
+
+    # -- expansion --------------------------------------------------------------------------------------
+    def expand(self) -> None:
+        """Add voxels next to the piece with probability ~ s^-beta until it reaches its target size."""
+        v = self.view
+        offsets = v.geometry.offsets
+        weights: dict[int, float] = {}
+
+        def consider(u: int) -> None:
+            if u not in weights and self.allowed(u):
+                s = sum(v.access[x] for x in v.closure(u) if not self.in_piece[x])
+                weights[u] = max(s, 1e-6) ** (-self.beta)
+
+        for p in self.members:
+            for o in offsets:
+                consider(p + o)
+        while len(self.members) < self.target and weights:
+            keys = list(weights)
+            w = np.fromiter(weights.values(), dtype=np.float64, count=len(keys))
+            cumulative = np.cumsum(w)
+            pick = keys[int(np.searchsorted(cumulative, self.rng.random() * cumulative[-1], side="right"))
+                        if cumulative[-1] > 0 else 0]
+            del weights[pick]
+            if not self.allowed(pick):
+                continue
+            added = self.added_by(pick)
+            if added is None or len(self.members) + len(added) > self.cap or not self.try_add(added):
+                continue
+            for x in added:
+                weights.pop(x, None)
+                for o in offsets:
+                    consider(x + o)
+
+
+class _Partitioner:
+    """Runs the search: pieces one after another, with retries, back-ups and restarts."""
+
+    def __init__(self, grid: VoxelGrid, options: PartitionOptions, progress: ProgressCallback | None):
+        self.options = options
+        self.geometry = _Geometry(grid.shape)
+        self.filled = self.geometry.pad(grid.filled.astype(bool))
+        self.total = int(self.filled.sum())
+        self.progress = progress
+        self.best = 0
+        self.key_direction = DIRECTION_NAMES.index(options.key_direction)
+        self.stats = {"restarts": 0, "backups": 0, "failed_pieces": 0}
+
+    # -- driver -----------------------------------------------------------------------------------------
+    def run(self) -> list[tuple[np.ndarray, int]]:
+        options = self.options
+        deadline = time.monotonic() + options.time_limit
+        restart = 0
+        while True:
+            rng = np.random.default_rng([options.seed, restart])
+            pieces = self.attempt(rng, deadline)
+            if pieces is not None:
+                self.stats["restarts"] = restart
+                return pieces
+            restart += 1
+            if time.monotonic() > deadline:
+                raise UnreachableError(
+                    f"could not cut {options.pieces} pieces within --time-limit {options.time_limit:g} s "
+                    f"(best: {self.best} pieces from {self.total} voxels); use more --voxels, fewer --pieces "
+                    f"or a longer --time-limit",
+                    best_pieces=self.best,
+                )
+
+    def attempt(self, rng: np.random.Generator, deadline: float) -> list[tuple[np.ndarray, int]] | None:
+        """One search from scratch; None when it backs up past the key or runs out of patience."""
+        count = self.options.pieces
+        pieces: list[tuple[np.ndarray, int]] = []
+        remainder = self.filled.copy()
+        failures_at: dict[int, int] = {}
+        backups = 0
+        while len(pieces) < count - 1:
+            if time.monotonic() > deadline:
+                return None
+            level = len(pieces)
+            piece = self.extract(remainder, pieces, rng)
+            if piece is not None:
+                cells, direction = piece
+                remainder.ravel()[cells] = False
+                pieces.append(piece)
+                # [P1..Pj, Rj] is itself a recursive interlocking puzzle of j + 1 pieces.
+                self.best = max(self.best, len(pieces) + 1)
+                if self.progress is not None:
+                    self.progress(len(pieces), count)
+                continue
+            self.stats["failed_pieces"] += 1
+            failures_at[level] = failures_at.get(level, 0) + 1
+            if level == 0 or backups > 4 * count:
+                return None
+            undo = min(level, 1 + failures_at[level] // 3)
+            for _ in range(undo):
+                cells, _ = pieces.pop()
+                remainder.ravel()[cells] = True
+            backups += 1
+            self.stats["backups"] += 1
+            if self.progress is not None:
+                self.progress(len(pieces), count)
+        last = np.flatnonzero(remainder.ravel())
+        pieces.append((last, -1))
+        return pieces
+
+    # -- one piece --------------------------------------------------------------------------------------
+    def extract(self, remainder: np.ndarray, pieces: list[tuple[np.ndarray, int]],
+                rng: np.random.Generator) -> tuple[np.ndarray, int] | None:
+        left = self.options.pieces - len(pieces)
+        size = int(remainder.sum())
+        target = max(1, int(round(size / left)))
+        cap = max(target + 2, int(target * 1.5))
+        access = accessibility(remainder, self.options.alpha, self.options.accessibility_passes)
+        if not pieces:
+            seeds = self.key_seeds(remainder, access, rng)
+        else:
+            seeds = self.later_seeds(remainder, access, pieces[-1], rng)
+        views: dict[int, _RemainderView] = {}
+        for seed_voxel, direction in seeds:
+            if direction not in views:
+                views[direction] = _RemainderView(self.geometry, remainder, access, direction)
+            view = views[direction]
+            for _ in range(GROWTHS_PER_SEED):
+                growth = self.grow(view, seed_voxel, pieces, target, cap, rng)
+                if growth is None:
+                    continue
+                cells = self.finish(growth, remainder, pieces, cap)
+                if cells is None:
+                    continue
+                if left > 2 and not self.has_next_seed(remainder, cells, direction):
+                    continue
+                return cells, direction
+        return None
+
+    def key_seeds(self, remainder: np.ndarray, access: np.ndarray,
+                  rng: np.random.Generator) -> list[tuple[int, int]]:
+        """Surface voxels with a free ray along the key direction, preferring exactly one exposed side."""
+        d = self.key_direction
+        axis, sign = _AXIS_SIGN[d]
+        beyond, _ = ray_counts(remainder, axis, sign)
+        top = remainder & (beyond == 0)
+        exposed_sides = np.zeros(remainder.shape, dtype=np.int8)
+        for e, (ax, sg) in enumerate(_AXIS_SIGN):
+            if ax == axis:
+                continue
+            exposed_sides += remainder & ~np.roll(remainder, -sg, axis=ax)
+        ranked = []
+        for wanted in (1, 2, 0, 3, 4):
+            cells = np.flatnonzero((top & (exposed_sides == wanted)).ravel())
+            if cells.size:
+                ranked.append(cells[rng.permutation(cells.size)])
+        order = np.concatenate(ranked) if ranked else np.empty(0, dtype=np.int64)
+        return [(int(c), d) for c in order[:SEEDS_PER_PIECE]]
+
+    def later_seeds(self, remainder: np.ndarray, access: np.ndarray, previous: tuple[np.ndarray, int],
+                    rng: np.random.Generator | None) -> list[tuple[int, int]]:
+        """Remainder voxels touching the previous piece across a face whose normal d is perpendicular to its
+        direction, with nothing of the remainder beyond them along d; lowest accessibility first."""
+        prev_cells, prev_direction = previous
+        prev_axis = _AXIS_SIGN[prev_direction][0]
+        flat_remainder = remainder.ravel()
+        access_flat = access.ravel()
+        found: list[tuple[float, int, int]] = []
+        for d, (axis, sign) in enumerate(_AXIS_SIGN):
+            if axis == prev_axis:
+                continue
+            offset = self.geometry.offsets[d]
+            # The seed s has s + d in the previous piece, so s = p - d.
+            seeds = prev_cells - offset
+            seeds = seeds[flat_remainder[seeds]]
+            if seeds.size == 0:
+                continue
+            # (b): the previous piece must keep a remainder neighbour along d.
+            if not flat_remainder[prev_cells + offset].any():
+                continue
+            beyond, run = ray_counts(remainder, axis, sign)
+            seeds = np.unique(seeds[beyond.ravel()[seeds] == 0])
+            if seeds.size == 0:
+                continue
+            # Room to grow: how many remainder voxels near the seed could leave along d with it.
+            room = ndimage.uniform_filter((remainder & (beyond == run)).astype(np.float32), size=5,
+                                          mode="constant").ravel()
+            for s in seeds.tolist():
+                # Directions in which the seed alone is already blocked need no blocking path.
+                open_sides = sum(1 for e, o in enumerate(self.geometry.offsets)
+                                 if e != d and not flat_remainder[s + o])
+                jitter = 1.0 if rng is None else 0.75 + 0.5 * rng.random()
+                found.append((open_sides, -room[s] * jitter, access_flat[s], s, d))
+        found.sort()
+        return [(s, d) for *_, s, d in found[:SEEDS_PER_PIECE]]
+
+    def has_next_seed(self, remainder: np.ndarray, cells: np.ndarray, direction: int) -> bool:
+        """Look one piece ahead: a piece that leaves the next one no seed is a dead end."""
+        rest = remainder.copy()
+        rest.ravel()[cells] = False
+        return bool(self.later_seeds(rest, np.zeros(rest.shape), (cells, direction), None))
+
+    def grow(self, view: _RemainderView, seed_voxel: int, pieces: list[tuple[np.ndarray, int]],
+             target: int, cap: int, rng: np.random.Generator) -> _Growth | None:
+        growth = _Growth(view, target, cap, self.options.beta, rng)
+        if not growth.allowed(seed_voxel):
+            return None
+        seed_run = growth.added_by(seed_voxel)
+        if seed_run is None or not growth.try_add(seed_run):
+            return None
+        d = view.direction
+        if pieces:
+            # (b): a voxel of the previous piece with a remainder neighbour along d, anchored.
+            prev_cells = pieces[-1][0].tolist()
+            if not growth.anchor_from(prev_cells, d):
+                return None
+        blocked_directions = [e for e in range(6) if e != d]
+        rng.shuffle(blocked_directions)
+        pending = []
+        for e in blocked_directions:
+            if not growth.anchor_from(growth.members, e):
+                pending.append(e)
+        for e in pending:
+            if growth.blocked_by_remainder(e):
+                continue
+            if not growth.anchor_from(growth.members, e) and not growth.blocking_path(e):
+                return None
+        growth.expand()
+        return growth
+
+    def finish(self, growth: _Growth, remainder: np.ndarray, pieces: list[tuple[np.ndarray, int]],
+               cap: int) -> np.ndarray | None:
+        """Check the remainder is one piece (absorbing small cut-off pockets) and the piece is valid."""
+        cells = np.array(sorted(growth.members), dtype=np.int64)
+        rest = remainder.copy()
+        rest.ravel()[cells] = False
+        if not rest.any():
+            return None
+        labels, count = ndimage.label(rest, structure=_FACE_STRUCTURE)
+        if count > 1:
+            anchor_labels = {int(labels.ravel()[a]) for a in growth.anchors}
+            sizes = np.bincount(labels.ravel())
+            sizes[0] = 0
+            keep = int(np.argmax(sizes))
+            if anchor_labels - {keep}:
+                return None
+            pockets = np.flatnonzero((labels != keep).ravel() & rest.ravel())
+            if len(cells) + pockets.size > cap + max(2, cap // 4):
+                return None
+            cells = np.union1d(cells, pockets)
+            rest.ravel()[pockets] = False
+        if not _piece_is_valid(self.geometry, cells, rest, pieces, growth.view.direction):
+            return None
+        return cells
+
+
+def _piece_is_valid(geometry: _Geometry, cells: np.ndarray, rest: np.ndarray,
+                    pieces: list[tuple[np.ndarray, int]], direction: int) -> bool:
+    """Check (r), (c), (a), (b) and connectivity directly from the voxel sets, whatever the bookkeeping says."""
+    flat_rest = rest.ravel()
+    offsets = geometry.offsets
+    axis, sign = _AXIS_SIGN[direction]
+    beyond, _ = ray_counts(rest, axis, sign)
+    if beyond.ravel()[cells].any():
+        return False
+    for e in range(6):
+        if e != direction and not flat_rest[cells + offsets[e]].any():
+            return False
+    if pieces:
+        prev_cells = pieces[-1][0]
+        in_prev = np.zeros(geometry.size, dtype=bool)
+        in_prev[prev_cells] = True
+        if not in_prev[cells + offsets[direction]].any():
+            return False
+        if not flat_rest[prev_cells + offsets[direction]].any():
+            return False
+    piece_mask = np.zeros(geometry.size, dtype=bool)
+    piece_mask[cells] = True
+    _, count = ndimage.label(piece_mask.reshape(geometry.padded), structure=_FACE_STRUCTURE)
+    return count == 1
+
+
+def partition(grid: VoxelGrid, options: PartitionOptions, progress: ProgressCallback | None = None) -> Puzzle:
+    """Cut ``grid`` into ``options.pieces`` pieces forming a recursive interlocking puzzle.
+
+    Deterministic for a given grid and ``options.seed`` (the time limit only decides when to give up).
+    Raises UnreachableError (exit 3) with the best piece count reached when K cannot be reached in time.
+    """
+    if options.key_direction not in DIRECTION_NAMES:
+        raise BadInputError(f"unknown key direction {options.key_direction!r}; use one of {' '.join(DIRECTION_NAMES)}")
+    if options.pieces < 3:
+        raise BadInputError(f"--pieces {options.pieces}: an interlocking puzzle needs at least 3 pieces")
+    total = grid.count
+    if total < 2 * options.pieces:
+        raise BadInputError(
+            f"--pieces {options.pieces} needs at least {2 * options.pieces} voxels, the model has {total}; "
+            f"use more --voxels or fewer --pieces")
+    started = time.monotonic()
+    search = _Partitioner(grid, options, progress)
+    pieces = search.run()
+    labels_flat = np.zeros(search.geometry.size, dtype=np.int32)
+    steps = []
+    for index, (cells, direction) in enumerate(pieces, start=1):
+        labels_flat[cells] = index
+        if direction >= 0:
+            steps.append(DisassemblyStep(piece=index, direction=DIRECTION_NAMES[direction]))
+    labels = np.ascontiguousarray(search.geometry.unpad(labels_flat))
+    stats = dict(search.stats, seconds=time.monotonic() - started)
+    return Puzzle(labels=labels, pitch=grid.pitch, origin=np.asarray(grid.origin, dtype=float),
+                  disassembly=tuple(steps), seed=options.seed, stats=stats)

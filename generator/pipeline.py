@@ -1,0 +1,387 @@
+"""`interlock make` end to end: load -> voxelize -> partition -> verify -> solids -> export -> render.
+
+Each stage is a call into its own module with plain data; this module only sequences them, times them,
+checks options before any heavy work, and writes the output folder atomically (a temporary folder beside
+the destination, renamed at the end), so a failed or interrupted run leaves nothing behind.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+import time
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Iterator
+
+import numpy as np
+
+from . import __version__
+from .errors import BadInputError, OutputError, UnreachableError
+from .puzzle import DIRECTION_NAMES, Puzzle, VoxelGrid
+
+#: Every output format, and the ones written by default.
+ALL_FORMATS = ("stl", "step", "scad", "3mf", "freecad", "fcstd", "xmpuzzle", "puzzlecad")
+DEFAULT_FORMATS = ("stl", "step", "scad", "3mf", "freecad")
+MAX_VOXELS_ALONG_SIDE = 400
+MAX_PIECES = 2000
+
+
+@dataclass
+class MakeOptions:
+    """What the user asked for; validated by :func:`check_options` before any heavy work."""
+
+    model: Path | None = None          # None: the built-in demo model
+    out: Path | None = None            # default outputs/<model name>/
+    pieces: int = 6
+    voxels: int | None = 10
+    pitch: float | None = None
+    clearance: float = 0.1
+    size: float | None = None
+    seed: int = 0
+    beta: float = 3.0
+    key_direction: str = "+z"
+    time_limit: float = 120.0
+    formats: tuple[str, ...] = DEFAULT_FORMATS
+    plate: tuple[float, float] = (220.0, 220.0)
+    render: bool = True
+    force: bool = False
+    max_memory_mb: float | None = None
+
+
+@dataclass
+class WrittenPieces:
+    """What the export stage hands on: per-piece file map (relative paths), analytic volumes and meshes."""
+
+    files: dict[int, dict[str, str]]
+    volumes: dict[int, float]
+    meshes: dict[int, object]
+
+
+@dataclass
+class MakeResult:
+    """What a run produced: the puzzle, where it was written, and the summary shown to the user."""
+
+    puzzle: Puzzle
+    out_dir: Path
+    summary: dict = field(default_factory=dict)
+
+
+def parse_formats(text: str) -> tuple[str, ...]:
+    """``"stl,step"`` -> ("stl", "step"); ``"all"`` -> every format. Unknown names are a clear error."""
+    names = [n.strip().lower() for n in text.split(",") if n.strip()]
+    if not names:
+        raise BadInputError("--formats is empty; give a comma list such as stl,step,scad,3mf or 'all'")
+    if "all" in names:
+        return ALL_FORMATS
+    unknown = [n for n in names if n not in ALL_FORMATS]
+    if unknown:
+        raise BadInputError(f"--formats: unknown format {unknown[0]!r}; use a comma list of {', '.join(ALL_FORMATS)} "
+                            f"or 'all'")
+    if "fcstd" in names and "freecad" not in names:
+        names.append("freecad")
+    return tuple(n for n in ALL_FORMATS if n in names)
+
+
+def check_options(options: MakeOptions) -> None:
+    """Refuse absurd options before loading anything, naming the limit."""
+    if options.pieces < 3:
+        raise BadInputError(f"--pieces {options.pieces}: an interlocking puzzle needs at least 3 pieces")
+    if options.pieces > MAX_PIECES:
+        raise BadInputError(f"--pieces {options.pieces} is above the limit of {MAX_PIECES}")
+    if options.pitch is not None:
+        if not np.isfinite(options.pitch) or options.pitch <= 0:
+            raise BadInputError(f"--pitch {options.pitch:g} must be a positive number of millimetres")
+    elif options.voxels is None or options.voxels < 1:
+        raise BadInputError(f"--voxels {options.voxels} must be at least 1 (cells along the longest side)")
+    elif options.voxels > MAX_VOXELS_ALONG_SIDE:
+        raise BadInputError(f"--voxels {options.voxels} is above the limit of {MAX_VOXELS_ALONG_SIDE} cells "
+                            f"along the longest side")
+    if not np.isfinite(options.clearance) or options.clearance <= 0:
+        raise BadInputError(f"--clearance {options.clearance:g} must be a positive number of millimetres "
+                            f"(0.05 to 0.15 is usual for FDM)")
+    if options.size is not None and (not np.isfinite(options.size) or options.size <= 0):
+        raise BadInputError(f"--size {options.size:g} must be a positive number of millimetres")
+    if options.beta <= 0 or not np.isfinite(options.beta):
+        raise BadInputError(f"--beta {options.beta:g} must be positive (1 to 6 is sensible)")
+    if options.key_direction not in DIRECTION_NAMES:
+        raise BadInputError(f"--key-direction {options.key_direction!r}: use one of {' '.join(DIRECTION_NAMES)}")
+    if options.time_limit <= 0:
+        raise BadInputError(f"--time-limit {options.time_limit:g} must be positive (seconds)")
+    if options.plate[0] <= 0 or options.plate[1] <= 0:
+        raise BadInputError(f"--plate {options.plate[0]:g}x{options.plate[1]:g} must be positive millimetres")
+
+
+def check_clearance(clearance: float, pitch: float, extents: np.ndarray) -> None:
+    """The clearance must stay below a quarter of the voxel pitch, or the pieces lose their shape."""
+    if clearance >= pitch / 4:
+        longest = float(np.max(extents))
+        suggestion = longest * (4 * clearance / pitch) * 1.25
+        raise BadInputError(
+            f"--clearance {clearance:g} mm is not below a quarter of the voxel pitch {pitch:.4g} mm: the model is "
+            f"only {longest:.4g} mm long (units may not be mm); scale it with e.g. --size {suggestion:.0f} "
+            f"or use a smaller --clearance")
+
+
+def default_out_dir(name: str) -> Path:
+    """``outputs/<model name>/`` in the current folder."""
+    return Path("outputs") / name
+
+
+@contextmanager
+def atomic_output(destination: Path, force: bool) -> Iterator[Path]:
+    """Yield a fresh temporary folder beside ``destination``; on success it replaces ``destination``.
+
+    On any error (or Ctrl-C) the temporary folder is removed and ``destination`` is left as it was.
+    """
+    destination = Path(destination)
+    if destination.exists() and not force:
+        raise OutputError(f"{destination}: already exists; use --force to replace it or choose another --out")
+    if destination.exists() and not destination.is_dir():
+        raise OutputError(f"{destination}: exists and is not a folder; choose another --out")
+    parent = destination.parent if str(destination.parent) else Path(".")
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+        work = Path(tempfile.mkdtemp(prefix=f".{destination.name}.partial-", dir=parent))
+    except OSError as exc:
+        raise OutputError(f"{parent}: cannot create the output folder: {exc.strerror or exc}") from exc
+    try:
+        yield work
+        old = None
+        if destination.exists():
+            old = parent / f".{destination.name}.old-{os.getpid()}"
+            os.replace(destination, old)
+        try:
+            os.replace(work, destination)
+        except OSError:
+            if old is not None:
+                os.replace(old, destination)
+            raise
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+    except OSError as exc:
+        shutil.rmtree(work, ignore_errors=True)
+        raise OutputError(f"{destination}: cannot write the output: {exc.strerror or exc}") from exc
+    except BaseException:
+        shutil.rmtree(work, ignore_errors=True)
+        raise
+
+
+class Stopwatch:
+    """Times named stages for the summary."""
+
+    def __init__(self) -> None:
+        self.seconds: dict[str, float] = {}
+
+    @contextmanager
+    def stage(self, name: str) -> Iterator[None]:
+        started = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - started
+
+
+def piece_neighbours(labels: np.ndarray) -> dict[int, list[int]]:
+    """For each piece, the pieces it touches face to face."""
+    pairs: set[tuple[int, int]] = set()
+    for axis in range(3):
+        a = np.moveaxis(labels, axis, 0)[:-1].ravel()
+        b = np.moveaxis(labels, axis, 0)[1:].ravel()
+        mask = (a != b) & (a > 0) & (b > 0)
+        for x, y in np.unique(np.stack([a[mask], b[mask]], axis=1), axis=0).tolist() if mask.any() else []:
+            pairs.add((x, y))
+            pairs.add((y, x))
+    result: dict[int, list[int]] = {p: [] for p in range(1, int(labels.max()) + 1)}
+    for x, y in sorted(pairs):
+        result[x].append(y)
+    return result
+
+
+def make_puzzle(options: MakeOptions, progress: Callable[[str], object] | None = None,
+                bar_factory: Callable[..., object] | None = None) -> MakeResult:
+    """Run every stage and write the output folder. Raises InterlockError subclasses on failure.
+
+    ``bar_factory(total=..., desc=...)`` makes a progress bar with ``update(n)`` / ``close()`` (e.g. tqdm);
+    None disables bars.
+    """
+    from .default_model import default_model
+    from .load import load_mesh, prepare_mesh
+    from .partition import PartitionOptions, partition
+    from .verify import verify_puzzle
+    from .voxelize import voxelize
+
+    check_options(options)
+    watch = Stopwatch()
+    with watch.stage("load"):
+        if options.model is None:
+            loaded = prepare_mesh(default_model(), name="demo", size=options.size)
+        else:
+            loaded = load_mesh(options.model, size=options.size)
+    mesh = loaded.mesh
+    extents = np.asarray(mesh.extents, dtype=float)
+    pitch = options.pitch if options.pitch is not None else float(extents.max()) / options.voxels
+    check_clearance(options.clearance, pitch, extents)
+    out_dir = Path(options.out) if options.out is not None else default_out_dir(loaded.name)
+    if out_dir.exists() and not options.force:
+        raise OutputError(f"{out_dir}: already exists; use --force to replace it or choose another --out")
+
+    with watch.stage("voxelize"):
+        grid = voxelize(mesh, voxels=None if options.pitch is not None else options.voxels, pitch=options.pitch)
+    if grid.count < 2 * options.pieces:
+        raise BadInputError(
+            f"{loaded.source_file or loaded.name}: {grid.count} voxels are too few for {options.pieces} pieces "
+            f"(at least {2 * options.pieces}); use more --voxels or fewer --pieces")
+
+    bar = bar_factory(total=options.pieces, desc="partition", unit="piece") if bar_factory else None
+    state = {"n": 0}
+
+    def on_progress(done: int, total: int) -> None:
+        if bar is not None:
+            bar.update(done - state["n"])  # type: ignore[attr-defined]
+        state["n"] = done
+
+    try:
+        with watch.stage("partition"):
+            puzzle = partition(grid, PartitionOptions(
+                pieces=options.pieces, seed=options.seed, beta=options.beta,
+                key_direction=options.key_direction, time_limit=options.time_limit), progress=on_progress)
+    finally:
+        if bar is not None:
+            bar.close()  # type: ignore[attr-defined]
+
+    with watch.stage("verify"):
+        checks = verify_puzzle(puzzle.labels, puzzle.disassembly, filled=grid.filled)
+    failed = [c for c in checks if not c.ok]
+    if failed:
+        raise UnreachableError(f"the generated puzzle failed verification ({failed[0].name}: {failed[0].detail}); "
+                               f"try another --seed", best_pieces=0)
+
+    with atomic_output(out_dir, options.force) as work:
+        written = write_outputs(puzzle, grid, loaded, options, work, watch)
+        summary = build_summary(puzzle, grid, loaded, options, checks, watch, written.volumes, out_dir)
+        write_summary_files(summary, work, options, puzzle, loaded, grid, watch, written)
+    return MakeResult(puzzle=puzzle, out_dir=out_dir, summary=summary)
+
+
+def write_outputs(puzzle: Puzzle, grid: VoxelGrid, loaded, options: MakeOptions, work: Path,
+                  watch: Stopwatch) -> WrittenPieces:
+    """Write pieces, CAD files and puzzle.json into ``work``."""
+    from .erosion import eroded_volume, piece_mesh
+    from .export_stl import write_piece_stls
+    from .puzzle_file import puzzle_document, write_puzzle_json
+
+    count = puzzle.piece_count
+    formats = set(options.formats)
+    piece_files: dict[int, dict[str, str]] = {p: {} for p in range(1, count + 1)}
+    cells = {p: puzzle.piece_voxels(p) for p in range(1, count + 1)}
+    with watch.stage("solids"):
+        volumes = {p: eroded_volume(cells[p], puzzle.pitch, options.clearance) for p in cells}
+        meshes = {p: piece_mesh(cells[p], puzzle.pitch, options.clearance, puzzle.origin) for p in cells}
+    if "stl" in formats:
+        with watch.stage("export stl"):
+            for piece, path in write_piece_stls(meshes, work).items():
+                piece_files[piece]["stl"] = path.relative_to(work).as_posix()
+    if "step" in formats:
+        from .export_step import write_assembly_step, write_piece_steps
+        from .solids import piece_solid
+        with watch.stage("solids"):
+            solids = {p: piece_solid(cells[p], puzzle.pitch, options.clearance, puzzle.origin) for p in cells}
+        with watch.stage("export step"):
+            for piece, path in write_piece_steps(solids, work, puzzle.key).items():
+                piece_files[piece]["step"] = path.relative_to(work).as_posix()
+            write_assembly_step(solids, work / "assembly.step", puzzle.key)
+    layout = None
+    if "3mf" in formats or "scad" in formats:
+        from .plate import layout_plates
+        with watch.stage("export 3mf"):
+            layout = layout_plates(meshes, plate=options.plate)
+    if "3mf" in formats:
+        from .export_3mf import write_plate_3mf
+        with watch.stage("export 3mf"):
+            write_plate_3mf(meshes, layout, work / "plate.3mf")
+    if "scad" in formats:
+        from .export_scad import write_scad
+        with watch.stage("export scad"):
+            write_scad(puzzle, options.clearance, work, layout=layout)
+    if "freecad" in formats:
+        from .export_freecad import write_freecad_macro
+        with watch.stage("export freecad"):
+            macro = write_freecad_macro(puzzle, options.clearance, work)
+        if "fcstd" in formats:
+            from .export_freecad import build_fcstd
+            with watch.stage("export fcstd"):
+                build_fcstd(macro)
+    if "xmpuzzle" in formats or "puzzlecad" in formats:
+        from .export_burr import write_puzzlecad_scad, write_xmpuzzle
+        with watch.stage("export burr"):
+            if "xmpuzzle" in formats:
+                write_xmpuzzle(puzzle, work / "puzzle.xmpuzzle")
+            if "puzzlecad" in formats:
+                write_puzzlecad_scad(puzzle, work / "puzzlecad.scad", clearance=options.clearance)
+    source = {"file": loaded.source_file, "sha256": loaded.sha256}
+    if loaded.source_file is None:
+        source["builtin"] = loaded.name
+    extra = {
+        "generator": {"name": "interlock", "version": __version__, "beta": options.beta,
+                      "voxels": options.voxels if options.pitch is None else None,
+                      "size": options.size},
+        "mesh_volume": float(grid.mesh_volume),
+    }
+    document = puzzle_document(puzzle, options.clearance, source, piece_files, volumes, extra=extra)
+    write_puzzle_json(work / "puzzle.json", document)
+    return WrittenPieces(files=piece_files, volumes=volumes, meshes=meshes)
+
+
+def build_summary(puzzle: Puzzle, grid: VoxelGrid, loaded, options: MakeOptions, checks, watch: Stopwatch,
+                  volumes: dict[int, float], out_dir: Path) -> dict:
+    """The plain dict behind the summary table, report.md and ``--json``."""
+    neighbours = piece_neighbours(puzzle.labels)
+    counts = np.bincount(puzzle.labels.ravel(), minlength=puzzle.piece_count + 1)[1:]
+    return {
+        "input": {"file": loaded.source_file or f"(built-in {loaded.name} model)", "sha256": loaded.sha256,
+                  "extents_mm": [round(float(e), 4) for e in loaded.mesh.extents],
+                  "scale": loaded.scale, "repairs": list(loaded.repairs)},
+        "grid": {"shape": list(grid.shape), "pitch": grid.pitch, "voxels": grid.count,
+                 "mesh_volume": float(grid.mesh_volume), "voxel_volume": float(grid.volume),
+                 "fill_ratio": float(grid.volume / grid.mesh_volume) if grid.mesh_volume else None,
+                 "notes": list(grid.notes)},
+        "clearance": options.clearance,
+        "seed": options.seed,
+        "pieces": [{"id": p, "voxels": int(counts[p - 1]), "volume": volumes[p],
+                    "direction": puzzle.direction_of(p), "neighbours": neighbours[p]}
+                   for p in range(1, puzzle.piece_count + 1)],
+        "verification": [{"name": c.name, "ok": c.ok, "detail": c.detail} for c in checks],
+        "partition": {k: (round(v, 3) if isinstance(v, float) else v) for k, v in puzzle.stats.items()},
+        "timings": watch.seconds,
+        "out_dir": str(out_dir),
+        "files": [],
+        "images": [],
+    }
+
+
+def write_summary_files(summary: dict, work: Path, options: MakeOptions, puzzle: Puzzle, loaded, grid: VoxelGrid,
+                        watch: Stopwatch, written: WrittenPieces) -> None:
+    """Pictures, viewer and report (the report lists every file written, so it comes last)."""
+    meshes = written.meshes
+    if options.render:
+        try:
+            from .render import render_all
+            from .viewer import write_viewer
+        except ImportError as exc:  # pragma: no cover - rendering is part of the package
+            raise BadInputError(f"rendering is unavailable ({exc}); use --no-render") from exc
+        with watch.stage("render"):
+            images = render_all(meshes, puzzle, work, source_mesh=loaded.mesh, grid=grid)
+            write_viewer(meshes, puzzle, work / "viewer.html")
+        summary["images"] = [Path(p).name for p in images]
+    summary["timings"] = dict(watch.seconds)
+    summary["files"] = sorted(p.relative_to(work).as_posix() for p in work.rglob("*") if p.is_file())
+    try:
+        from .report import write_report
+    except ImportError:
+        write_report = None
+    if write_report is not None:
+        write_report(summary, work)
+        summary["files"] = sorted(set(summary["files"]) | {"report.md"})

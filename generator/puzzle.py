@@ -1,0 +1,105 @@
+"""Plain data shared by the stages: the voxel grid, the puzzle, and the six slide directions.
+
+Data flows one way: ``load`` -> ``voxelize`` (VoxelGrid) -> ``partition`` (Puzzle) -> ``verify`` /
+``solids`` / ``export`` / ``render``. Every stage takes and returns these types and nothing else.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+#: The six axis directions a piece may slide along, as names and unit integer vectors.
+DIRECTION_NAMES: tuple[str, ...] = ("+x", "-x", "+y", "-y", "+z", "-z")
+DIRECTION_VECTORS: dict[str, tuple[int, int, int]] = {
+    "+x": (1, 0, 0),
+    "-x": (-1, 0, 0),
+    "+y": (0, 1, 0),
+    "-y": (0, -1, 0),
+    "+z": (0, 0, 1),
+    "-z": (0, 0, -1),
+}
+
+
+def direction_vector(name: str) -> np.ndarray:
+    """The unit integer vector of a direction name such as ``"+z"``."""
+    return np.array(DIRECTION_VECTORS[name], dtype=np.int64)
+
+
+def opposite(name: str) -> str:
+    """``"+x"`` -> ``"-x"`` and so on."""
+    return ("-" if name[0] == "+" else "+") + name[1]
+
+
+@dataclass(frozen=True)
+class VoxelGrid:
+    """A regular grid of cubes. Cell (i, j, k) spans ``origin + pitch * [i, i+1] x [j, j+1] x [k, k+1]``.
+
+    ``filled`` is a boolean array of shape ``(nx, ny, nz)``; it holds one 6-connected solid with no
+    enclosed cavities (the voxelizer guarantees this).
+    """
+
+    filled: np.ndarray
+    pitch: float
+    origin: np.ndarray
+    mesh_volume: float = 0.0
+    #: What the voxelizer did that the user should know (largest component kept, cavities filled, ...).
+    notes: tuple[str, ...] = ()
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        return tuple(int(s) for s in self.filled.shape)  # type: ignore[return-value]
+
+    @property
+    def count(self) -> int:
+        """Number of filled cells."""
+        return int(self.filled.sum())
+
+    @property
+    def volume(self) -> float:
+        """Volume of the filled cells in mm^3."""
+        return self.count * self.pitch**3
+
+
+@dataclass(frozen=True)
+class DisassemblyStep:
+    """One straight slide to infinity: ``piece`` leaves along ``direction`` (e.g. ``"+z"``)."""
+
+    piece: int
+    direction: str
+
+
+@dataclass(frozen=True)
+class Puzzle:
+    """A voxel puzzle: a label per cell and the order in which the pieces slide out.
+
+    ``labels`` has the grid's shape; 0 is empty, 1..K is the piece id. Pieces are numbered in removal
+    order: piece 1 is the key, piece K is the last one, which stays. ``disassembly`` holds K-1 steps.
+    """
+
+    labels: np.ndarray
+    pitch: float
+    origin: np.ndarray
+    disassembly: tuple[DisassemblyStep, ...]
+    seed: int = 0
+    stats: dict = field(default_factory=dict, compare=False)
+
+    @property
+    def piece_count(self) -> int:
+        return int(self.labels.max())
+
+    @property
+    def key(self) -> int:
+        return self.disassembly[0].piece if self.disassembly else 1
+
+    def piece_voxels(self, piece: int) -> np.ndarray:
+        """The (n, 3) integer cell indices of one piece, in C (i, j, k) order."""
+        return np.argwhere(self.labels == piece)
+
+    def direction_of(self, piece: int) -> str | None:
+        """The slide direction of a piece, or None for the last piece, which stays."""
+        for step in self.disassembly:
+            if step.piece == piece:
+                return step.direction
+        return None

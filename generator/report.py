@@ -1,0 +1,242 @@
+"""``report.md`` and the table printed at the end of ``interlock make``.
+
+Both read one plain ``summary`` dict that the pipeline fills in as it goes. Every key is optional;
+a missing section is left out of the report. Lengths are mm, volumes mm^3, times seconds::
+
+    {
+      "title": "bunny",                                # heading; default: the input file's stem
+      "input": {"file": "bunny.stl", "sha256": "...", "bytes": 123456,
+                "triangles": 5000, "volume": 81234.5,  # of the (repaired) input mesh
+                "repairs": ["merged 12 duplicate vertices", ...]},
+      "grid": {"shape": [nx, ny, nz], "pitch": 2.5, "voxels": 1000,
+               "mesh_volume": 81234.5,                 # fill ratio = voxels * pitch^3 / mesh_volume
+               "notes": ["kept the largest component", ...]},
+      "puzzle": {"pieces": 10, "seed": 0, "clearance": 0.2, "key": 1},
+      "pieces": [{"id": 1, "voxels": 100, "volume": 1480.2,
+                  "direction": "+z",                   # None for the last piece
+                  "neighbours": [2, 3]}, ...],         # ids it touches face to face
+      "verification": [{"name": "interlocking", "ok": True, "detail": "only piece 1 moves"}, ...],
+      "timings": {"load": 0.4, "voxelize": 1.2, ...},  # in stage order
+      "files": ["puzzle.json", "pieces/piece-01.stl", ...],  # relative to the output folder
+      "images": ["assembled.png", ...],                # embedded in this order
+    }
+
+:func:`pieces_summary` and :func:`grid_summary` build the ``pieces`` and ``grid`` entries from the
+shared types. The report holds no timestamp; only the timings change from run to run.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from generator.errors import OutputError
+from generator.puzzle import Puzzle, VoxelGrid
+
+#: Captions of the pictures ``render_all`` writes; others get their file name.
+IMAGE_CAPTIONS = {
+    "assembled.png": "Assembled",
+    "exploded.png": "Exploded along the removal directions",
+    "pieces.png": "Every piece",
+    "disassembly.png": "Disassembly, step by step",
+    "disassembly.gif": "Disassembly (animation)",
+    "source.png": "Input mesh and its voxels",
+}
+
+
+def neighbours(labels: np.ndarray) -> dict[int, list[int]]:
+    """For each piece id, the sorted ids of the pieces it shares at least one voxel face with."""
+    labels = np.asarray(labels)
+    pairs: set[tuple[int, int]] = set()
+    for axis in range(3):
+        a = np.moveaxis(labels, axis, 0)[:-1].ravel()
+        b = np.moveaxis(labels, axis, 0)[1:].ravel()
+        touching = (a != b) & (a > 0) & (b > 0)
+        for x, y in np.unique(np.stack([a[touching], b[touching]], axis=1), axis=0):
+            pairs.add((int(x), int(y)))
+    out: dict[int, set[int]] = {int(p): set() for p in np.unique(labels) if p > 0}
+    for x, y in pairs:
+        out[x].add(y)
+        out[y].add(x)
+    return {p: sorted(n) for p, n in sorted(out.items())}
+
+
+def pieces_summary(puzzle: Puzzle, volumes: Mapping[int, float] | None = None) -> list[dict]:
+    """The ``pieces`` entries of a summary. ``volumes`` (e.g. the eroded meshes' volumes) default to
+    the voxel volume."""
+    counts = np.bincount(np.asarray(puzzle.labels).ravel(), minlength=puzzle.piece_count + 1)
+    touching = neighbours(puzzle.labels)
+    rows = []
+    for pid in range(1, puzzle.piece_count + 1):
+        volume = volumes[pid] if volumes is not None and pid in volumes else counts[pid] * puzzle.pitch**3
+        rows.append({"id": pid, "voxels": int(counts[pid]), "volume": float(volume),
+                     "direction": puzzle.direction_of(pid), "neighbours": touching.get(pid, [])})
+    return rows
+
+
+def grid_summary(grid: VoxelGrid) -> dict:
+    """The ``grid`` entry of a summary."""
+    return {"shape": list(grid.shape), "pitch": float(grid.pitch), "voxels": grid.count,
+            "mesh_volume": float(grid.mesh_volume), "notes": list(grid.notes)}
+
+
+def fill_ratio(grid: Mapping) -> float | None:
+    """Voxel volume over mesh volume, or None when the mesh volume is unknown."""
+    mesh_volume = float(grid.get("mesh_volume") or 0.0)
+    if mesh_volume <= 0 or "voxels" not in grid or "pitch" not in grid:
+        return None
+    return grid["voxels"] * float(grid["pitch"]) ** 3 / mesh_volume
+
+
+def _cell(value) -> str:
+    return str(value).replace("|", "\\|").replace("\n", " ")
+
+
+def _md_table(header: Sequence[str], rows: Sequence[Sequence], align: str) -> list[str]:
+    marks = {"l": ":---", "r": "---:", "c": ":---:"}
+    lines = ["| " + " | ".join(header) + " |", "| " + " | ".join(marks[a] for a in align) + " |"]
+    lines += ["| " + " | ".join(_cell(v) for v in row) + " |" for row in rows]
+    return lines
+
+
+def _size(n: int) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB"):
+        if n < 1024 or unit == "GiB":
+            return f"{n} {unit}" if unit == "B" else f"{n:.1f} {unit}"
+        n /= 1024
+    return str(n)
+
+
+def _relative(path, out_dir: Path) -> str:
+    p = Path(path)
+    if p.is_absolute():
+        try:
+            p = p.resolve().relative_to(out_dir.resolve())
+        except ValueError:
+            return p.as_posix()
+    return p.as_posix()
+
+
+def _direction(value) -> str:
+    return value if value else "stays"
+
+
+def _piece_rows(pieces: Sequence[Mapping]) -> list[list[str]]:
+    return [[str(p["id"]), str(p.get("voxels", "")), f"{float(p['volume']):.1f}" if "volume" in p else "",
+             _direction(p.get("direction")), " ".join(str(n) for n in p.get("neighbours", []))] for p in pieces]
+
+
+def report_markdown(summary: Mapping, out_dir: Path = Path(".")) -> str:
+    """The report as Markdown text (see :func:`write_report`)."""
+    out_dir = Path(out_dir)
+    source = summary.get("input") or {}
+    title = summary.get("title") or (Path(source["file"]).stem if source.get("file") else "puzzle")
+    lines = [f"# Interlock puzzle: {title}", ""]
+    puzzle = summary.get("puzzle") or {}
+    if puzzle:
+        bits = [f"{k} {puzzle[k]}" for k in ("pieces", "key", "seed") if k in puzzle]
+        if "clearance" in puzzle:
+            bits.append(f"clearance {float(puzzle['clearance']):g} mm")
+        lines += ["Puzzle: " + ", ".join(bits) + ".", ""]
+    if source:
+        rows = [("file", f"`{source['file']}`")] if "file" in source else []
+        if "sha256" in source:
+            rows.append(("sha256", f"`{source['sha256']}`"))
+        if "bytes" in source:
+            rows.append(("size", _size(int(source["bytes"]))))
+        if "triangles" in source:
+            rows.append(("triangles", f"{int(source['triangles'])}"))
+        if "volume" in source:
+            rows.append(("volume", f"{float(source['volume']):.1f} mm^3"))
+        repairs = source.get("repairs")
+        rows.append(("repairs", "; ".join(repairs) if repairs else "none"))
+        lines += ["## Input", ""] + _md_table(["", "value"], rows, "ll") + [""]
+    grid = summary.get("grid") or {}
+    if grid:
+        rows = []
+        if "shape" in grid:
+            rows.append(("shape", " x ".join(str(s) for s in grid["shape"])))
+        if "pitch" in grid:
+            rows.append(("pitch", f"{float(grid['pitch']):g} mm"))
+        if "voxels" in grid:
+            rows.append(("voxels", str(grid["voxels"])))
+            if "pitch" in grid:
+                rows.append(("voxel volume", f"{grid['voxels'] * float(grid['pitch']) ** 3:.1f} mm^3"))
+        if grid.get("mesh_volume"):
+            rows.append(("mesh volume", f"{float(grid['mesh_volume']):.1f} mm^3"))
+        ratio = fill_ratio(grid)
+        if ratio is not None:
+            rows.append(("fill ratio", f"{ratio:.3f} (voxel volume / mesh volume)"))
+        if grid.get("notes"):
+            rows.append(("notes", "; ".join(grid["notes"])))
+        lines += ["## Voxel grid", ""] + _md_table(["", "value"], rows, "ll") + [""]
+    pieces = summary.get("pieces") or []
+    if pieces:
+        lines += ["## Pieces", "", "Numbered in removal order: piece 1 is the key, the last piece stays.", ""]
+        lines += _md_table(["piece", "voxels", "volume mm^3", "direction", "neighbours"], _piece_rows(pieces),
+                           "rrrll") + [""]
+    checks = summary.get("verification") or []
+    if checks:
+        passed = sum(1 for c in checks if c.get("ok"))
+        lines += ["## Verification", "", f"{passed} of {len(checks)} checks passed.", ""]
+        for c in checks:
+            detail = f": {c['detail']}" if c.get("detail") else ""
+            lines.append(f"- **{'PASS' if c.get('ok') else 'FAIL'}** {c['name']}{detail}")
+        lines.append("")
+    timings = summary.get("timings") or {}
+    if timings:
+        rows = [(stage, f"{float(t):.2f}") for stage, t in timings.items()]
+        rows.append(("**total**", f"**{sum(float(t) for t in timings.values()):.2f}**"))
+        lines += ["## Timings", ""] + _md_table(["stage", "seconds"], rows, "lr") + [""]
+    files = summary.get("files") or []
+    if files:
+        lines += ["## Files", ""]
+        lines += [f"- [{_relative(f, out_dir)}]({_relative(f, out_dir)})" for f in files] + [""]
+    images = summary.get("images") or []
+    if images:
+        lines += ["## Pictures", ""]
+        for image in images:
+            rel = _relative(image, out_dir)
+            caption = IMAGE_CAPTIONS.get(Path(rel).name, Path(rel).name)
+            lines += [f"### {caption}", "", f"![{caption}]({rel})", ""]
+    return "\n".join(lines).rstrip("\n") + "\n"
+
+
+def write_report(summary: Mapping, out_dir: Path) -> Path:
+    """Write ``out_dir/report.md`` from ``summary`` (keys in the module docstring); links are
+    relative to ``out_dir``, so the folder can be moved or zipped."""
+    out_dir = Path(out_dir)
+    path = out_dir / "report.md"
+    try:
+        path.write_text(report_markdown(summary, out_dir), encoding="utf-8")
+    except OSError as err:
+        raise OutputError(f"cannot write {path}: {err.strerror or err}") from err
+    return path
+
+
+def summary_table(summary: Mapping) -> str:
+    """The plain-text summary printed at the end of ``interlock make``: one fixed-width row per
+    piece, then the verification result and the total time."""
+    pieces = summary.get("pieces") or []
+    header = ["piece", "voxels", "volume mm^3", "direction", "neighbours"]
+    rows = _piece_rows(pieces)
+    widths = [max([len(header[i])] + [len(r[i]) for r in rows]) for i in range(5)]
+    right = (True, True, True, False, False)
+
+    def fmt(cells: Sequence[str]) -> str:
+        return "  ".join(c.rjust(w) if r else c.ljust(w) for c, w, r in zip(cells, widths, right)).rstrip()
+
+    lines = []
+    if rows:
+        lines += [fmt(header), fmt(["-" * w for w in widths])] + [fmt(r) for r in rows]
+    checks = summary.get("verification") or []
+    if checks:
+        failed = [c["name"] for c in checks if not c.get("ok")]
+        lines.append(f"verification: {len(checks) - len(failed)}/{len(checks)} passed"
+                     + (f"; FAILED: {', '.join(failed)}" if failed else ""))
+    timings = summary.get("timings") or {}
+    if timings:
+        lines.append(f"time: {sum(float(t) for t in timings.values()):.1f} s")
+    return "\n".join(lines)

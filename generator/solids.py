@@ -1,0 +1,146 @@
+"""Exact B-rep solids of the eroded pieces (build123d / OCP), one planar face per flat region.
+
+The shell is built straight from the merged planar polygons of :func:`generator.erosion.piece_polygons`:
+every vertex and every edge is made once and shared by the two faces that meet there, so the shell is
+closed without sewing and without a boolean. This is exact (the same coordinates as the parametric boxes)
+and takes milliseconds per piece, where fusing boxes or voxels would take seconds.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from build123d import Solid
+from numpy.typing import ArrayLike
+from OCP.BRep import BRep_Builder
+from OCP.BRepBuilderAPI import BRepBuilderAPI_MakeEdge, BRepBuilderAPI_MakeFace
+from OCP.BRepCheck import BRepCheck_Analyzer
+from OCP.BRepLib import BRepLib
+from OCP.gp import gp_Dir, gp_Pln, gp_Pnt
+from OCP.TopoDS import TopoDS_Shell, TopoDS_Solid, TopoDS_Wire
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+
+from generator.erosion import PolygonFace, piece_polygons
+from generator.puzzle import Puzzle
+
+__all__ = ["piece_solid", "puzzle_solids", "shape_is_valid"]
+
+
+def _face_components(n_vertices: int, faces: list[PolygonFace]) -> np.ndarray:
+    """Label of the connected surface (shell) each face belongs to; faces of one shell share vertices."""
+    rows, cols = [], []
+    for i, f in enumerate(faces):
+        ids = np.concatenate(f.loops)
+        rows.append(np.full(len(ids), i))
+        cols.append(ids)
+    r, c = np.concatenate(rows), np.concatenate(cols)
+    n_f = len(faces)
+    # bipartite face-vertex graph: faces are nodes 0..n_f-1, vertices n_f..
+    g = coo_matrix((np.ones(len(r)), (r, c + n_f)), shape=(n_f + n_vertices, n_f + n_vertices))
+    _, labels = connected_components(g, directed=False)
+    return labels[:n_f]
+
+
+def _signed_volume_term(vertices: np.ndarray, face: PolygonFace) -> float:
+    """This face's share of the enclosed signed volume (divergence theorem): x_axis * normal * area / 3."""
+    u, v = (face.axis + 1) % 3, (face.axis + 2) % 3
+    area = 0.0
+    for ids in face.loops:
+        p = vertices[ids]
+        area += 0.5 * float(np.sum(p[:, u] * np.roll(p[:, v], -1) - np.roll(p[:, u], -1) * p[:, v]))
+    # loops run counter-clockwise seen from outside, so in (u, v) the signed area already carries the normal
+    return float(vertices[face.loops[0][0], face.axis]) * area / 3.0
+
+
+def _shell_faces(vertices: np.ndarray, faces: list[PolygonFace]):
+    """OCP faces of a polygon surface, with one shared TopoDS_Vertex / TopoDS_Edge per vertex / edge."""
+    builder = BRep_Builder()
+    from OCP.BRepBuilderAPI import BRepBuilderAPI_MakeVertex
+
+    topo_vertices: dict[int, object] = {}
+    edges: dict[tuple[int, int], object] = {}
+
+    def vertex(i: int):
+        v = topo_vertices.get(i)
+        if v is None:
+            x, y, z = (float(t) for t in vertices[i])
+            v = BRepBuilderAPI_MakeVertex(gp_Pnt(x, y, z)).Vertex()
+            topo_vertices[i] = v
+        return v
+
+    def edge(a: int, b: int):
+        key = (a, b) if a < b else (b, a)
+        e = edges.get(key)
+        if e is None:
+            e = BRepBuilderAPI_MakeEdge(vertex(key[0]), vertex(key[1])).Edge()
+            edges[key] = e
+        return e if a == key[0] else e.Reversed()
+
+    out = []
+    for f in faces:
+        wires = []
+        for ids in f.loops:
+            w = TopoDS_Wire()
+            builder.MakeWire(w)
+            ids = [int(i) for i in ids]
+            for a, b in zip(ids, ids[1:] + ids[:1]):
+                builder.Add(w, edge(a, b))
+            w.Closed(True)
+            wires.append(w)
+        p = vertices[int(f.loops[0][0])]
+        n = f.normal_vector
+        plane = gp_Pln(gp_Pnt(*(float(t) for t in p)), gp_Dir(*(float(t) for t in n)))
+        mk = BRepBuilderAPI_MakeFace(plane, wires[0], True)
+        for hole in wires[1:]:
+            mk.Add(hole)
+        out.append(mk.Face())
+    return out
+
+
+def shape_is_valid(shape) -> bool:
+    """BRepCheck_Analyzer's verdict on an OCP shape (or a build123d object wrapping one)."""
+    return bool(BRepCheck_Analyzer(getattr(shape, "wrapped", shape)).IsValid())
+
+
+def piece_solid(cells: np.ndarray, pitch: float, clearance: float, origin: ArrayLike = (0.0, 0.0, 0.0)) -> Solid:
+    """The eroded piece as one valid build123d Solid in model coordinates (mm).
+
+    One closed outer shell (plus one per enclosed cavity, if the piece wraps around empty cells), one planar
+    face per flat region, no internal faces. Raises ValueError when the cells
+    are not 6-connected (the erosion would fall apart) or if OCCT does not accept the result as valid.
+    """
+    vertices, faces = piece_polygons(cells, pitch, clearance, origin)
+    labels = _face_components(len(vertices), faces)
+    volumes = np.zeros(int(labels.max()) + 1)
+    np.add.at(volumes, labels, [_signed_volume_term(vertices, f) for f in faces])
+    parts = int((volumes > 0).sum())
+    if parts != 1:
+        raise ValueError(
+            f"a piece with {len(np.asarray(cells))} cells erodes into {parts} separate parts: its cells are not "
+            "6-connected (some meet only along an edge or at a corner)"
+        )
+    builder = BRep_Builder()
+    occ_faces = _shell_faces(vertices, faces)
+    solid = TopoDS_Solid()
+    builder.MakeSolid(solid)
+    # the outer shell first, then the shells of enclosed cavities (negative signed volume)
+    for comp in np.argsort(-volumes, kind="stable"):
+        shell = TopoDS_Shell()
+        builder.MakeShell(shell)
+        for i in np.flatnonzero(labels == comp):
+            builder.Add(shell, occ_faces[i])
+        shell.Closed(True)
+        builder.Add(solid, shell)
+    BRepLib.OrientClosedSolid_s(solid)
+    result = Solid(solid)
+    if not shape_is_valid(solid):
+        raise ValueError(f"the B-rep of a piece with {len(np.asarray(cells))} cells is not valid")
+    return result
+
+
+def puzzle_solids(puzzle: Puzzle, clearance: float) -> dict[int, Solid]:
+    """Every piece of a puzzle as an eroded Solid in place, keyed by piece id 1..K."""
+    return {
+        piece: piece_solid(puzzle.piece_voxels(piece), puzzle.pitch, clearance, puzzle.origin)
+        for piece in range(1, puzzle.piece_count + 1)
+    }

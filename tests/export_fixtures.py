@@ -1,0 +1,53 @@
+"""Small hand-made puzzles for the exporter tests (no partitioner needed), and a helper to find programs."""
+
+from __future__ import annotations
+
+import shutil
+
+import numpy as np
+import pytest
+
+from generator.puzzle import DisassemblyStep, Puzzle
+
+
+def three_piece_cube(pitch: float = 10.0, origin=(1.0, 2.0, 3.0)) -> Puzzle:
+    """A 3x3x3 cube in three pieces: an L tetromino on top (key), a stepped 7-cell piece, a 16-cell base."""
+    labels = np.full((3, 3, 3), 3, dtype=np.int64)
+    for cell in [(0, 2, 2), (1, 2, 2), (2, 2, 2), (0, 1, 2)]:
+        labels[cell] = 1
+    for cell in [(0, 0, 2), (1, 0, 2), (2, 0, 2), (1, 1, 2), (2, 1, 2), (2, 0, 1), (2, 1, 1)]:
+        labels[cell] = 2
+    return Puzzle(labels=labels, pitch=pitch, origin=np.array(origin, dtype=np.float64),
+                  disassembly=(DisassemblyStep(1, "+z"), DisassemblyStep(2, "+z")))
+
+
+def cup_and_plug(pitch: float = 8.0) -> Puzzle:
+    """A 4x4x3 block: a 2x2x2 plug (key, slides +z) in a cup with a floor (a piece with an inner pocket)."""
+    labels = np.full((4, 4, 3), 2, dtype=np.int64)
+    labels[1:3, 1:3, 1:3] = 1
+    return Puzzle(labels=labels, pitch=pitch, origin=np.array([-5.0, 0.0, 0.0]),
+                  disassembly=(DisassemblyStep(1, "+z"),))
+
+
+def two_cubes(pitch: float = 10.0) -> Puzzle:
+    """Two single-cell pieces side by side."""
+    labels = np.array([1, 2], dtype=np.int64).reshape(2, 1, 1)
+    return Puzzle(labels=labels, pitch=pitch, origin=np.zeros(3), disassembly=(DisassemblyStep(1, "+x"),))
+
+
+def bar_and_block(pitch: float = 10.0) -> Puzzle:
+    """A 1x1x3 standing bar (key) beside a 1x2x3 block: the bar should be laid on its long side."""
+    labels = np.full((1, 3, 3), 2, dtype=np.int64)
+    labels[0, 0, :] = 1
+    return Puzzle(labels=labels, pitch=pitch, origin=np.zeros(3), disassembly=(DisassemblyStep(1, "-y"),))
+
+
+SAMPLES = {"three_piece_cube": three_piece_cube, "cup_and_plug": cup_and_plug}
+
+
+def require_program(name: str) -> str:
+    """The path of an external program, or skip the test with a clear reason."""
+    path = shutil.which(name)
+    if path is None:
+        pytest.skip(f"{name} is not installed (external program test)")
+    return path

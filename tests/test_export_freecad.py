@@ -1,0 +1,139 @@
+"""The FreeCAD macro and the parametric FCStd it builds (driven through the real freecadcmd)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import zipfile
+
+import pytest
+
+from export_fixtures import cup_and_plug, require_program, three_piece_cube
+from generator import export_freecad
+from generator.erosion import eroded_volume
+from generator.errors import BadInputError, OutputError
+from generator.export_freecad import MISSING_FREECAD, build_fcstd, macro_source, write_freecad_macro
+
+CLEARANCE = 0.1
+
+# Runs inside freecadcmd: open the document, measure every piece, change the sheet's clearance, measure again.
+CHECK_SCRIPT = r'''
+import json, os, traceback
+try:
+    import FreeCAD
+    doc = FreeCAD.openDocument(os.environ["CHECK_FCSTD"])
+    def measure():
+        out = {}
+        for obj in doc.Objects:
+            if obj.Label.startswith("piece-") and " box " not in obj.Label:
+                shape = obj.Shape
+                out[obj.Label] = {"valid": bool(shape.isValid()), "solids": len(shape.Solids),
+                                  "volume": shape.Volume, "type": obj.TypeId,
+                                  "bounds": [shape.BoundBox.XMin, shape.BoundBox.YMin, shape.BoundBox.ZMin]}
+        return out
+    sheet = doc.getObject("Params")
+    result = {"before": measure(), "pitch": sheet.get("pitch"), "clearance": sheet.get("clearance"),
+              "expressions": len(doc.getObject("piece_01_box001").ExpressionEngine)}
+    sheet.set("clearance", os.environ["CHECK_CLEARANCE"])
+    doc.recompute()
+    result["after"] = measure()
+    with open(os.environ["CHECK_OUT"], "w") as f:
+        json.dump(result, f)
+except BaseException:
+    traceback.print_exc()
+    os._exit(1)
+'''
+
+
+def test_macro_is_valid_python_with_expressions():
+    source = macro_source(three_piece_cube(), CLEARANCE)
+    compile(source, "puzzle_freecad.py", "exec")
+    assert "@@" not in source
+    assert "setExpression" in source and "Part::MultiFuse" in source and "Spreadsheet::Sheet" in source
+    assert "'piece-01 (key)'" in source and "'piece-03'" in source
+    assert "CLEARANCE = 0.1" in source
+
+
+def test_missing_freecad_is_a_clear_error(tmp_path, monkeypatch):
+    macro = write_freecad_macro(three_piece_cube(), CLEARANCE, tmp_path)
+    monkeypatch.setattr(export_freecad, "freecad_command", lambda: None)
+    with pytest.raises(BadInputError) as err:
+        build_fcstd(macro)
+    assert str(err.value) == MISSING_FREECAD
+
+
+def test_clearance_out_of_range_is_rejected(tmp_path):
+    with pytest.raises(BadInputError):
+        write_freecad_macro(three_piece_cube(), 5.0, tmp_path)
+
+
+def run_check(fcstd, clearance, tmp_path):
+    program = require_program("freecadcmd")
+    out = tmp_path / "check.json"
+    script = tmp_path / "check_fcstd.py"
+    script.write_text(CHECK_SCRIPT)
+    env = dict(os.environ, CHECK_FCSTD=str(fcstd), CHECK_CLEARANCE=str(clearance), CHECK_OUT=str(out))
+    proc = subprocess.run([program, str(script)], env=env, capture_output=True, text=True, timeout=300,
+                          stdin=subprocess.DEVNULL)
+    assert proc.returncode == 0 and out.is_file(), proc.stdout[-2000:] + proc.stderr[-2000:]
+    return json.loads(out.read_text())
+
+
+@pytest.mark.external
+@pytest.mark.parametrize("make", [three_piece_cube, cup_and_plug])
+def test_fcstd_is_parametric_in_clearance(make, tmp_path):
+    require_program("freecadcmd")
+    puzzle = make()
+    macro = write_freecad_macro(puzzle, CLEARANCE, tmp_path)
+    fcstd = build_fcstd(macro)
+    assert fcstd == tmp_path / "puzzle.FCStd" and fcstd.is_file()
+    with zipfile.ZipFile(fcstd) as archive:
+        gui = archive.read("GuiDocument.xml").decode()
+    assert gui.count('name="ShapeColor"') == puzzle.piece_count
+
+    new_clearance = 0.25
+    result = run_check(fcstd, new_clearance, tmp_path)
+    assert result["pitch"] == pytest.approx(puzzle.pitch) and result["clearance"] == pytest.approx(CLEARANCE)
+    assert result["expressions"] == 6  # Length, Width, Height and the three placement coordinates
+    labels = ["piece-01 (key)"] + [f"piece-{p:02d}" for p in range(2, puzzle.piece_count + 1)]
+    for stage, clearance in (("before", CLEARANCE), ("after", new_clearance)):
+        pieces = result[stage]
+        assert sorted(pieces) == labels
+        for piece, label in enumerate(labels, start=1):
+            info = pieces[label]
+            assert info["valid"] and info["solids"] == 1
+            expected = eroded_volume(puzzle.piece_voxels(piece), puzzle.pitch, clearance)
+            assert info["volume"] == pytest.approx(expected, rel=1e-4), (stage, label)
+            cells = puzzle.piece_voxels(piece)
+            low = puzzle.origin + puzzle.pitch * cells.min(axis=0) + clearance
+            assert info["bounds"] == pytest.approx(low.tolist(), abs=1e-6)
+
+
+@pytest.mark.external
+def test_failing_macro_reports_an_error(tmp_path):
+    require_program("freecadcmd")
+    macro = write_freecad_macro(three_piece_cube(), CLEARANCE, tmp_path)
+    # a malformed piece entry makes the macro raise; FreeCAD itself would still exit 0
+    text = macro.read_text().replace("PIECES = [", "PIECES = [(9, 'bad', 'bad', (0, 0, 0), 'not boxes'),", 1)
+    macro.write_text(text)
+    with pytest.raises(OutputError) as err:
+        build_fcstd(macro)
+    assert "FreeCAD failed to build puzzle.FCStd" in str(err.value)
+    assert not (tmp_path / "puzzle.FCStd").exists()
+
+
+def test_exporter_runs_the_macro_without_extra_arguments(tmp_path, monkeypatch):
+    """The output path travels in the environment: freecadcmd would open extra arguments as files."""
+    calls = []
+
+    def fake_run(args, **kwargs):
+        calls.append((args, kwargs["env"].get("INTERLOCK_FCSTD")))
+        open(kwargs["env"]["INTERLOCK_FCSTD"], "wb").close()
+        return subprocess.CompletedProcess(args, 0, "", "")
+
+    macro = write_freecad_macro(three_piece_cube(), CLEARANCE, tmp_path)
+    monkeypatch.setattr(export_freecad, "freecad_command", lambda: "/usr/bin/freecadcmd")
+    monkeypatch.setattr(export_freecad.subprocess, "run", fake_run)
+    assert build_fcstd(macro) == tmp_path / "puzzle.FCStd"
+    assert calls == [(["/usr/bin/freecadcmd", str(macro)], str(tmp_path / "puzzle.FCStd"))]

@@ -1,0 +1,180 @@
+"""STEP and STL files of the eroded pieces, read back by build123d, trimesh, FreeCAD and admesh."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import os
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+from build123d import import_step
+
+from generator.erosion import eroded_volume, piece_mesh
+from generator.export_step import default_piece_colors, piece_label, write_assembly_step, write_piece_steps
+from generator.export_stl import piece_filename, write_piece_stls
+from generator.puzzle import DisassemblyStep, Puzzle
+from generator.solids import puzzle_solids
+from test_erosion import three_cube_labels
+
+PITCH, CLEARANCE = 10.0, 0.25
+FREECAD_LIB = Path("/usr/lib/freecad-python3/lib")
+SYSTEM_PYTHON = Path("/usr/bin/python3")
+
+
+@pytest.fixture(scope="module")
+def puzzle() -> Puzzle:
+    return Puzzle(labels=three_cube_labels(), pitch=PITCH, origin=np.array([5.0, -3.0, 1.0]),
+                  disassembly=(DisassemblyStep(4, "+x"), DisassemblyStep(3, "-x"), DisassemblyStep(2, "+z")))
+
+
+@pytest.fixture(scope="module")
+def solids(puzzle):
+    return puzzle_solids(puzzle, CLEARANCE)
+
+
+@pytest.fixture(scope="module")
+def meshes(puzzle):
+    return {k: piece_mesh(puzzle.piece_voxels(k), PITCH, CLEARANCE, puzzle.origin) for k in range(1, 5)}
+
+
+@pytest.fixture(scope="module")
+def out_dir(tmp_path_factory, puzzle, solids, meshes) -> Path:
+    out = tmp_path_factory.mktemp("out")
+    write_piece_steps(solids, out, key=puzzle.key)
+    write_assembly_step(solids, out / "assembly.step", key=puzzle.key)
+    write_piece_stls(meshes, out)
+    return out
+
+
+def expected_volume(puzzle: Puzzle, piece: int) -> float:
+    return eroded_volume(puzzle.piece_voxels(piece), PITCH, CLEARANCE)
+
+
+def test_piece_file_names():
+    assert piece_filename(3, 12, "stl") == "piece-03.stl"
+    assert piece_filename(3, 99, ".step") == "piece-03.step"
+    assert piece_filename(7, 100, "3mf") == "piece-007.3mf"
+    assert piece_label(1, 4, key=1) == "piece-01 (key)" and piece_label(2, 4, key=1) == "piece-02"
+
+
+def test_piece_steps_read_back_with_the_same_volume(out_dir, puzzle, solids):
+    names = sorted(p.name for p in (out_dir / "pieces").glob("*.step"))
+    assert names == ["piece-01.step", "piece-02.step", "piece-03.step", "piece-04.step"]
+    for k in range(1, 5):
+        shape = import_step(out_dir / "pieces" / piece_filename(k, 4, "step"))
+        assert len(shape.solids()) == 1 and shape.solids()[0].is_valid
+        assert shape.volume == pytest.approx(expected_volume(puzzle, k), rel=1e-6)
+        assert len(shape.faces()) == len(solids[k].faces())
+    text = (out_dir / "pieces" / "piece-04.step").read_text()
+    assert "'piece-04 (key)'" in text
+
+
+def test_assembly_holds_named_coloured_pieces_in_place(out_dir, puzzle, solids):
+    assembly = import_step(out_dir / "assembly.step")
+    children = list(assembly.children)
+    assert len(children) == 4
+    colors = default_piece_colors(4)
+    text = (out_dir / "assembly.step").read_text()
+    for k, child in enumerate(children, start=1):
+        assert f"'{piece_label(k, 4, puzzle.key)}'" in text  # build123d sanitises names on import
+        assert child.label.startswith(f"piece-0{k}")
+        assert child.color is not None
+        assert tuple(child.color)[:3] == pytest.approx(colors[k], abs=1e-6)
+        assert child.volume == pytest.approx(expected_volume(puzzle, k), rel=1e-6)
+        assert tuple(child.center()) == pytest.approx(tuple(solids[k].center()), abs=1e-9)
+
+
+def test_files_are_byte_identical_when_written_again(out_dir, puzzle, solids, meshes, tmp_path):
+    write_assembly_step(solids, tmp_path / "assembly.step", key=puzzle.key)
+    write_piece_steps(solids, tmp_path, key=puzzle.key)
+    write_piece_stls(meshes, tmp_path)
+    assert (tmp_path / "assembly.step").read_bytes() == (out_dir / "assembly.step").read_bytes()
+    for name in ("piece-02.step", "piece-02.stl"):
+        assert (tmp_path / "pieces" / name).read_bytes() == (out_dir / "pieces" / name).read_bytes()
+
+
+def test_stl_matches_the_mesh_and_the_tessellated_brep(out_dir, puzzle, solids, meshes):
+    for k in range(1, 5):
+        stl = trimesh.load_mesh(out_dir / "pieces" / piece_filename(k, 4, "stl"))
+        assert stl.is_watertight
+        assert stl.volume == pytest.approx(meshes[k].volume, rel=1e-6)
+        vertices, triangles = solids[k].tessellate(tolerance=1e-3)
+        brep = trimesh.Trimesh(np.array([tuple(v) for v in vertices]), np.array(triangles))
+        assert brep.volume == pytest.approx(meshes[k].volume, rel=1e-6)
+        assert meshes[k].volume == pytest.approx(expected_volume(puzzle, k), rel=1e-9)
+
+
+@pytest.mark.external
+def test_admesh_finds_no_disconnected_facets(out_dir):
+    admesh = shutil.which("admesh")
+    if admesh is None:
+        pytest.skip("admesh is not installed")
+    for path in sorted((out_dir / "pieces").glob("*.stl")):
+        report = subprocess.run([admesh, "-e", str(path)], capture_output=True, text=True, check=True).stdout
+        found = re.search(r"Total disconnected facets\s*:\s*(\d+)\s+(\d+)", report)
+        assert found, report
+        assert found.group(1) == "0" and found.group(2) == "0", report
+        facets = re.search(r"Number of facets\s*:\s*(\d+)", report)
+        assert int(facets.group(1)) == len(trimesh.load_mesh(path).faces)
+
+
+FREECAD_SCRIPT = r'''
+import json, os, sys, traceback
+sys.path.append(os.environ["FREECAD_LIB"])
+try:
+    import FreeCAD, FreeCADGui
+    FreeCADGui.setupWithoutGUI()
+    import ImportGui  # Import.insert crashes on assemblies in FreeCAD 0.20 without a GUI; ImportGui does not
+    doc = FreeCAD.newDocument("check")
+    ImportGui.insert(os.environ["INTERLOCK_STEP"], doc.Name, merge=False, useLinkGroup=False)
+    shapes = {}
+    for obj in doc.Objects:
+        if obj.TypeId == "Part::Feature" and obj.Shape.Solids:
+            shape = obj.Shape.copy()
+            shape.Placement = obj.getGlobalPlacement()
+            shapes[obj.Label] = shape
+    labels = sorted(shapes)
+    result = {
+        "pieces": {n: {"solids": len(s.Solids), "valid": s.isValid(), "volume": s.Volume} for n, s in shapes.items()},
+        "pairs": [[a, b, shapes[a].common(shapes[b]).Volume, shapes[a].distToShape(shapes[b])[0]]
+                  for a in labels for b in labels if a < b],
+    }
+    with open(os.environ["INTERLOCK_OUT"], "w") as f:
+        json.dump(result, f)
+except Exception:
+    traceback.print_exc()
+    sys.stderr.flush()
+    os._exit(1)
+os._exit(0)
+'''
+
+
+@pytest.mark.external
+def test_freecad_opens_the_assembly_as_valid_separate_solids(out_dir, puzzle, tmp_path):
+    if not (SYSTEM_PYTHON.is_file() and (FREECAD_LIB / "FreeCAD.so").is_file()):
+        pytest.skip(f"FreeCAD's python module is not installed in {FREECAD_LIB}")
+    script = tmp_path / "check_assembly.py"
+    script.write_text(FREECAD_SCRIPT)
+    result_path = tmp_path / "result.json"
+    env = dict(os.environ, FREECAD_LIB=str(FREECAD_LIB), INTERLOCK_STEP=str(out_dir / "assembly.step"),
+               INTERLOCK_OUT=str(result_path))
+    env.pop("PYTHONPATH", None)
+    run = subprocess.run([str(SYSTEM_PYTHON), str(script)], env=env, capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr[-3000:]
+    result = json.loads(result_path.read_text())
+    assert sorted(result["pieces"]) == sorted(piece_label(k, 4, puzzle.key) for k in range(1, 5))
+    for k in range(1, 5):
+        got = result["pieces"][piece_label(k, 4, puzzle.key)]
+        assert got["solids"] == 1 and got["valid"]
+        assert got["volume"] == pytest.approx(expected_volume(puzzle, k), rel=1e-6)
+    # every two pieces of this cube touch by a face: no overlap, and exactly 2c apart
+    assert len(result["pairs"]) == len(list(itertools.combinations(range(4), 2)))
+    for a, b, common, distance in result["pairs"]:
+        assert common == pytest.approx(0.0, abs=1e-6), (a, b)
+        assert distance == pytest.approx(2 * CLEARANCE, rel=1e-6), (a, b)
