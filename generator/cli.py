@@ -1,19 +1,26 @@
 """The ``interlock`` command: make, verify, render, view, bench.
 
 Every failure ends with one line on stderr and a documented exit code (see README "When it fails"):
-0 ok, 1 verification failed, 2 bad input, 3 cannot reach the requested puzzle, 4 output problem,
-130 interrupted. ``--debug`` shows the Python traceback as well.
+0 ok, 1 verification failed, 2 bad input, 3 cannot reach the requested puzzle (or out of memory),
+4 output problem, 70 internal error (a bug: please report it), 130 interrupted (Ctrl-C or SIGTERM).
+``--debug`` shows the Python traceback as well.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import signal
 import sys
 from pathlib import Path
 
 from . import __version__
-from .errors import EXIT_INTERRUPTED, EXIT_OUTPUT, EXIT_VERIFY_FAILED, BadInputError, InterlockError
+from .errors import (EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_OUTPUT, EXIT_UNREACHABLE, EXIT_VERIFY_FAILED,
+                     BadInputError, InterlockError, OutputError)
+
+#: Exit status of an unexpected error (a bug), after sysexits' EX_SOFTWARE.
+EXIT_INTERNAL = 70
 
 EPILOG_MAIN = """\
 example:
@@ -21,8 +28,8 @@ example:
   interlock verify outputs/bunny
   interlock view outputs/bunny
 
-exit codes: 0 ok, 1 verification failed, 2 bad input, 3 cannot reach the requested puzzle,
-4 output problem, 130 interrupted.
+exit codes: 0 ok, 1 verification failed, 2 bad input, 3 cannot reach the requested puzzle
+(or out of memory), 4 output problem, 70 internal error, 130 interrupted.
 """
 
 EPILOG_MAKE = """\
@@ -68,11 +75,16 @@ def build_parser() -> argparse.ArgumentParser:
         epilog=EPILOG_MAIN, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--version", action="version", version=f"interlock {__version__}")
     parser.add_argument("--debug", action="store_true", help="show Python tracebacks on errors")
+    # --debug is accepted after the command too; SUPPRESS keeps it from undoing a --debug given before
+    common = _Parser(add_help=False)
+    common.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
+                        help="show Python tracebacks on errors")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
 
     make = sub.add_parser("make", help="make a puzzle from a mesh (or the built-in demo model)",
                           description="Make a verified recursive interlocking puzzle from a closed triangle mesh.",
-                          epilog=EPILOG_MAKE, formatter_class=argparse.RawDescriptionHelpFormatter)
+                          epilog=EPILOG_MAKE, formatter_class=argparse.RawDescriptionHelpFormatter,
+                          parents=[common])
     make.add_argument("model", nargs="?", type=Path,
                       help="STL, OBJ, PLY, OFF, GLB/GLTF or 3MF file; omit for the built-in demo model")
     make.add_argument("--pieces", "-k", type=int, default=6, help="number of pieces K (default 6)")
@@ -90,6 +102,9 @@ def build_parser() -> argparse.ArgumentParser:
     make.add_argument("--key-direction", default="+z", help="direction the key slides out (default +z, up)")
     make.add_argument("--time-limit", type=_positive_float, default=120.0,
                       help="seconds the partition search may take before giving up (default 120)")
+    make.add_argument("--max-memory", type=_positive_float, default=None, metavar="MB",
+                      help="stop with exit 3 when the run needs more than MB megabytes of memory on top of "
+                           "the libraries it loads (an address-space limit; default none)")
     make.add_argument("--formats", default=None,
                       help="comma list of stl,step,scad,3mf,freecad,fcstd,xmpuzzle,puzzlecad or 'all' "
                            "(default stl,step,scad,3mf,freecad)")
@@ -104,22 +119,22 @@ def build_parser() -> argparse.ArgumentParser:
                             description="Re-check puzzle.json and the piece meshes of a puzzle folder, "
                                         "independently of how it was made. Exit 0 when all checks pass, else 1.",
                             epilog="example:\n  interlock verify outputs/demo",
-                            formatter_class=argparse.RawDescriptionHelpFormatter)
+                            formatter_class=argparse.RawDescriptionHelpFormatter, parents=[common])
     verify.add_argument("folder", type=Path)
 
     render = sub.add_parser("render", help="redraw the pictures of a puzzle folder",
                             epilog="example:\n  interlock render outputs/demo",
-                            formatter_class=argparse.RawDescriptionHelpFormatter)
+                            formatter_class=argparse.RawDescriptionHelpFormatter, parents=[common])
     render.add_argument("folder", type=Path)
 
     view = sub.add_parser("view", help="open the puzzle's 3D viewer in the browser",
                           epilog="example:\n  interlock view outputs/demo",
-                          formatter_class=argparse.RawDescriptionHelpFormatter)
+                          formatter_class=argparse.RawDescriptionHelpFormatter, parents=[common])
     view.add_argument("folder", type=Path)
 
     bench = sub.add_parser("bench", help="run the benchmark suite",
                            epilog="example:\n  interlock bench --quick",
-                           formatter_class=argparse.RawDescriptionHelpFormatter)
+                           formatter_class=argparse.RawDescriptionHelpFormatter, parents=[common])
     bench.add_argument("--quick", action="store_true", help="one small case of each kind (under a minute)")
     bench.add_argument("--out", type=Path, default=Path("outputs/bench"))
     return parser
@@ -139,8 +154,37 @@ def _progress_bar_factory(enabled: bool):
     return factory
 
 
+def _address_space() -> int:
+    """Bytes of address space this process holds now (0 where /proc is not available)."""
+    try:
+        with open("/proc/self/statm") as handle:
+            return int(handle.read().split()[0]) * os.sysconf("SC_PAGE_SIZE")
+    except (OSError, ValueError, IndexError, AttributeError):
+        return 0
+
+
+def _limit_memory(megabytes: float) -> None:
+    """Cap this process's address space (RLIMIT_AS) at its current size plus ``megabytes``.
+
+    Past the cap, allocations fail with MemoryError, which :func:`main` turns into exit 3.
+    """
+    try:
+        import resource
+    except ImportError:
+        raise BadInputError("--max-memory is not supported on this system (no resource limits); "
+                            "leave it out") from None
+    if not hasattr(resource, "RLIMIT_AS"):
+        raise BadInputError("--max-memory is not supported on this system (no RLIMIT_AS); leave it out")
+    limit = _address_space() + int(megabytes * 2**20)
+    _, hard = resource.getrlimit(resource.RLIMIT_AS)
+    if hard != resource.RLIM_INFINITY and limit > hard:
+        raise BadInputError(f"--max-memory {megabytes:g} MB is above this session's hard limit of "
+                            f"{hard / 2**20:.0f} MB of address space; give a smaller value")
+    resource.setrlimit(resource.RLIMIT_AS, (limit, hard))
+
+
 def _cmd_make(args: argparse.Namespace) -> int:
-    from .pipeline import DEFAULT_FORMATS, MakeOptions, make_puzzle, parse_formats
+    from .pipeline import DEFAULT_FORMATS, MakeOptions, check_options, make_puzzle, parse_formats, preload_stages
 
     options = MakeOptions(
         model=args.model, out=args.out, pieces=args.pieces,
@@ -148,7 +192,11 @@ def _cmd_make(args: argparse.Namespace) -> int:
         pitch=args.pitch, clearance=args.clearance, size=args.size, seed=args.seed, beta=args.beta,
         key_direction=args.key_direction, time_limit=args.time_limit,
         formats=parse_formats(args.formats) if args.formats else DEFAULT_FORMATS,
-        plate=args.plate, render=not args.no_render, force=args.force)
+        plate=args.plate, render=not args.no_render, force=args.force, max_memory_mb=args.max_memory)
+    if options.max_memory_mb is not None:
+        check_options(options)  # refuse bad options before touching the limits
+        preload_stages(options)
+        _limit_memory(options.max_memory_mb)
     result = make_puzzle(options, bar_factory=_progress_bar_factory(not args.quiet and not args.json))
     if args.json:
         print(json.dumps(result.summary, indent=2, default=str))
@@ -164,23 +212,42 @@ def _cmd_make(args: argparse.Namespace) -> int:
     return 0
 
 
+def _puzzle_file(folder: Path) -> Path:
+    """``folder/puzzle.json`` (or ``folder`` itself when it is a file); a clear error when there is none."""
+    if not folder.exists():
+        raise BadInputError(f"{folder}: no such folder (give a folder written by 'interlock make')")
+    file = folder / "puzzle.json" if folder.is_dir() else folder
+    if not file.is_file():
+        raise BadInputError(f"{folder}: no puzzle.json here (give a folder written by 'interlock make')")
+    if file.stat().st_size == 0:
+        raise BadInputError(f"{file}: file is empty (0 bytes); make the puzzle again")
+    return file
+
+
 def _cmd_verify(args: argparse.Namespace) -> int:
+    from .puzzle_file import read_puzzle_json
     from .verify import verify_directory
 
     folder = args.folder
-    if not folder.exists():
-        raise BadInputError(f"{folder}: no such folder (give a folder written by 'interlock make')")
+    read_puzzle_json(_puzzle_file(folder))  # an unreadable file is bad input (exit 2), not a failed check
     checks = verify_directory(folder)
     for check in checks:
         print(f"{'ok  ' if check.ok else 'FAIL'} {check.name}: {check.detail}")
-    return 0 if checks and all(c.ok for c in checks) else EXIT_VERIFY_FAILED
+    failed = [c for c in checks if not c.ok]
+    if not failed and checks:
+        return 0
+    first = failed[0] if failed else None
+    detail = f"; first: {first.name}: {first.detail}" if first else ""
+    print(f"interlock: verify: {len(failed)} of {len(checks)} checks failed for {folder}{detail}", file=sys.stderr)
+    return EXIT_VERIFY_FAILED
 
 
 def _cmd_render(args: argparse.Namespace) -> int:
     from .render import render_directory
 
-    if not (args.folder / "puzzle.json").is_file():
-        raise BadInputError(f"{args.folder}: no puzzle.json here (give a folder written by 'interlock make')")
+    if not args.folder.is_dir():
+        raise BadInputError(f"{args.folder}: no such folder (give a folder written by 'interlock make')")
+    _puzzle_file(args.folder)
     for path in render_directory(args.folder):
         print(path)
     return 0
@@ -189,15 +256,19 @@ def _cmd_render(args: argparse.Namespace) -> int:
 def _cmd_view(args: argparse.Namespace) -> int:
     from .viewer import open_viewer
 
-    page = args.folder / "viewer.html"
+    folder = args.folder
+    if not folder.is_dir():
+        raise BadInputError(f"{folder}: no such folder (give a folder written by 'interlock make')")
+    page = folder / "viewer.html"
     if not page.is_file():
-        raise BadInputError(f"{args.folder}: no viewer.html here (make the puzzle without --no-render, "
-                            f"or run 'interlock render' first)")
-    print(open_viewer(page))
+        _puzzle_file(folder)  # open_viewer writes the page from puzzle.json and the piece meshes
+    print(open_viewer(folder))
     return 0
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
+    if args.out.exists() and not args.out.is_dir():
+        raise OutputError(f"{args.out}: exists and is not a folder; choose another --out")
     try:
         from .bench import run_bench
     except ImportError as exc:
@@ -209,33 +280,85 @@ COMMANDS = {"make": _cmd_make, "verify": _cmd_verify, "render": _cmd_render, "vi
             "bench": _cmd_bench}
 
 
+def _one_line(text: object, limit: int = 200) -> str:
+    line = " ".join(str(text).split())
+    return line if len(line) <= limit else line[: limit - 3] + "..."
+
+
+def _raise_interrupt(signum, frame) -> None:  # noqa: ARG001 - signal handler signature
+    raise KeyboardInterrupt
+
+
+def _out_of_memory(args: argparse.Namespace) -> str:
+    limit = getattr(args, "max_memory", None)
+    if limit is not None:
+        return (f"out of memory: the run needed more than --max-memory {limit:g} MB; use fewer --voxels "
+                f"(or a larger --pitch) or a larger --max-memory")
+    return "out of memory; use fewer --voxels (or a larger --pitch), or free some memory"
+
+
+def _silence_stdout() -> None:
+    """After a broken pipe, point stdout at /dev/null so the interpreter's final flush stays quiet."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError, AttributeError):
+        pass
+
+
 def main(argv: list[str] | None = None) -> int:
+    """Run one command; returns the exit status. Every failure is one ``interlock: ...`` line on stderr."""
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command is None:
         parser.print_help()
-        return 2
+        print("interlock: error: no command given; choose one of make, verify, render, view, bench",
+              file=sys.stderr)
+        return EXIT_BAD_INPUT
+    debug = getattr(args, "debug", False)
+    previous_term = None
+    try:
+        previous_term = signal.signal(signal.SIGTERM, _raise_interrupt)  # SIGTERM cleans up like Ctrl-C
+    except (ValueError, OSError, AttributeError):  # not the main thread, or no SIGTERM here
+        pass
     try:
         return COMMANDS[args.command](args)
     except InterlockError as err:
-        if args.debug:
+        if debug:
             raise
-        print(f"interlock: error: {err}", file=sys.stderr)
+        print(f"interlock: error: {_one_line(err, 1000)}", file=sys.stderr)
         return err.exit_code
     except KeyboardInterrupt:
-        print("interlock: interrupted; nothing was written", file=sys.stderr)
+        if debug:
+            raise
+        left = "; no partial output was left behind" if args.command == "make" else ""
+        print(f"interlock: interrupted{left}", file=sys.stderr)
         return EXIT_INTERRUPTED
     except MemoryError:
-        if args.debug:
+        if debug:
             raise
-        print("interlock: error: out of memory; use fewer --voxels", file=sys.stderr)
-        return 3
-    except OSError as err:
-        if args.debug:
-            raise
-        print(f"interlock: error: {getattr(err, 'filename', '') or ''} {err.strerror or err}".strip(),
-              file=sys.stderr)
+        print(f"interlock: error: {_out_of_memory(args)}", file=sys.stderr)
+        return EXIT_UNREACHABLE
+    except BrokenPipeError:
+        _silence_stdout()
+        print("interlock: error: the output pipe was closed before everything was printed", file=sys.stderr)
         return EXIT_OUTPUT
+    except OSError as err:
+        if debug:
+            raise
+        where = f"{err.filename}: " if getattr(err, "filename", None) else ""
+        print(f"interlock: error: {where}{err.strerror or _one_line(err)}; check the path, its permissions and "
+              f"the free space", file=sys.stderr)
+        return EXIT_OUTPUT
+    except Exception as err:  # noqa: BLE001 - a bug; still one line unless --debug
+        if debug:
+            raise
+        print(f"interlock: internal error: {type(err).__name__}: {_one_line(err)} (rerun with --debug for the "
+              f"traceback and please report it)", file=sys.stderr)
+        return EXIT_INTERNAL
+    finally:
+        if previous_term is not None:
+            signal.signal(signal.SIGTERM, previous_term)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -303,11 +303,14 @@ def _face_records(cells: ArrayLike) -> list[tuple[int, int, int, list[np.ndarray
     return records
 
 
-def _corner_mask(loop: np.ndarray) -> np.ndarray:
-    """True where a closed loop of unit steps turns."""
-    d_in = loop - np.roll(loop, 1, axis=0)
-    d_out = np.roll(loop, -1, axis=0) - loop
-    return np.any(d_in != d_out, axis=1)
+def _corner_mask(points: np.ndarray, bounds: np.ndarray) -> np.ndarray:
+    """True where a closed loop of unit steps turns; loop ``i`` is ``points[bounds[i]:bounds[i + 1]]``."""
+    idx = np.arange(len(points))
+    loop = np.repeat(np.arange(len(bounds) - 1), np.diff(bounds))
+    start, end = bounds[:-1][loop], bounds[1:][loop]
+    prev = np.where(idx == start, end - 1, idx - 1)
+    nxt = np.where(idx == end - 1, start, idx + 1)
+    return np.any(points - points[prev] != points[nxt] - points, axis=1)
 
 
 def _key(points: np.ndarray) -> np.ndarray:
@@ -327,10 +330,10 @@ def boundary_faces(cells: ArrayLike) -> list[ParametricFace]:
     if not loops:
         return []
     points = np.concatenate(loops)
-    corners = np.concatenate([_corner_mask(loop) for loop in loops])
+    bounds = np.cumsum([0] + [len(loop) for loop in loops])
+    corners = _corner_mask(points, bounds)
     keys = _key(points)
     keep = np.isin(keys, np.unique(keys[corners]))
-    bounds = np.cumsum([0] + [len(loop) for loop in loops])
     faces = []
     n = 0
     for axis, normal, plane, ls in records:

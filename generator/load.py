@@ -94,6 +94,8 @@ def load_mesh(path: str | Path, size: float | None = None) -> LoadedMesh:
         with warnings.catch_warnings(), np.errstate(all="ignore"):
             warnings.simplefilter("ignore")
             loaded = trimesh.load(str(path), file_type=ext[1:], force="mesh", process=False)
+    except MemoryError:
+        raise  # not a property of the file: the caller reports it (exit 3)
     except Exception as exc:  # trimesh raises many types; the user gets one line
         raise BadInputError(f"{label}: cannot read the file as {fmt}: {_one_line(exc)} "
                             f"(open it in a mesh editor and export it again)") from exc
@@ -118,7 +120,7 @@ def prepare_mesh(mesh: trimesh.Trimesh, name: str, size: float | None = None, *,
             warnings.simplefilter("ignore")
             report_merge = not (source_file or "").lower().endswith(".stl") and not _has_uv(mesh)
             checked, repairs = _check_and_repair(mesh, label, report_merge)
-    except BadInputError:
+    except (BadInputError, MemoryError):
         raise
     except Exception as exc:  # never show a trimesh/numpy traceback for a bad mesh
         raise BadInputError(f"{label}: cannot check the mesh: {_one_line(exc)} "

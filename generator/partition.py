@@ -64,6 +64,15 @@ SEEDS_PER_PIECE = 8
 GROWTHS_PER_SEED = 2
 #: How many blocking-path candidates (nearest first) are compared by accessibility cost.
 BLOCKING_CANDIDATES = 24
+#: Experimental knobs.
+TARGET_SLACK = float("inf")
+CANDIDATES = 1
+FAR_SIDE = 0
+ROOM_FACTOR = 1.0
+CONNECT_BUDGET = 400
+COST_MODE = 0
+LAST_WEIGHT = 1.0
+DEPTH_POWER = 1.0
 
 
 @dataclass(frozen=True)
@@ -198,6 +207,25 @@ class _RemainderView:
         return found
 
 
+_LOCAL_CACHE: dict[tuple[bool, ...], bool] = {}
+
+
+def _locally_connected(g: _Geometry, rest: tuple[bool, ...]) -> bool:
+    """Are the face neighbours present in ``rest`` (the 26 cells around a cell) face-connected among the 26?"""
+    faces = [n for n in g.around_faces if rest[n]]
+    if len(faces) <= 1:
+        return True
+    reached = {faces[0]}
+    stack = [faces[0]]
+    while stack:
+        n = stack.pop()
+        for m in g.around_links[n]:
+            if rest[m] and m not in reached:
+                reached.add(m)
+                stack.append(m)
+    return all(f in reached for f in faces)
+
+
 class _Growth:
     """One attempt at growing piece B inside the remainder, with its anchors."""
 
@@ -296,22 +324,47 @@ class _Growth:
         return bool(self.view.in_r[voxel] and not self.in_piece[voxel])
 
     def keeps_rest_connected(self, voxel: int) -> bool:
-        """Local test: the remainder neighbours of ``voxel`` stay face-connected inside its 3x3x3 block
-        once it is taken. Sufficient for the whole remainder to stay connected."""
+        """Does the remainder stay connected once ``voxel`` is taken? Sufficient tests only: first whether
+        its remainder neighbours stay face-connected inside its 3x3x3 block, then whether a bounded search
+        through the remainder joins them anyway (thin walls left by earlier pieces often only connect
+        around a corner)."""
         g = self.view.geometry
-        rest = [self.in_rest(voxel + o) for o in g.around]
-        faces = [n for n in g.around_faces if rest[n]]
-        if len(faces) <= 1:
+        in_r, in_piece = self.view.in_r, self.in_piece
+        rest = tuple(in_r[voxel + o] and not in_piece[voxel + o] for o in g.around)
+        local = _LOCAL_CACHE.get(rest)
+        if local is None:
+            local = _locally_connected(g, rest)
+            _LOCAL_CACHE[rest] = local
+        if local:
             return True
-        reached = {faces[0]}
-        stack = [faces[0]]
-        while stack:
-            n = stack.pop()
-            for m in g.around_links[n]:
-                if rest[m] and m not in reached:
-                    reached.add(m)
-                    stack.append(m)
-        return all(f in reached for f in faces)
+        if CONNECT_BUDGET <= 0:
+            return False
+        return self.joined_around(voxel)
+
+    def joined_around(self, voxel: int) -> bool:
+        """Bounded breadth-first search in the remainder without ``voxel``, from one of its face neighbours
+        until all of them are reached."""
+        offsets = self.view.geometry.offsets
+        in_r, in_piece = self.view.in_r, self.in_piece
+        targets = {voxel + o for o in offsets if in_r[voxel + o] and not in_piece[voxel + o]}
+        start = targets.pop()
+        seen = {voxel, start}
+        queue = deque([start])
+        budget = CONNECT_BUDGET
+        while queue and budget > 0:
+            u = queue.popleft()
+            budget -= 1
+            for o in offsets:
+                w = u + o
+                if w in seen or not in_r[w] or in_piece[w]:
+                    continue
+                if w in targets:
+                    targets.discard(w)
+                    if not targets:
+                        return True
+                seen.add(w)
+                queue.append(w)
+        return False
 
     def try_add(self, voxels: list[int]) -> bool:
         """Add ``voxels`` (a voxel and its run, in that order) only if the remainder stays connected."""
@@ -533,15 +586,23 @@ class _Partitioner:
                 rng: np.random.Generator) -> tuple[np.ndarray, int] | None:
         left = self.options.pieces - len(pieces)
         size = int(remainder.sum())
-        target = max(1, int(round(size / left)))
+        target = max(1, int(round(min(size / (left - 1 + LAST_WEIGHT),
+                                          TARGET_SLACK * self.total / self.options.pieces))))
         cap = max(target + 2, int(target * 1.5))
         access = accessibility(remainder, self.options.alpha, self.options.accessibility_passes)
+        if COST_MODE:
+            depth = ndimage.distance_transform_cdt(remainder, metric="taxicab").astype(np.float64)
+            access = depth ** DEPTH_POWER if COST_MODE == 1 else access * depth ** DEPTH_POWER
         if not pieces:
             seeds = self.key_seeds(remainder, access, rng)
         else:
-            seeds = self.later_seeds(remainder, access, pieces[-1], rng)
+            seeds = [(v, d) for v, d, _ in self.later_seeds(remainder, access, pieces[-1], rng, target)]
+            seeds = seeds[:SEEDS_PER_PIECE]
         views: dict[int, _RemainderView] = {}
+        found = []
         for seed_voxel, direction in seeds:
+            if len(found) >= CANDIDATES:
+                break
             if direction not in views:
                 views[direction] = _RemainderView(self.geometry, remainder, access, direction)
             view = views[direction]
@@ -552,10 +613,20 @@ class _Partitioner:
                 cells = self.finish(growth, remainder, pieces, cap)
                 if cells is None:
                     continue
-                if left > 2 and not self.has_next_seed(remainder, cells, direction):
-                    continue
-                return cells, direction
-        return None
+                if left > 2:
+                    next_target = max(1, (size - len(cells)) / (left - 2 + LAST_WEIGHT))
+                    room = self.next_room(remainder, cells, direction, next_target)
+                    if not room:
+                        continue
+                    score = min(1.0, room / next_target) + min(1.0, len(cells) / target)
+                else:
+                    score = 1.0 + min(1.0, len(cells) / target)
+                found.append((-score, len(found), cells, direction))
+                break
+        if not found:
+            return None
+        found.sort(key=lambda f: (f[0], f[1]))
+        return found[0][2], found[0][3]
 
     def key_seeds(self, remainder: np.ndarray, access: np.ndarray,
                   rng: np.random.Generator) -> list[tuple[int, int]]:
@@ -578,14 +649,18 @@ class _Partitioner:
         return [(int(c), d) for c in order[:SEEDS_PER_PIECE]]
 
     def later_seeds(self, remainder: np.ndarray, access: np.ndarray, previous: tuple[np.ndarray, int],
-                    rng: np.random.Generator | None) -> list[tuple[int, int]]:
+                    rng: np.random.Generator | None, target: int) -> list[tuple[int, int, int]]:
         """Remainder voxels touching the previous piece across a face whose normal d is perpendicular to its
-        direction, with nothing of the remainder beyond them along d; lowest accessibility first."""
+        direction, with nothing of the remainder beyond them along d, as (seed, d, room).
+
+        ``room`` is the size of the region the piece could grow in without crossing a gap: the face-connected
+        component around the seed of the voxels whose ray along d is one contiguous run. Seeds with room for
+        ``target`` voxels come first, then those blocked on more sides, then low accessibility."""
         prev_cells, prev_direction = previous
         prev_axis = _AXIS_SIGN[prev_direction][0]
         flat_remainder = remainder.ravel()
         access_flat = access.ravel()
-        found: list[tuple[float, int, int]] = []
+        found: list[tuple] = []
         for d, (axis, sign) in enumerate(_AXIS_SIGN):
             if axis == prev_axis:
                 continue
@@ -599,26 +674,29 @@ class _Partitioner:
             if not flat_remainder[prev_cells + offset].any():
                 continue
             beyond, run = ray_counts(remainder, axis, sign)
-            seeds = np.unique(seeds[beyond.ravel()[seeds] == 0])
+            seeds = np.unique(seeds[beyond.ravel()[seeds] <= FAR_SIDE])
             if seeds.size == 0:
                 continue
-            # Room to grow: how many remainder voxels near the seed could leave along d with it.
-            room = ndimage.uniform_filter((remainder & (beyond == run)).astype(np.float32), size=5,
-                                          mode="constant").ravel()
-            for s in seeds.tolist():
+            gapfree = remainder & (beyond == run)
+            labels, _ = ndimage.label(gapfree, structure=_FACE_STRUCTURE)
+            sizes = np.bincount(labels.ravel())
+            sizes[0] = 0
+            rooms = sizes[labels.ravel()[seeds]]
+            for s, room in zip(seeds.tolist(), rooms.tolist()):
                 # Directions in which the seed alone is already blocked need no blocking path.
                 open_sides = sum(1 for e, o in enumerate(self.geometry.offsets)
                                  if e != d and not flat_remainder[s + o])
                 jitter = 1.0 if rng is None else 0.75 + 0.5 * rng.random()
-                found.append((open_sides, -room[s] * jitter, access_flat[s], s, d))
+                found.append((room < ROOM_FACTOR * target, open_sides, access_flat[s] * jitter, s, d, room))
         found.sort()
-        return [(s, d) for *_, s, d in found[:SEEDS_PER_PIECE]]
+        return [(s, d, room) for *_, s, d, room in found]
 
-    def has_next_seed(self, remainder: np.ndarray, cells: np.ndarray, direction: int) -> bool:
-        """Look one piece ahead: a piece that leaves the next one no seed is a dead end."""
+    def next_room(self, remainder: np.ndarray, cells: np.ndarray, direction: int, target: int) -> int:
+        """Look one piece ahead: the most gap-free room a seed of the next piece would have (0: dead end)."""
         rest = remainder.copy()
         rest.ravel()[cells] = False
-        return bool(self.later_seeds(rest, np.zeros(rest.shape), (cells, direction), None))
+        seeds = self.later_seeds(rest, np.zeros(rest.shape), (cells, direction), None, target)
+        return max((room for *_, room in seeds), default=0)
 
     def grow(self, view: _RemainderView, seed_voxel: int, pieces: list[tuple[np.ndarray, int]],
              target: int, cap: int, rng: np.random.Generator) -> _Growth | None:

@@ -108,10 +108,19 @@ def check_options(options: MakeOptions) -> None:
         raise BadInputError(f"--beta {options.beta:g} must be positive (1 to 6 is sensible)")
     if options.key_direction not in DIRECTION_NAMES:
         raise BadInputError(f"--key-direction {options.key_direction!r}: use one of {' '.join(DIRECTION_NAMES)}")
-    if options.time_limit <= 0:
-        raise BadInputError(f"--time-limit {options.time_limit:g} must be positive (seconds)")
-    if options.plate[0] <= 0 or options.plate[1] <= 0:
-        raise BadInputError(f"--plate {options.plate[0]:g}x{options.plate[1]:g} must be positive millimetres")
+    if not np.isfinite(options.time_limit) or options.time_limit <= 0:
+        raise BadInputError(f"--time-limit {options.time_limit:g} must be a positive number of seconds")
+    if not (np.isfinite(options.plate).all() and min(options.plate) > 0):
+        raise BadInputError(f"--plate {options.plate[0]:g}x{options.plate[1]:g} must be positive millimetres, "
+                            f"e.g. 220x220")
+    if options.seed < 0:
+        raise BadInputError(f"--seed {options.seed} must be 0 or more")
+    if options.max_memory_mb is not None and not (np.isfinite(options.max_memory_mb) and options.max_memory_mb > 0):
+        raise BadInputError(f"--max-memory {options.max_memory_mb:g} must be a positive number of megabytes")
+    if options.pitch is not None and options.clearance >= options.pitch / 4:
+        raise BadInputError(f"--clearance {options.clearance:g} mm is not below a quarter of --pitch "
+                            f"{options.pitch:g} mm; use a --pitch above {4 * options.clearance:g} or a "
+                            f"--clearance below {options.pitch / 4:g}")
 
 
 def check_clearance(clearance: float, pitch: float, extents: np.ndarray) -> None:
@@ -130,42 +139,133 @@ def default_out_dir(name: str) -> Path:
     return Path("outputs") / name
 
 
+def check_destination(destination: Path, force: bool, model: Path | None = None) -> None:
+    """Refuse an output folder that cannot or must not be written, before any heavy work.
+
+    Without ``force`` an existing path is refused. With it, only a folder that is empty or holds a
+    ``puzzle.json`` (an earlier output) may be replaced, never the current folder, one holding it, or one
+    holding the input model. The nearest existing ancestor must be a writable folder.
+    """
+    destination = Path(destination)
+    try:
+        exists = destination.exists() or destination.is_symlink()
+    except (OSError, ValueError) as exc:
+        raise OutputError(f"{destination}: cannot use this path as --out ({exc}); choose another --out") from exc
+    where = Path(os.path.abspath(destination))
+    if exists:
+        if not force:
+            raise OutputError(f"{destination}: already exists; use --force to replace it or choose another --out")
+        if not destination.is_dir():
+            raise OutputError(f"{destination}: exists and is not a folder; choose another --out")
+        real = destination.resolve()
+        cwd = Path.cwd().resolve()
+        if real == cwd or real in cwd.parents:
+            raise OutputError(f"{destination}: is the current folder or holds it, so it cannot be replaced; "
+                              f"choose another --out")
+        if model is not None and real in Path(model).resolve().parents:
+            raise OutputError(f"{destination}: holds the input model {Path(model).name}, so it cannot be "
+                              f"replaced; choose another --out")
+        if not (destination / "puzzle.json").is_file() and any(destination.iterdir()):
+            raise OutputError(f"{destination}: is not an interlock output folder (no puzzle.json), so --force "
+                              f"will not replace it; choose another --out")
+    ancestor = where.parent
+    while not ancestor.exists() and ancestor != ancestor.parent:
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        raise OutputError(f"{ancestor}: is not a folder, so {destination} cannot be created; choose another --out")
+    if not os.access(ancestor, os.W_OK | os.X_OK):
+        why = "read-only file system" if _read_only(ancestor) else "permission denied"
+        raise OutputError(f"{ancestor}: cannot create {destination} here ({why}); choose another --out")
+
+
+def _read_only(folder: Path) -> bool:
+    try:
+        return bool(os.statvfs(folder).f_flag & os.ST_RDONLY)
+    except (OSError, AttributeError):
+        return False
+
+
+@contextmanager
+def _signals_deferred() -> Iterator[None]:
+    """Hold Ctrl-C (SIGINT) and SIGTERM while the output folder is swapped in or cleaned up.
+
+    A signal that arrives meanwhile is delivered when the block ends, so a rename pair is never split
+    and a temporary folder is never left half-removed.
+    """
+    import signal
+    import threading
+
+    held = {signal.SIGINT, getattr(signal, "SIGTERM", signal.SIGINT)}
+    if not hasattr(signal, "pthread_sigmask") or threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, held)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+
+
+def _output_hint(exc: OSError) -> str:
+    import errno
+
+    if exc.errno in (errno.ENOSPC, errno.EDQUOT):
+        return "free some disk space or choose another --out"
+    return "choose another --out"
+
+
 @contextmanager
 def atomic_output(destination: Path, force: bool) -> Iterator[Path]:
     """Yield a fresh temporary folder beside ``destination``; on success it replaces ``destination``.
 
     On any error (or Ctrl-C) the temporary folder is removed and ``destination`` is left as it was.
+    Error messages name ``destination``, not the temporary folder.
     """
     destination = Path(destination)
     if destination.exists() and not force:
         raise OutputError(f"{destination}: already exists; use --force to replace it or choose another --out")
     if destination.exists() and not destination.is_dir():
         raise OutputError(f"{destination}: exists and is not a folder; choose another --out")
-    parent = destination.parent if str(destination.parent) else Path(".")
+    target = Path(os.path.abspath(destination))
+    parent = target.parent
     try:
         parent.mkdir(parents=True, exist_ok=True)
-        work = Path(tempfile.mkdtemp(prefix=f".{destination.name}.partial-", dir=parent))
+        work = Path(tempfile.mkdtemp(prefix=f".{target.name}.partial-", dir=parent))
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(work, 0o777 & ~umask)  # mkdtemp makes it private; the output folder should not be
     except OSError as exc:
-        raise OutputError(f"{parent}: cannot create the output folder: {exc.strerror or exc}") from exc
+        raise OutputError(f"{parent}: cannot create the output folder {destination}: {exc.strerror or exc}; "
+                          f"{_output_hint(exc)}") from exc
+
+    def cleanup() -> None:
+        with _signals_deferred():
+            shutil.rmtree(work, ignore_errors=True)
+
     try:
         yield work
-        old = None
-        if destination.exists():
-            old = parent / f".{destination.name}.old-{os.getpid()}"
-            os.replace(destination, old)
-        try:
-            os.replace(work, destination)
-        except OSError:
+        with _signals_deferred():
+            old = None
+            if target.exists():
+                old = parent / f".{target.name}.old-{os.getpid()}"
+                os.replace(target, old)
+            try:
+                os.replace(work, target)
+            except OSError:
+                if old is not None:
+                    os.replace(old, target)
+                raise
             if old is not None:
-                os.replace(old, destination)
-            raise
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
+                shutil.rmtree(old, ignore_errors=True)
+    except OutputError as exc:
+        cleanup()
+        raise OutputError(str(exc).replace(str(work), str(destination))) from exc
     except OSError as exc:
-        shutil.rmtree(work, ignore_errors=True)
-        raise OutputError(f"{destination}: cannot write the output: {exc.strerror or exc}") from exc
+        cleanup()
+        raise OutputError(f"{destination}: cannot write the output: {exc.strerror or exc}; "
+                          f"{_output_hint(exc)}") from exc
     except BaseException:
-        shutil.rmtree(work, ignore_errors=True)
+        cleanup()
         raise
 
 
@@ -200,6 +300,32 @@ def piece_neighbours(labels: np.ndarray) -> dict[int, list[int]]:
     return result
 
 
+def preload_stages(options: MakeOptions) -> None:
+    """Import every module a run with these options will use (the CLI does this before capping memory,
+    so ``--max-memory`` budgets the run's own data, not the libraries)."""
+    import importlib
+
+    names = ["generator.default_model", "generator.load", "generator.voxelize", "generator.partition",
+             "generator.verify", "generator.erosion", "generator.export_stl", "generator.puzzle_file",
+             "generator.report", "manifold3d", "scipy.sparse.csgraph"]
+    formats = set(options.formats)
+    if "step" in formats:
+        names += ["generator.export_step", "generator.solids"]
+    if formats & {"3mf", "scad"}:
+        names += ["generator.plate", "generator.export_3mf", "generator.export_scad"]
+    if "freecad" in formats:
+        names.append("generator.export_freecad")
+    if formats & {"xmpuzzle", "puzzlecad"}:
+        names.append("generator.export_burr")
+    if options.render:
+        names += ["generator.render", "generator.viewer", "pyvista"]
+    for name in names:
+        try:
+            importlib.import_module(name)
+        except ImportError:
+            pass  # make_puzzle reports a missing stage in its own words
+
+
 def make_puzzle(options: MakeOptions, progress: Callable[[str], object] | None = None,
                 bar_factory: Callable[..., object] | None = None) -> MakeResult:
     """Run every stage and write the output folder. Raises InterlockError subclasses on failure.
@@ -225,11 +351,15 @@ def make_puzzle(options: MakeOptions, progress: Callable[[str], object] | None =
     pitch = options.pitch if options.pitch is not None else float(extents.max()) / options.voxels
     check_clearance(options.clearance, pitch, extents)
     out_dir = Path(options.out) if options.out is not None else default_out_dir(loaded.name)
-    if out_dir.exists() and not options.force:
-        raise OutputError(f"{out_dir}: already exists; use --force to replace it or choose another --out")
+    check_destination(out_dir, options.force, options.model)
 
     with watch.stage("voxelize"):
-        grid = voxelize(mesh, voxels=None if options.pitch is not None else options.voxels, pitch=options.pitch)
+        try:
+            grid = voxelize(mesh, voxels=None if options.pitch is not None else options.voxels,
+                            pitch=options.pitch)
+        except BadInputError as err:  # the voxelizer does not know the file name
+            label = loaded.source_file or loaded.name
+            raise BadInputError(f"{label}: {err}") from err
     if grid.count < 2 * options.pieces:
         raise BadInputError(
             f"{loaded.source_file or loaded.name}: {grid.count} voxels are too few for {options.pieces} pieces "

@@ -3,9 +3,10 @@
 Tool: pyvista (VTK) off-screen. VTK's wheels pick an EGL context at run time, and Debian's Mesa
 (``libegl-mesa0``, llvmpipe, in the base image) gives it a software OpenGL with no GPU and no X
 server; on Linux without ``DISPLAY`` we ask for EGL directly (``VTK_DEFAULT_OPENGL_WINDOW``) rather
-than let VTK try X first. Measured here: one 480x360 frame of ten boxes in about 35 ms, against
-seconds per frame for matplotlib's mplot3d (which also sorts faces by depth, so interlocking
-pieces draw wrongly). Two renders of the same scene gave identical pixels, so the pictures are
+than let VTK try X first. Measured here (2 shared, busy cores): a 480x360 frame of
+a 10-piece, 4,200-triangle puzzle with VTK's SSAA takes about 0.11 s of CPU, where matplotlib's
+mplot3d (not a project dependency; it also sorts whole faces by depth, so interlocking pieces draw
+wrongly) needs seconds. Two renders of the same scene gave identical pixels, so the pictures are
 reproducible: fixed image sizes, a fixed parallel-projection camera fitted to the geometry, fixed
 lights, no randomness. Captions and labels are drawn afterwards with Pillow's bundled font.
 
@@ -36,15 +37,15 @@ from generator.puzzle import DisassemblyStep, Puzzle, VoxelGrid, direction_vecto
 VIEW_DIRECTION = np.array([1.0, -1.6, 1.1]) / np.linalg.norm([1.0, -1.6, 1.1])
 STILL_SIZE = (960, 720)
 TILE_SIZE = (320, 280)
-GIF_SIZE = (560, 420)
+GIF_SIZE = (480, 360)
 #: Disassembly GIF timing: frames per slide, frames held after each slide, ms per frame.
-GIF_SLIDE_FRAMES = 8
+GIF_SLIDE_FRAMES = 6
 GIF_HOLD_FRAMES = 2
-GIF_FRAME_MS = 70
+GIF_FRAME_MS = 90
 BACKGROUND = (1.0, 1.0, 1.0)
 EDGE_COLOR = (0.12, 0.12, 0.14)
 EDGE_ANGLE_DEG = 30.0
-#: Line widths at the supersampled resolution (SSAA halves them on screen).
+#: Line widths at VTK's supersampled (SSAA) resolution; about half that on screen.
 EDGE_LINE_WIDTH = 2.6
 KEY_LINE_WIDTH = 6.0
 #: Camera lights: (position in camera coordinates, intensity).
@@ -87,7 +88,8 @@ def _order(puzzle: Puzzle) -> list[DisassemblyStep]:
     return list(puzzle.disassembly)
 
 
-def explode_offsets(bounds: Mapping[int, np.ndarray], puzzle: Puzzle, gap_fraction: float = 0.12) -> dict[int, np.ndarray]:
+def explode_offsets(bounds: Mapping[int, np.ndarray], puzzle: Puzzle,
+                    gap_fraction: float = 0.12) -> dict[int, np.ndarray]:
     """Translation of each piece in the exploded view.
 
     In removal order, each piece slides along its direction just far enough that its bounding box
@@ -197,7 +199,8 @@ class _Scene:
             if edges is not None:
                 is_key = piece.pid == key
                 actors.append(self.plotter.add_mesh(edges, color=KEY_MARK if is_key else EDGE_COLOR,
-                                                    line_width=KEY_LINE_WIDTH if is_key else EDGE_LINE_WIDTH, reset_camera=False))
+                                                    line_width=KEY_LINE_WIDTH if is_key else EDGE_LINE_WIDTH,
+                                                    reset_camera=False))
             for actor in actors:
                 actor.mapper.SetResolveCoincidentTopologyToPolygonOffset()
             self.actors[piece.pid] = actors
@@ -467,13 +470,31 @@ def disassembly_frames(pieces: list[_Piece], puzzle: Puzzle, size: tuple[int, in
     return frames
 
 
-def write_gif(frames: list[Image.Image], path: Path, frame_ms: int = GIF_FRAME_MS) -> Path:
-    """GIF with one shared palette (built from a sample of the frames) so colours do not flicker."""
-    sample = frames[:: max(1, len(frames) // 12)]
-    strip = Image.new("RGB", (sample[0].width, sample[0].height * len(sample)))
-    for n, frame in enumerate(sample):
-        strip.paste(frame, (0, n * frame.height))
-    palette = strip.quantize(colors=255, method=Image.Quantize.MEDIANCUT, dither=Image.Dither.NONE)
+def gif_palette(colors: list[tuple[float, float, float]]) -> Image.Image:
+    """A 256-entry palette image: shades of every piece colour, then greys.
+
+    Lights are white and there is no specular term, so every lit pixel of a piece is its colour
+    times one factor; shades of the piece colours therefore cover the frames far better than a
+    palette guessed from sample frames, and the same pieces always give the same palette.
+    """
+    greys = 32
+    shades = max(3, min(16, (256 - greys) // max(1, len(colors))))
+    entries: list[tuple[int, int, int]] = []
+    for color in colors[: (256 - greys) // shades]:
+        for n in range(shades):
+            level = 0.22 + 0.8 * n / (shades - 1)
+            entries.append(tuple(int(round(min(1.0, c * level) * 255)) for c in color))
+    entries += [(v, v, v) for v in np.linspace(0, 255, greys).round().astype(int)]
+    entries += [(255, 255, 255)] * (256 - len(entries))
+    image = Image.new("P", (1, 1))
+    image.putpalette([c for entry in entries[:256] for c in entry])
+    return image
+
+
+def write_gif(frames: list[Image.Image], path: Path, colors: list[tuple[float, float, float]],
+              frame_ms: int = GIF_FRAME_MS) -> Path:
+    """An endlessly looping GIF of ``frames`` on the fixed palette of :func:`gif_palette`."""
+    palette = gif_palette(colors)
     indexed = [f.quantize(palette=palette, dither=Image.Dither.NONE) for f in frames]
     indexed[0].save(path, format="GIF", save_all=True, append_images=indexed[1:], duration=frame_ms, loop=0,
                     optimize=False, disposal=1)
@@ -538,7 +559,7 @@ def render_source(source_mesh: trimesh.Trimesh | None, grid: VoxelGrid | None, p
     scene = _Scene(size, [])
     try:
         scene.add(voxels, color=(0.55, 0.68, 0.85), ambient=0.3, diffuse=0.7, show_edges=True,
-                  edge_color=EDGE_COLOR, line_width=1.0)
+                  edge_color=EDGE_COLOR, line_width=2.0)
         scene.fit(points)
         nx, ny, nz = filled.shape
         panels.append(_caption(scene.shot(), f"voxels: {int(filled.sum())} ({nx}x{ny}x{nz}, pitch {pitch:g} mm)",
@@ -579,7 +600,8 @@ def render_all(meshes: Mapping[int, trimesh.Trimesh], puzzle: Puzzle, out_dir: P
     jobs: list[tuple[tuple[str, ...], Callable[[], list[Path]]]] = [
         (("assembled.png", "exploded.png"), lambda: stills(out_dir)),
         (("pieces.png",), lambda: [render_pieces(pieces, key, out_dir / "pieces.png")]),
-        (("disassembly.gif",), lambda: [write_gif(disassembly_frames(pieces, puzzle), out_dir / "disassembly.gif")]),
+        (("disassembly.gif",), lambda: [write_gif(disassembly_frames(pieces, puzzle), out_dir / "disassembly.gif",
+                                               [p.color for p in pieces])]),
         (("disassembly.png",), lambda: [render_storyboard(pieces, puzzle, out_dir / "disassembly.png")]),
         (("source.png",), lambda: [render_source(source_mesh, grid, puzzle, out_dir / "source.png")]),
     ]

@@ -1,7 +1,10 @@
-"""Test helpers: a small hand-made puzzle, its piece meshes (built without ``generator.erosion``), and a
-counter of the piece colours seen in a picture."""
+"""Test helpers: a small hand-made puzzle, its piece meshes (built without ``generator.erosion``), its
+output folder (puzzle.json + STLs), and a counter of the piece colours seen in a picture."""
 
 from __future__ import annotations
+
+import json
+from pathlib import Path
 
 import numpy as np
 import trimesh
@@ -70,3 +73,19 @@ def palette_hits(image: Image.Image, count: int, min_pixels: int) -> set[int]:
     close = cos.max(axis=1) > np.cos(np.radians(4.0))
     counts = np.bincount(best[close], minlength=count)
     return {int(i) + 1 for i in np.flatnonzero(counts >= min_pixels)}
+
+
+def write_puzzle_dir(folder: Path, meshes, puzzle) -> Path:
+    """The parts of an ``interlock make`` folder that rendering reads: puzzle.json and STLs."""
+    (folder / "pieces").mkdir(parents=True)
+    pieces = []
+    for pid, mesh in meshes.items():
+        name = f"pieces/piece-{pid:02d}.stl"
+        mesh.export(folder / name)
+        pieces.append({"id": pid, "voxels": puzzle.piece_voxels(pid).tolist(), "direction": puzzle.direction_of(pid),
+                       "files": {"stl": name}})
+    doc = {"grid": {"shape": list(puzzle.labels.shape), "pitch": puzzle.pitch, "origin": puzzle.origin.tolist()},
+           "clearance": 0.125, "key": puzzle.key, "pieces": pieces,
+           "disassembly": [{"piece": s.piece, "direction": s.direction} for s in puzzle.disassembly]}
+    (folder / "puzzle.json").write_text(json.dumps(doc))
+    return folder

@@ -2,35 +2,16 @@
 
 from __future__ import annotations
 
-import json
-from pathlib import Path
-
 import numpy as np
 import pytest
 import trimesh
 from PIL import Image, ImageSequence
 
-from _render_helpers import palette_hits, toy_meshes, toy_puzzle
+from _render_helpers import palette_hits, toy_meshes, toy_puzzle, write_puzzle_dir
 from generator import render
 from generator.puzzle import VoxelGrid, direction_vector
 
 NAMES = ["assembled.png", "exploded.png", "pieces.png", "disassembly.gif", "disassembly.png", "source.png"]
-
-
-def write_puzzle_dir(folder: Path, meshes, puzzle) -> Path:
-    """The parts of an ``interlock make`` folder that rendering reads: puzzle.json and STLs."""
-    (folder / "pieces").mkdir(parents=True)
-    pieces = []
-    for pid, mesh in meshes.items():
-        name = f"pieces/piece-{pid:02d}.stl"
-        mesh.export(folder / name)
-        pieces.append({"id": pid, "voxels": puzzle.piece_voxels(pid).tolist(), "direction": puzzle.direction_of(pid),
-                       "files": {"stl": name}})
-    doc = {"grid": {"shape": list(puzzle.labels.shape), "pitch": puzzle.pitch, "origin": puzzle.origin.tolist()},
-           "clearance": 0.125, "key": puzzle.key, "pieces": pieces,
-           "disassembly": [{"piece": s.piece, "direction": s.direction} for s in puzzle.disassembly]}
-    (folder / "puzzle.json").write_text(json.dumps(doc))
-    return folder
 
 
 @pytest.fixture(scope="module")

@@ -14,7 +14,7 @@ import pytest
 from lxml import html as lxml_html
 from PIL import Image
 
-from _render_helpers import palette_hits, toy_meshes, toy_puzzle
+from _render_helpers import palette_hits, toy_meshes, toy_puzzle, write_puzzle_dir
 from generator import viewer
 from generator.errors import BadInputError
 
@@ -70,6 +70,32 @@ def test_open_viewer_without_browser_returns_the_address(page_file, monkeypatch)
     assert page_file.resolve().as_uri() in message and message.startswith("no graphical browser")
     with pytest.raises(BadInputError):
         viewer.open_viewer(page_file.parent / "missing")
+
+
+def test_open_viewer_uses_a_graphical_browser(page_file, monkeypatch):
+    opened = []
+
+    class FakeBrowser(webbrowser.BackgroundBrowser):
+        def open(self, url, new=0, autoraise=True):
+            opened.append(url)
+            return True
+
+    monkeypatch.setattr(webbrowser, "get", lambda *a, **k: FakeBrowser("fake"))
+    assert viewer.open_viewer(page_file) == f"opened {page_file.resolve().as_uri()}"
+    assert opened == [page_file.resolve().as_uri()]
+    # a console browser (lynx, w3m) cannot show WebGL: only the address is returned
+    monkeypatch.setattr(webbrowser, "get", lambda *a, **k: webbrowser.GenericBrowser("lynx"))
+    assert viewer.open_viewer(page_file).startswith("no graphical browser")
+    assert len(opened) == 1
+
+
+def test_open_viewer_writes_a_missing_page_from_puzzle_json(tmp_path, monkeypatch):
+    puzzle = toy_puzzle()
+    folder = write_puzzle_dir(tmp_path / "out", toy_meshes(puzzle), puzzle)
+    monkeypatch.setattr(webbrowser, "get", lambda *a, **k: (_ for _ in ()).throw(webbrowser.Error("none")))
+    message = viewer.open_viewer(folder)
+    assert (folder / "viewer.html").is_file() and (folder / "viewer.html").resolve().as_uri() in message
+    assert '"voxels":8' in (folder / "viewer.html").read_text()  # piece 4, from puzzle.json
 
 
 def _chromium() -> str:

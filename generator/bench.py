@@ -1,0 +1,1142 @@
+"""The benchmark suite behind ``interlock bench``: how fast, how far and how big, against Song et al. 2012.
+
+Six kinds of case, each run in a fresh child process (a fork server that has imported the stages once), so
+that peak memory (``ru_maxrss`` of the child) and failures are per case, and a per-case timeout holds:
+
+``song``
+    Song, Fu, Cohen-Or 2012, Table 1: solid cube 25^3 and the closed bunny near 30x29x23 and 20x19x15, at
+    the published piece counts, with the published minutes beside ours and the ratio.
+``records``
+    Most pieces reached on 4^3, 5^3 and 6^3 cubes (Song: 8, 13, 20): K goes up from 3 until an attempt
+    fails or the budget of the cube is spent.
+``corpus``
+    Every ``wt_*`` model of ../shared/models at 12 and 20 voxels (120 mm), K = 6 and 12, three seeds.
+``scaling``
+    Partition time against voxel count (K fixed) and against K (grid fixed), with the least-squares
+    growth exponent on log-log axes.
+``cad``
+    Our B-rep solids (:func:`generator.solids.piece_solid`) against two naive baselines that fuse one
+    inset box per voxel (one boolean at a time, and one multi-argument fuse). The baselines live here only.
+``verification``
+    Verification cost against partition cost, from every case that produced a puzzle.
+
+Every puzzle case records the fields of :data:`CASE_FIELDS`; times are in seconds, medians of
+:data:`REPEATS` runs when the first run is under :data:`SHORT_SECONDS`. ``run_bench`` writes
+``<out>/results.json`` (every raw figure), ``<out>/BENCHMARKS.md`` and ``<out>/benchmarks.png``; the full
+suite also writes ``BENCHMARKS.md`` and ``docs/benchmarks.png`` at the repository root (``--quick`` never
+touches them).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import multiprocessing
+import os
+import platform
+import resource
+import shutil
+import sys
+import tempfile
+import time
+import traceback
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from . import __version__
+from .errors import BadInputError, InterlockError, OutputError, UnreachableError
+
+__all__ = ["CASE_FIELDS", "Case", "SONG_TABLE1", "SONG_RECORDS", "run_bench", "run_case", "fit_exponent",
+           "inset_boxes"]
+
+#: Song, Fu, Cohen-Or 2012, Table 1: (model, grid, pieces, minutes).
+SONG_TABLE1: tuple[tuple[str, tuple[int, int, int], int, float], ...] = (
+    ("cube", (25, 25, 25), 10, 8.26),
+    ("cube", (25, 25, 25), 100, 16.17),
+    ("cube", (25, 25, 25), 500, 110.70),
+    ("bunny", (30, 29, 23), 10, 6.31),
+    ("bunny", (30, 29, 23), 75, 78.71),
+    ("bunny", (30, 29, 23), 150, 534.43),
+    ("bunny", (20, 19, 15), 75, 319.85),
+)
+#: Song 2012: most pieces of a recursive interlocking puzzle on small cubes (edge -> pieces).
+SONG_RECORDS: dict[int, int] = {4: 8, 5: 13, 6: 20}
+
+#: The fields every puzzle case (song, corpus, scaling) carries in results.json.
+CASE_FIELDS: tuple[str, ...] = (
+    "kind", "label", "model", "grid_shape", "voxels", "pieces_asked", "pieces_reached", "seed", "success",
+    "status", "error", "verification", "times", "runs", "peak_rss_mb", "start_rss_mb", "piece_cv",
+    "fill_ratio", "time_limit", "wall_seconds",
+)
+#: Every stage a puzzle case may time (None when the stage does not apply or was not run).
+STAGES: tuple[str, ...] = (
+    "load", "voxelize", "partition", "verify", "meshes", "solids", "export_stl", "export_step",
+    "export_3mf", "export_scad", "export_freecad", "export_burr", "render",
+)
+#: Runs shorter than this are repeated, and the median of REPEATS runs is kept.
+SHORT_SECONDS = 2.0
+REPEATS = 3
+#: Print clearance used for solids and exports (mm); cubes use a 1 mm pitch.
+CLEARANCE = 0.1
+#: Size of the mesh models (longest side, mm).
+MODEL_SIZE = 120.0
+BUNNY = "wt_organic_bunny_closed.off"
+
+_REPO_ROOT = Path(__file__).resolve().parent.parent
+_SHARED_MODELS = _REPO_ROOT.parent / "shared" / "models"
+_PRELOAD = ["numpy", "scipy.ndimage", "trimesh", "generator.load", "generator.voxelize", "generator.partition",
+            "generator.verify", "generator.erosion", "generator.solids", "generator.bench"]
+
+
+# ----------------------------------------------------------------------------------------------------------
+# case descriptions
+
+
+@dataclass
+class Case:
+    """One benchmark case, as handed to the child process.
+
+    ``model`` is ``"cube"`` (a solid ``cube``^3 block, 1 mm pitch) or the path of a mesh file, voxelized with
+    ``voxels`` cells along its longest side, or with the ``voxels`` whose grid is nearest ``target_shape``.
+    """
+
+    kind: str
+    label: str
+    model: str
+    pieces: int = 6
+    seed: int = 0
+    cube: int | None = None
+    voxels: int | None = None
+    target_shape: tuple[int, int, int] | None = None
+    size: float = MODEL_SIZE
+    time_limit: float = 60.0
+    timeout: float = 300.0
+    exports: bool = True
+    render: bool = False
+    repeat: bool = True
+    extra: dict = field(default_factory=dict)
+
+
+# ----------------------------------------------------------------------------------------------------------
+# helpers run inside the child
+
+
+def _rss_mb() -> float | None:
+    """Resident set size of this process now (Linux /proc), in MB."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return None
+
+
+def _peak_rss_mb() -> float:
+    """Peak resident set size of this process so far (``ru_maxrss``), in MB."""
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return peak / (1024.0 * 1024.0) if sys.platform == "darwin" else peak / 1024.0
+
+
+def _timed(fn: Callable[[], object], repeat: bool = True) -> tuple[object, float, int]:
+    """Run ``fn``; when it took under SHORT_SECONDS, run it REPEATS-1 more times. Returns (first result,
+    median seconds, runs)."""
+    started = time.perf_counter()
+    result = fn()
+    times = [time.perf_counter() - started]
+    if repeat and times[0] < SHORT_SECONDS:
+        for _ in range(REPEATS - 1):
+            started = time.perf_counter()
+            fn()
+            times.append(time.perf_counter() - started)
+    return result, float(np.median(times)), len(times)
+
+
+def _cube_grid(n: int):
+    from .puzzle import VoxelGrid
+
+    return VoxelGrid(filled=np.ones((n, n, n), bool), pitch=1.0, origin=np.zeros(3), mesh_volume=float(n**3))
+
+
+def _nearest_voxels(mesh, target: tuple[int, int, int]) -> int:
+    """The ``voxels`` (cells along the longest side) whose grid shape is nearest ``target``."""
+    from .voxelize import voxelize
+
+    best = None
+    for v in range(max(1, max(target) - 2), max(target) + 3):
+        shape = voxelize(mesh, voxels=v).shape
+        score = (sum(abs(a - b) for a, b in zip(sorted(shape), sorted(target))), abs(v - max(target)))
+        if best is None or score < best[0]:
+            best = (score, v)
+    return best[1]
+
+
+def _one_line(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return f"{type(exc).__name__}: {text[0] if text else ''}"
+
+
+def _base_record(case: Case) -> dict:
+    rec = {name: None for name in CASE_FIELDS}
+    rec.update(kind=case.kind, label=case.label, model=Path(case.model).stem if case.model != "cube" else "cube",
+               pieces_asked=case.pieces, seed=case.seed, success=False, status="error",
+               times={s: None for s in STAGES}, runs={}, time_limit=case.time_limit)
+    rec.update(case.extra)
+    return rec
+
+
+def _load_grid(case: Case, rec: dict):
+    """Load and voxelize (or build the cube); fills the grid fields of ``rec``. Returns (grid, mesh or None)."""
+    from .load import load_mesh
+    from .voxelize import voxelize
+
+    mesh = None
+    if case.model == "cube":
+        grid = _cube_grid(int(case.cube))
+    else:
+        loaded, rec["times"]["load"], rec["runs"]["load"] = _timed(
+            lambda: load_mesh(case.model, size=case.size), case.repeat)
+        mesh = loaded.mesh
+        voxels = case.voxels if case.voxels is not None else _nearest_voxels(mesh, case.target_shape)
+        rec["voxels_arg"] = voxels
+        grid, rec["times"]["voxelize"], rec["runs"]["voxelize"] = _timed(lambda: voxelize(mesh, voxels=voxels),
+                                                                         case.repeat)
+    rec["grid_shape"] = list(grid.shape)
+    rec["voxels"] = grid.count
+    rec["fill_ratio"] = float(grid.volume / grid.mesh_volume) if grid.mesh_volume else None
+    return grid, mesh
+
+
+def _partition(grid, pieces: int, seed: int, time_limit: float):
+    from .partition import PartitionOptions, partition
+
+    return partition(grid, PartitionOptions(pieces=pieces, seed=seed, time_limit=time_limit))
+
+
+def _verification(checks) -> dict:
+    failed = [c for c in checks if not c.ok]
+    return {"ok": not failed, "checks": {c.name: c.ok for c in checks},
+            "failed": [f"{c.name}: {c.detail}" for c in failed]}
+
+
+def _piece_cv(labels: np.ndarray) -> float:
+    counts = np.bincount(labels.ravel())[1:]
+    return float(counts.std() / counts.mean()) if counts.size and counts.mean() > 0 else 0.0
+
+
+def _exports(puzzle, meshes: dict, solids: dict, rec: dict, repeat: bool) -> None:
+    """Time every exporter into a scratch folder (deleted afterwards)."""
+    from .export_3mf import write_plate_3mf
+    from .export_burr import write_puzzlecad_scad, write_xmpuzzle
+    from .export_freecad import write_freecad_macro
+    from .export_scad import write_scad
+    from .export_step import write_assembly_step, write_piece_steps
+    from .export_stl import write_piece_stls
+    from .plate import layout_plates
+
+    errors = {}
+    with tempfile.TemporaryDirectory(prefix="interlock-bench-") as tmp:
+        work = Path(tmp)
+        state: dict = {}
+
+        def step():
+            write_piece_steps(solids, work, puzzle.key)
+            write_assembly_step(solids, work / "assembly.step", puzzle.key)
+
+        def plate():
+            state["layout"] = layout_plates(meshes)
+            write_plate_3mf(meshes, state["layout"], work / "plate.3mf")
+
+        def burr():
+            write_xmpuzzle(puzzle, work / "puzzle.xmpuzzle")
+            write_puzzlecad_scad(puzzle, work / "puzzlecad.scad", clearance=CLEARANCE)
+
+        jobs = [("export_stl", lambda: write_piece_stls(meshes, work)), ("export_step", step),
+                ("export_3mf", plate),
+                ("export_scad", lambda: write_scad(puzzle, CLEARANCE, work, layout=state.get("layout"))),
+                ("export_freecad", lambda: write_freecad_macro(puzzle, CLEARANCE, work)),
+                ("export_burr", burr)]
+        for name, job in jobs:
+            try:
+                _, rec["times"][name], rec["runs"][name] = _timed(job, repeat)
+            except Exception as exc:  # an exporter failing is a result to report, not a crash of the suite
+                errors[name] = _one_line(exc)
+    if errors:
+        rec["export_errors"] = errors
+
+
+def _puzzle_job(case: Case) -> dict:
+    """A puzzle case: every stage of ``interlock make`` timed on its own."""
+    from .erosion import eroded_volume, piece_mesh
+    from .solids import piece_solid
+    from .verify import verify_puzzle
+
+    rec = _base_record(case)
+    try:
+        grid, mesh = _load_grid(case, rec)
+    except BadInputError as exc:
+        rec.update(status="bad_input", error=_one_line(exc))
+        return rec
+    started = time.perf_counter()
+    try:
+        puzzle = _partition(grid, case.pieces, case.seed, case.time_limit)
+    except UnreachableError as exc:
+        rec["times"]["partition"] = time.perf_counter() - started
+        rec["runs"]["partition"] = 1
+        rec.update(status="unreachable", error=str(exc), pieces_reached=exc.best_pieces)
+        return rec
+    except BadInputError as exc:
+        rec.update(status="bad_input", error=_one_line(exc))
+        return rec
+    first = time.perf_counter() - started
+    times = [first]
+    if case.repeat and first < SHORT_SECONDS:
+        for _ in range(REPEATS - 1):
+            started = time.perf_counter()
+            _partition(grid, case.pieces, case.seed, case.time_limit)
+            times.append(time.perf_counter() - started)
+    rec["times"]["partition"], rec["runs"]["partition"] = float(np.median(times)), len(times)
+    rec["partition_stats"] = {k: v for k, v in puzzle.stats.items() if k != "seconds"}
+    rec["pieces_reached"] = puzzle.piece_count
+    rec["piece_cv"] = _piece_cv(puzzle.labels)
+    checks, rec["times"]["verify"], rec["runs"]["verify"] = _timed(
+        lambda: verify_puzzle(puzzle.labels, puzzle.disassembly, filled=grid.filled), case.repeat)
+    rec["verification"] = _verification(checks)
+    rec["success"] = rec["verification"]["ok"] and puzzle.piece_count == case.pieces
+    rec["status"] = "ok" if rec["verification"]["ok"] else "verify_failed"
+
+    cells = {p: puzzle.piece_voxels(p) for p in range(1, puzzle.piece_count + 1)}
+    meshes, rec["times"]["meshes"], rec["runs"]["meshes"] = _timed(
+        lambda: {p: (piece_mesh(c, puzzle.pitch, CLEARANCE, puzzle.origin), eroded_volume(c, puzzle.pitch, CLEARANCE))
+                 for p, c in cells.items()}, case.repeat)
+    meshes = {p: m for p, (m, _) in meshes.items()}
+    if case.exports:
+        try:
+            solids, rec["times"]["solids"], rec["runs"]["solids"] = _timed(
+                lambda: {p: piece_solid(c, puzzle.pitch, CLEARANCE, puzzle.origin) for p, c in cells.items()},
+                case.repeat)
+        except ValueError as exc:
+            rec["export_errors"] = {"solids": _one_line(exc)}
+        else:
+            _exports(puzzle, meshes, solids, rec, case.repeat)
+    if case.render:
+        from .render import render_all
+
+        with tempfile.TemporaryDirectory(prefix="interlock-bench-render-") as tmp:
+            try:
+                _, rec["times"]["render"], rec["runs"]["render"] = _timed(
+                    lambda: render_all(meshes, puzzle, Path(tmp), source_mesh=mesh, grid=grid), False)
+            except Exception as exc:
+                rec.setdefault("export_errors", {})["render"] = _one_line(exc)
+    return rec
+
+
+def _records_job(case: Case) -> dict:
+    """Most pieces on a ``cube``^3 block: K from ``extra['k_start']`` up until an attempt fails, the budget
+    (``time_limit`` seconds for the whole search) is spent, or ``extra['k_max']`` is reached."""
+    from .verify import verify_puzzle
+
+    rec = _base_record(case)
+    grid = _cube_grid(int(case.cube))
+    rec.update(grid_shape=list(grid.shape), voxels=grid.count, fill_ratio=1.0)
+    attempt_limit = float(case.extra.get("attempt_limit", case.time_limit))
+    k_max = case.extra.get("k_max")
+    began = time.perf_counter()
+    attempts, record, stop = [], None, "k_max reached"
+    k = int(case.extra.get("k_start", 3))
+    while k_max is None or k <= k_max:
+        remaining = case.time_limit - (time.perf_counter() - began)
+        if remaining < 1.0:
+            stop = "budget spent"
+            break
+        if 2 * k > grid.count:
+            stop = "too few voxels"
+            break
+        limit = min(attempt_limit, remaining)
+        started = time.perf_counter()
+        try:
+            puzzle = _partition(grid, k, case.seed, limit)
+        except UnreachableError as exc:
+            attempts.append({"pieces": k, "success": False, "seconds": time.perf_counter() - started,
+                             "time_limit": limit, "best_pieces": exc.best_pieces, "error": str(exc)})
+            stop = f"K={k} not reached in {limit:.0f} s (best {exc.best_pieces})"
+            break
+        seconds = time.perf_counter() - started
+        ok = all(c.ok for c in verify_puzzle(puzzle.labels, puzzle.disassembly, filled=grid.filled))
+        attempts.append({"pieces": k, "success": ok, "seconds": seconds, "time_limit": limit,
+                         "best_pieces": puzzle.piece_count, "verified": ok, "piece_cv": _piece_cv(puzzle.labels)})
+        if not ok:
+            stop = f"K={k} failed verification"
+            break
+        record = k
+        k += 1
+    rec.update(attempts=attempts, record=record, stop_reason=stop, pieces_reached=record or 0,
+               pieces_asked=attempts[-1]["pieces"] if attempts else None,
+               success=record is not None, status="ok", matches_song=bool(record and record >= rec["song_record"]),
+               wall_seconds=time.perf_counter() - began)
+    rec["times"]["partition"] = sum(a["seconds"] for a in attempts)
+    return rec
+
+
+def inset_boxes(cells: np.ndarray, pitch: float, clearance: float, origin=(0.0, 0.0, 0.0)) -> list:
+    """The naive baseline's input: one build123d box per voxel, each face on the piece's boundary moved in by
+    ``clearance`` (faces shared with a neighbour of the same piece stay, so the boxes touch). Benchmark only."""
+    from build123d import Plane, Solid
+
+    occupied = {tuple(c) for c in np.asarray(cells).tolist()}
+    origin = np.asarray(origin, dtype=float)
+    boxes = []
+    for cell in sorted(occupied):
+        lo, hi = [], []
+        for axis in range(3):
+            below, above = list(cell), list(cell)
+            below[axis] -= 1
+            above[axis] += 1
+            lo.append(origin[axis] + pitch * cell[axis] + (0.0 if tuple(below) in occupied else clearance))
+            hi.append(origin[axis] + pitch * (cell[axis] + 1) - (0.0 if tuple(above) in occupied else clearance))
+        boxes.append(Solid.make_box(hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2], Plane(origin=tuple(lo))))
+    return boxes
+
+
+def _cad_puzzle(case: Case):
+    grid = _cube_grid(int(case.cube))
+    return grid, _partition(grid, case.pieces, case.seed, case.time_limit)
+
+
+def _cad_ours_job(case: Case) -> dict:
+    """Our solids for every piece of the CAD puzzle, timed together and per piece."""
+    from .erosion import eroded_volume
+    from .solids import piece_solid, shape_is_valid
+
+    rec = _base_record(case)
+    grid, puzzle = _cad_puzzle(case)
+    rec.update(grid_shape=list(grid.shape), voxels=grid.count, pieces_reached=puzzle.piece_count, status="ok",
+               piece_cv=_piece_cv(puzzle.labels), fill_ratio=1.0)
+    cells = {p: puzzle.piece_voxels(p) for p in range(1, puzzle.piece_count + 1)}
+    per_piece = {}
+    for p, c in cells.items():
+        solid, seconds, runs = _timed(lambda c=c: piece_solid(c, puzzle.pitch, CLEARANCE, puzzle.origin), case.repeat)
+        per_piece[p] = {"voxels": len(c), "seconds": seconds, "runs": runs, "valid": shape_is_valid(solid),
+                        "faces": len(solid.faces()), "volume": float(solid.volume),
+                        "exact_volume": eroded_volume(c, puzzle.pitch, CLEARANCE)}
+    rec["per_piece"] = per_piece
+    rec["ours_seconds"] = sum(v["seconds"] for v in per_piece.values())
+    rec["times"]["solids"] = rec["ours_seconds"]
+    rec["success"] = all(v["valid"] for v in per_piece.values())
+    return rec
+
+
+def _cad_baseline_job(case: Case) -> dict:
+    """The two naive baselines on the pieces ``extra['subset']`` of the CAD puzzle (slow by design)."""
+    from .erosion import eroded_volume
+    from .solids import shape_is_valid
+
+    rec = _base_record(case)
+    grid, puzzle = _cad_puzzle(case)
+    rec.update(grid_shape=list(grid.shape), voxels=grid.count, pieces_reached=puzzle.piece_count, status="ok")
+    subset = {}
+    for p in case.extra["subset"]:
+        c = puzzle.piece_voxels(p)
+        entry: dict = {"voxels": len(c), "exact_volume": eroded_volume(c, puzzle.pitch, CLEARANCE)}
+        started = time.perf_counter()
+        boxes = inset_boxes(c, puzzle.pitch, CLEARANCE, puzzle.origin)
+        entry["boxes_seconds"] = time.perf_counter() - started
+        started = time.perf_counter()
+        shape = boxes[0]
+        for box in boxes[1:]:
+            shape = shape.fuse(box)
+        shape = shape.clean()
+        entry["sequential_seconds"] = entry["boxes_seconds"] + time.perf_counter() - started
+        entry["sequential"] = {"valid": shape_is_valid(shape), "faces": len(shape.faces()),
+                               "volume": float(shape.volume)}
+        print(f"      baseline piece {p} ({len(c)} voxels): one boolean at a time {entry['sequential_seconds']:.2f} s",
+              flush=True)
+        boxes = inset_boxes(c, puzzle.pitch, CLEARANCE, puzzle.origin)
+        started = time.perf_counter()
+        shape = boxes[0].fuse(*boxes[1:]).clean() if len(boxes) > 1 else boxes[0]
+        entry["multi_seconds"] = entry["boxes_seconds"] + time.perf_counter() - started
+        entry["multi"] = {"valid": shape_is_valid(shape), "faces": len(shape.faces()), "volume": float(shape.volume)}
+        print(f"      baseline piece {p}: one multi-argument fuse {entry['multi_seconds']:.2f} s", flush=True)
+        subset[p] = entry
+    rec["subset"] = subset
+    rec["success"] = True
+    return rec
+
+
+_JOBS: dict[str, Callable[[Case], dict]] = {"puzzle": _puzzle_job, "records": _records_job,
+                                            "cad_ours": _cad_ours_job, "cad_baseline": _cad_baseline_job}
+
+
+def run_case(job: str, case: Case) -> dict:
+    """Run one case in this process and return its record (the child side of :func:`_isolated`)."""
+    start_rss = _rss_mb()
+    began = time.perf_counter()
+    try:
+        rec = _JOBS[job](case)
+    except InterlockError as exc:
+        rec = _base_record(case)
+        rec.update(status="error", error=_one_line(exc))
+    rec["start_rss_mb"] = start_rss
+    rec["peak_rss_mb"] = _peak_rss_mb()
+    if rec.get("wall_seconds") is None:
+        rec["wall_seconds"] = time.perf_counter() - began
+    return rec
+
+
+def _child(conn, job: str, case: Case) -> None:
+    try:
+        rec = run_case(job, case)
+    except BaseException as exc:  # report any crash to the parent instead of dying silently
+        rec = _base_record(case)
+        rec.update(status="crashed", error=_one_line(exc), traceback=traceback.format_exc(limit=6),
+                   peak_rss_mb=_peak_rss_mb())
+    conn.send(rec)
+    conn.close()
+
+
+# ----------------------------------------------------------------------------------------------------------
+# parent side
+
+
+class _Runner:
+    """Runs cases one after another, each in a fresh process forked from a server that imported the stages."""
+
+    def __init__(self) -> None:
+        self.ctx = multiprocessing.get_context("forkserver")
+        self.ctx.set_forkserver_preload(_PRELOAD)
+
+    def run(self, job: str, case: Case) -> dict:
+        parent, child = self.ctx.Pipe(duplex=False)
+        process = self.ctx.Process(target=_child, args=(child, job, case), daemon=True)
+        started = time.perf_counter()
+        process.start()
+        child.close()
+        rec = None
+        try:
+            if parent.poll(case.timeout):
+                rec = parent.recv()
+        except (EOFError, OSError):
+            rec = None
+        finally:
+            if rec is None and process.is_alive():
+                process.terminate()
+            process.join(10)
+            if process.is_alive():
+                process.kill()
+                process.join()
+            parent.close()
+        if rec is None:
+            rec = _base_record(case)
+            timed_out = time.perf_counter() - started >= case.timeout
+            rec.update(status="timeout" if timed_out else "crashed",
+                       error=(f"no result within the case timeout of {case.timeout:.0f} s" if timed_out else
+                              f"the case process died (exit code {process.exitcode})"))
+        rec["case_seconds"] = time.perf_counter() - started
+        return rec
+
+
+def _fmt(x, digits: int = 3) -> str:
+    if x is None or (isinstance(x, float) and not math.isfinite(x)):
+        return "–"
+    if isinstance(x, (int, np.integer)) and not isinstance(x, bool):
+        return str(int(x))
+    if abs(x) >= 1000:
+        return f"{x:,.0f}"
+    return f"{x:.{digits}g}"
+
+
+def _shape(rec: dict) -> str:
+    return "x".join(str(s) for s in rec["grid_shape"]) if rec.get("grid_shape") else "–"
+
+
+def _line(rec: dict) -> str:
+    """One progress line for a finished case."""
+    t = rec.get("times") or {}
+    head = f"{rec['label']} K={rec['pieces_asked']} seed {rec['seed']} [{_shape(rec)}, {_fmt(rec.get('voxels'))} vox]"
+    if rec["kind"] == "records" and rec["status"] == "ok":
+        return f"{rec['label']}: record {rec.get('record')} pieces (Song {rec.get('song_record')}), stopped: " \
+               f"{rec.get('stop_reason')} | peak {_fmt(rec.get('peak_rss_mb'))} MB"
+    if rec["status"] == "ok":
+        ver = "verified" if (rec.get("verification") or {}).get("ok", True) else "NOT VERIFIED"
+        body = f"ok {rec['pieces_reached']} pieces, partition {_fmt(t.get('partition'))} s, verify " \
+               f"{_fmt(t.get('verify'))} s, {ver}"
+    elif rec["status"] == "unreachable":
+        body = f"FAILED: best {rec['pieces_reached']} of {rec['pieces_asked']} pieces in {_fmt(t.get('partition'))} s"
+    else:
+        body = f"{rec['status'].upper()}: {rec.get('error')}"
+    return f"{head}: {body} | peak {_fmt(rec.get('peak_rss_mb'))} MB"
+
+
+@dataclass
+class _Plan:
+    """What a suite runs; the quick plan is one small case of each kind."""
+
+    song: list[Case]
+    records: list[Case]
+    corpus: list[Case]
+    scaling: list[Case]
+    cad: Case
+    cad_subset_note: str
+    notes: list[str]
+
+
+def _shared(name: str) -> Path | None:
+    path = _SHARED_MODELS / name
+    return path if path.is_file() else None
+
+
+def _plan(quick: bool) -> _Plan:
+    notes: list[str] = []
+    bunny = _shared(BUNNY)
+    wt_models = sorted(p for p in _SHARED_MODELS.glob("wt_*") if p.is_file()) if _SHARED_MODELS.is_dir() else []
+    if not wt_models:
+        notes.append(f"corpus skipped: {_SHARED_MODELS} is absent (it exists only beside the development checkout)")
+    if quick:
+        song = [Case("song", "cube 8^3 (quick stand-in, not a Song case)", "cube", pieces=6, cube=8, time_limit=30,
+                     timeout=90, extra={"song_minutes": None})]
+        records = [Case("records", "cube 4^3", "cube", cube=4, time_limit=10, timeout=40, repeat=False,
+                        extra={"song_record": SONG_RECORDS[4], "k_start": 3, "k_max": 6, "attempt_limit": 10})]
+        corpus = []
+        if wt_models:
+            model = bunny or wt_models[0]
+            corpus = [Case("corpus", model.stem, str(model), pieces=6, voxels=10, time_limit=15, timeout=60,
+                           exports=False, extra={"voxels_asked": 10})]
+        scaling = [Case("scaling", f"cube {n}^3", "cube", pieces=5, cube=n, time_limit=20, timeout=60,
+                        exports=False, extra={"series": "grid"}) for n in (6, 8, 10)]
+        scaling += [Case("scaling", "cube 8^3", "cube", pieces=k, cube=8, time_limit=20, timeout=60, exports=False,
+                         extra={"series": "pieces"}) for k in (4, 6, 8)]
+        cad = Case("cad", "cube 8^3", "cube", pieces=6, cube=8, time_limit=30, timeout=90,
+                   extra={"subset": [1], "baseline_timeout": 90})
+        for case in [*song, *records, *corpus, *scaling, cad]:
+            case.repeat = False  # a smoke run: every stage once
+        return _Plan(song, records, corpus, scaling, cad, "piece 1", notes)
+
+    song = []
+    for model, target, k, minutes in SONG_TABLE1:
+        limit = 120.0 if k <= 10 else 240.0
+        extra = {"song_minutes": minutes, "song_grid": list(target)}
+        if model == "cube":
+            song.append(Case("song", "cube 25^3", "cube", pieces=k, cube=target[0], time_limit=limit,
+                             timeout=limit + 600, extra=extra))
+        elif bunny is not None:
+            song.append(Case("song", f"bunny ~{'x'.join(map(str, target))}", str(bunny), pieces=k,
+                             target_shape=target, time_limit=limit, timeout=limit + 600,
+                             render=(k == 10 and target[0] == 30), extra=extra))
+        else:
+            notes.append(f"Song case bunny {target} K={k} skipped: {BUNNY} is absent")
+    records = [Case("records", f"cube {n}^3", "cube", cube=n, time_limit=150, timeout=240, repeat=False,
+                    extra={"song_record": r, "k_start": 3, "k_max": None, "attempt_limit": 45})
+               for n, r in SONG_RECORDS.items()]
+    corpus = [Case("corpus", m.stem, str(m), pieces=k, seed=s, voxels=v, time_limit=10, timeout=90, exports=False,
+                   extra={"voxels_asked": v})
+              for m in wt_models for v in (12, 20) for k in (6, 12) for s in (0, 1, 2)]
+    if bunny is not None:
+        scaling = [Case("scaling", f"bunny {v} voxels", str(bunny), pieces=10, voxels=v, time_limit=120,
+                        timeout=400, exports=False, extra={"series": "grid"}) for v in (10, 20, 40, 60)]
+        scaling += [Case("scaling", "bunny 30 voxels", str(bunny), pieces=k, voxels=30, time_limit=120, timeout=400,
+                         exports=False, extra={"series": "pieces"}) for k in (5, 10, 20, 50, 100, 200)]
+    else:
+        scaling = [Case("scaling", f"cube {n}^3", "cube", pieces=10, cube=n, time_limit=120, timeout=400,
+                        exports=False, extra={"series": "grid"}) for n in (10, 20, 40, 60)]
+        scaling += [Case("scaling", "cube 20^3", "cube", pieces=k, cube=20, time_limit=120, timeout=400,
+                         exports=False, extra={"series": "pieces"}) for k in (5, 10, 20, 50, 100, 200)]
+    cad = Case("cad", "cube 22^3", "cube", pieces=10, cube=22, time_limit=120, timeout=600,
+               extra={"subset": [1, 2], "baseline_timeout": 900})
+    return _Plan(song, records, corpus, scaling, cad, "pieces 1 and 2", notes)
+
+
+# ----------------------------------------------------------------------------------------------------------
+# summaries
+
+
+def fit_exponent(xs, ys) -> dict:
+    """Least-squares slope of log(y) against log(x): the growth exponent, with R^2 and the points used."""
+    pts = [(float(x), float(y)) for x, y in zip(xs, ys) if x and y and x > 0 and y > 0]
+    if len(pts) < 2 or len({x for x, _ in pts}) < 2:
+        return {"exponent": None, "r2": None, "points": len(pts)}
+    lx, ly = np.log([p[0] for p in pts]), np.log([p[1] for p in pts])
+    slope, intercept = np.polyfit(lx, ly, 1)
+    resid = ly - (slope * lx + intercept)
+    total = float(((ly - ly.mean()) ** 2).sum())
+    r2 = 1.0 - float((resid**2).sum()) / total if total > 0 else 1.0
+    return {"exponent": float(slope), "intercept": float(intercept), "r2": r2, "points": len(pts)}
+
+
+def _median(values) -> float | None:
+    values = [v for v in values if v is not None]
+    return float(np.median(values)) if values else None
+
+
+def _total_time(rec: dict) -> float | None:
+    t = [v for v in (rec.get("times") or {}).values() if v is not None]
+    return float(sum(t)) if t else None
+
+
+def _song_summary(cases: list[dict]) -> list[dict]:
+    rows = []
+    for rec in cases:
+        part = rec["times"].get("partition")
+        minutes = rec.get("song_minutes")
+        ours = part / 60.0 if part is not None else None
+        row = {"label": rec["label"], "pieces": rec["pieces_asked"], "reached": rec["pieces_reached"],
+               "success": rec["success"], "our_minutes": ours, "song_minutes": minutes,
+               "ratio": ours / minutes if rec["success"] and ours is not None and minutes else None}
+        rec["our_minutes"], rec["ratio"] = row["our_minutes"], row["ratio"]
+        rows.append(row)
+    return rows
+
+
+def _corpus_summary(cases: list[dict]) -> dict:
+    models: dict[str, dict] = {}
+    for rec in cases:
+        m = models.setdefault(rec["model"], {"runs": 0, "successes": 0, "statuses": {}, "partition": [],
+                                             "total": [], "grids": {}, "fill": [], "failure": None})
+        if rec.get("fill_ratio") is not None:
+            m["fill"].append(rec["fill_ratio"])
+        if not rec["success"] and m["failure"] is None:
+            m["failure"] = (f"{rec['voxels_asked']} voxels K={rec['pieces_asked']} seed {rec['seed']}: "
+                            + _why(rec))[:140]
+        m["runs"] += 1
+        m["successes"] += int(bool(rec["success"]))
+        m["statuses"][rec["status"]] = m["statuses"].get(rec["status"], 0) + 1
+        if rec.get("grid_shape"):
+            m["grids"][str(rec.get("voxels_asked"))] = _shape(rec)
+        if rec["success"]:
+            m["partition"].append(rec["times"]["partition"])
+            m["total"].append(_total_time(rec))
+    out = {}
+    for name, m in models.items():
+        out[name] = {"runs": m["runs"], "successes": m["successes"], "success_rate": m["successes"] / m["runs"],
+                     "statuses": m["statuses"], "grids": m["grids"],
+                     "median_partition_seconds": _median(m["partition"]),
+                     "median_total_seconds": _median(m["total"]), "median_fill": _median(m["fill"]),
+                     "first_failure": m["failure"]}
+    groups = {}
+    for rec in cases:
+        key = f"{rec.get('voxels_asked')} voxels, K={rec['pieces_asked']}"
+        g = groups.setdefault(key, {"runs": 0, "successes": 0, "partition": []})
+        g["runs"] += 1
+        g["successes"] += int(bool(rec["success"]))
+        if rec["success"]:
+            g["partition"].append(rec["times"]["partition"])
+    groups = {k: {"runs": g["runs"], "successes": g["successes"], "success_rate": g["successes"] / g["runs"],
+                  "median_partition_seconds": _median(g["partition"])} for k, g in groups.items()}
+    runs = len(cases)
+    ok = sum(bool(r["success"]) for r in cases)
+    return {"models": out, "groups": groups, "runs": runs, "successes": ok,
+            "success_rate": ok / runs if runs else None,
+            "median_partition_seconds": _median([r["times"]["partition"] for r in cases if r["success"]]),
+            "median_total_seconds": _median([_total_time(r) for r in cases if r["success"]])}
+
+
+def _scaling_summary(cases: list[dict]) -> dict:
+    out = {}
+    for series, xkey in (("grid", "voxels"), ("pieces", "pieces_asked")):
+        rows = [r for r in cases if r.get("series") == series]
+        ok = [r for r in rows if r["success"]]
+        out[series] = {"x": xkey, "fit": fit_exponent([r[xkey] for r in ok], [r["times"]["partition"] for r in ok]),
+                       "points": [{"x": r[xkey], "seconds": r["times"]["partition"], "success": r["success"],
+                                   "reached": r["pieces_reached"], "grid": _shape(r)} for r in rows]}
+    return out
+
+
+def _cad_summary(ours: dict, base: dict, subset_note: str) -> dict:
+    out = {"subset_note": subset_note, "ours_status": ours["status"], "baseline_status": base["status"]}
+    if ours["status"] != "ok":
+        return out
+    per = ours["per_piece"]
+    total_vox = sum(v["voxels"] for v in per.values())
+    out.update(voxels=total_vox, pieces=len(per), ours_seconds=ours["ours_seconds"],
+               ours_per_voxel=ours["ours_seconds"] / total_vox, ours_valid=ours["success"])
+    if base["status"] != "ok":
+        out["baseline_error"] = base.get("error")
+        return out
+    sub = base["subset"]
+    sub_ids = list(sub)
+    sub_vox = sum(sub[p]["voxels"] for p in sub_ids)
+    ours_sub = sum(per[int(p)]["seconds"] if int(p) in per else per[str(p)]["seconds"] for p in sub_ids)
+    seq = sum(sub[p]["sequential_seconds"] for p in sub_ids)
+    multi = sum(sub[p]["multi_seconds"] for p in sub_ids)
+    out.update(subset_pieces=[int(p) for p in sub_ids], subset_voxels=sub_vox, subset_ours_seconds=ours_sub,
+               subset_sequential_seconds=seq, subset_multi_seconds=multi,
+               sequential_vs_ours_subset=seq / ours_sub, multi_vs_ours_subset=multi / ours_sub,
+               sequential_estimated_seconds=seq / sub_vox * total_vox, multi_estimated_seconds=multi / sub_vox * total_vox)
+    out["subset_exact_volume"] = sum(sub[p]["exact_volume"] for p in sub_ids)
+    out["subset_sequential_volume"] = sum(sub[p]["sequential"]["volume"] for p in sub_ids)
+    out["subset_multi_volume"] = sum(sub[p]["multi"]["volume"] for p in sub_ids)
+    out["baselines_valid"] = all(sub[p]["sequential"]["valid"] and sub[p]["multi"]["valid"] for p in sub_ids)
+    out["subset_faces"] = {"ours": sum(per[int(p)]["faces"] for p in sub_ids),
+                           "sequential": sum(sub[p]["sequential"]["faces"] for p in sub_ids),
+                           "multi": sum(sub[p]["multi"]["faces"] for p in sub_ids)}
+    out["sequential_vs_ours_estimated"] = out["sequential_estimated_seconds"] / ours["ours_seconds"]
+    out["multi_vs_ours_estimated"] = out["multi_estimated_seconds"] / ours["ours_seconds"]
+    return out
+
+
+def _verification_summary(cases: list[dict]) -> dict:
+    rows = []
+    for rec in cases:
+        t = rec.get("times") or {}
+        if rec.get("verification") and t.get("verify") is not None and t.get("partition"):
+            rows.append({"kind": rec["kind"], "label": rec["label"], "pieces": rec["pieces_reached"],
+                         "voxels": rec["voxels"], "partition_seconds": t["partition"], "verify_seconds": t["verify"],
+                         "ratio": t["verify"] / t["partition"], "ok": rec["verification"]["ok"]})
+    ratios = [r["ratio"] for r in rows]
+    return {"cases": len(rows), "median_ratio": _median(ratios), "max_ratio": max(ratios) if ratios else None,
+            "all_verified": all(r["ok"] for r in rows), "rows": rows,
+            "fit_verify_vs_voxels": fit_exponent([r["voxels"] for r in rows], [r["verify_seconds"] for r in rows])}
+
+
+# ----------------------------------------------------------------------------------------------------------
+# report
+
+
+def _plot(results: dict, path: Path) -> str | None:
+    """Partition time against voxel count and against pieces, log axes. Returns a note when not drawn."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return "plot not drawn: matplotlib is not installed"
+    scaling = results["summaries"]["scaling"]
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    for ax, series, xlabel in ((axes[0], "grid", "voxels (filled cells)"), (axes[1], "pieces", "pieces K")):
+        pts = scaling[series]["points"]
+        ok = [p for p in pts if p["success"]]
+        bad = [p for p in pts if not p["success"] and p["seconds"]]
+        if ok:
+            ax.plot([p["x"] for p in ok], [p["seconds"] for p in ok], "o-", color="tab:blue", label="ours (partition)")
+        if bad:
+            ax.plot([p["x"] for p in bad], [p["seconds"] for p in bad], "x", color="tab:red", markersize=9,
+                    label="ours: not reached (time limit)")
+        fit = scaling[series]["fit"]
+        if fit.get("exponent") is not None and ok:
+            xs = np.geomspace(min(p["x"] for p in ok), max(p["x"] for p in ok), 20)
+            ax.plot(xs, np.exp(fit["intercept"]) * xs ** fit["exponent"], "--", color="gray",
+                    label=f"fit: t ~ x^{fit['exponent']:.2f}")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel("seconds")
+        ax.grid(True, which="both", alpha=0.3)
+        if pts:
+            ax.set_title(f"{series}: {results['scaling_model']}")
+    song_pts = [(r["pieces_asked"], r["song_minutes"] * 60) for r in results["cases"]
+                if r["kind"] == "song" and r.get("song_minutes") and r.get("song_grid") == [30, 29, 23]]
+    if song_pts and "bunny" in results["scaling_model"]:
+        axes[1].plot(*zip(*song_pts), "s", color="tab:orange", label="Song 2012, bunny ~30x29x23 (published)")
+    for ax in axes:
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110, metadata={"Software": None})
+    plt.close(fig)
+    return None
+
+
+def _table(header: list[str], rows: list[list]) -> list[str]:
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+    return lines + [""]
+
+
+def _ver(rec: dict) -> str:
+    v = rec.get("verification")
+    if v is None:
+        return "–"
+    return "yes" if v["ok"] else "NO: " + "; ".join(v["failed"])[:80]
+
+
+def _why(rec: dict) -> str:
+    if rec["status"] == "ok":
+        return ""
+    if rec["status"] == "unreachable":
+        return f"best {rec['pieces_reached']} pieces in {_fmt(rec['times'].get('partition'))} s"
+    return f"{rec['status']}: {(rec.get('error') or '')[:90]}"
+
+
+def markdown(results: dict, image: str | None) -> str:
+    """BENCHMARKS.md from results.json's dict; ``image`` is the plot's relative path (None: no plot)."""
+    S = results["summaries"]
+    cases = results["cases"]
+    env = results["environment"]
+    out = ["# Benchmarks", "",
+           f"Generated by `interlock bench{' --quick' if results['quick'] else ''}` (interlock {results['version']}); "
+           f"raw figures in `{results['results_file']}`. Suite wall time {_fmt(results['wall_seconds'] / 60)} min.", "",
+           f"Machine: {env['cpu']}, {env['cpus']} logical CPUs (shared with other work while this ran), "
+           f"{_fmt(env['memory_gb'])} GB RAM; Python {env['python']}, numpy {env['numpy']}, build123d "
+           f"{env['build123d']}, {env['platform']}.", "",
+           "Method: every case runs in a fresh child process forked from a server that has imported the stages once "
+           "(so a crash or a runaway case is isolated, with a per-case timeout). *Peak MB* is that child's "
+           f"`ru_maxrss`, which includes the ~{_fmt(results.get('baseline_rss_mb'))} MB the imported libraries "
+           f"occupy before any work. Times are seconds of wall clock; "
+           + ("this quick smoke run times every stage once. " if results["quick"] else
+              f"a stage that took under {SHORT_SECONDS:g} s is run {REPEATS} times and the median kept. ")
+           + f"Cubes are solid blocks at 1 mm pitch; meshes are scaled to "
+           f"{MODEL_SIZE:g} mm; clearance {CLEARANCE} mm. *Piece CV* is the coefficient of variation of the "
+           "pieces' voxel counts; *fill* is voxel volume over mesh volume.", ""]
+    for note in results["notes"]:
+        out.append(f"- Note: {note}")
+    if results["notes"]:
+        out.append("")
+    if image:
+        out += [f"![partition time against voxels and pieces]({image})", ""]
+
+    out += ["## 1. Song et al. 2012, Table 1", "",
+            "Ours is the partition stage (the recursive interlocking search); Song's minutes are the published "
+            "figures from their own machine, so the ratio (ours / Song) compares implementations and hardware "
+            "together. A failed case shows the most pieces reached within its time limit.", ""]
+    rows = []
+    for r in [c for c in cases if c["kind"] == "song"]:
+        ours = r.get("our_minutes")
+        rows.append([r["label"], _shape(r), _fmt(r["voxels"]), r["pieces_asked"], _fmt(r["pieces_reached"]),
+                     r["seed"], _fmt(r["times"].get("partition")), _fmt(ours), _fmt(r.get("song_minutes")),
+                     _fmt(r.get("ratio")) if r.get("ratio") is not None else ("–" if r["success"] else
+                                                                             f"> {_fmt((ours or 0) / r['song_minutes'])}"
+                                                                             if r.get("song_minutes") and ours else "–"),
+                     _ver(r), _fmt(r.get("piece_cv")), _fmt(r.get("fill_ratio")), _fmt(r.get("peak_rss_mb")),
+                     _why(r)])
+    out += _table(["case", "grid", "voxels", "K", "reached", "seed", "partition s", "ours min", "Song min",
+                   "ours/Song", "verified", "piece CV", "fill", "peak MB", "failure"], rows)
+
+    out += ["## 2. Records: most pieces on small cubes", "",
+            "K goes up from 3 with one seed until an attempt is not reached within its limit (or the cube's budget "
+            "is spent); every reached puzzle is verified.", ""]
+    rows = []
+    for r in [c for c in cases if c["kind"] == "records"]:
+        tried = ", ".join(f"{a['pieces']}:{_fmt(a['seconds'], 2)}s{'' if a['success'] else ' ✗'}"
+                          for a in r.get("attempts") or [])
+        rows.append([r["label"], r.get("song_record"), _fmt(r.get("record")), "yes" if r.get("matches_song") else "no",
+                     r.get("stop_reason") or r.get("error"), _fmt(r.get("peak_rss_mb")), tried])
+    out += _table(["cube", "Song", "ours", ">= Song", "stopped because", "peak MB", "K: partition time"], rows)
+
+    out += ["## 3. Corpus", ""]
+    C = S.get("corpus")
+    if not C or not C.get("runs"):
+        out += ["Not run: " + next((n for n in results["notes"] if n.startswith("corpus")), "no models") + ".", ""]
+    else:
+        out += [f"{C['runs']} runs, {C['successes']} verified puzzles (success rate {_fmt(100 * C['success_rate'])} %); "
+                f"median partition {_fmt(C['median_partition_seconds'])} s, median of all stages "
+                f"{_fmt(C['median_total_seconds'])} s (load, voxelize, partition, verify, meshes; exports are "
+                "timed in the other sections). Grids are the voxels asked along the longest side and the grid "
+                "made; fill is the median voxel volume over mesh volume.", ""]
+        rows = []
+        for name, m in C["models"].items():
+            rows.append([name, ", ".join(f"{k}: {v}" for k, v in m["grids"].items()), f"{m['successes']}/{m['runs']}",
+                         _fmt(m["median_fill"]), _fmt(m["median_partition_seconds"]), _fmt(m["median_total_seconds"]),
+                         ", ".join(f"{k} {v}" for k, v in sorted(m["statuses"].items())), m["first_failure"] or ""])
+        out += _table(["model", "grids", "verified", "fill", "median partition s", "median total s", "outcomes",
+                       "first failure"], rows)
+        rows = [[k, f"{g['successes']}/{g['runs']}", _fmt(g["median_partition_seconds"])] for k, g in C["groups"].items()]
+        out += _table(["setting", "verified", "median partition s"], rows)
+
+    out += ["## 4. Scaling", ""]
+    for series, title in (("grid", "against grid size (K fixed)"), ("pieces", "against pieces (grid fixed)")):
+        sc = S["scaling"][series]
+        fit = sc["fit"]
+        rows = [[p["grid"], _fmt(p["x"]), _fmt(p["seconds"]), "yes" if p["success"] else f"no (best {p['reached']})"]
+                for p in sc["points"]]
+        out += [f"Partition time {title}, {results['scaling_model']}: growth exponent "
+                f"{_fmt(fit['exponent'])} (least squares on log-log over {fit['points']} reached points, "
+                f"R² {_fmt(fit['r2'])}).", ""]
+        out += _table(["grid", "voxels" if series == "grid" else "K", "partition s", "reached"], rows)
+
+    out += ["## 5. CAD solids: ours against per-voxel boolean fusion", ""]
+    cad = S["cad"]
+    if cad.get("ours_seconds") is None:
+        out += [f"Not measured: {cad.get('ours_status')}, {cad.get('ours_error', '')}", ""]
+    else:
+        out += [f"Puzzle: {results['cad_label']}, {cad['pieces']} pieces, {cad['voxels']} voxels. Ours "
+                f"(`generator.solids.piece_solid`, every piece): {_fmt(cad['ours_seconds'])} s "
+                f"({_fmt(cad['ours_per_voxel'] * 1000)} ms per voxel), all valid: {cad['ours_valid']}.", ""]
+        if cad.get("subset_sequential_seconds") is not None:
+            out += [f"The baselines build one box per voxel (faces on the piece boundary inset by the clearance) "
+                    f"and fuse them with build123d, (a) one boolean at a time then `clean()`, (b) "
+                    f"`boxes[0].fuse(*boxes[1:]).clean()`. They are slow, so they ran only on {cad['subset_note']} "
+                    f"({cad['subset_voxels']} voxels) in the same run; the whole-puzzle baseline figures are "
+                    "**extrapolated linearly per voxel** from that subset (an optimistic estimate for (a), whose "
+                    "cost grows faster than linearly with the piece). The inset-box union also keeps the "
+                    "clearance-sized slivers at concave edges that the exact erosion removes: on the subset its "
+                    f"volume is {_fmt(cad['subset_sequential_volume'], 6)} mm³ (one at a time) and "
+                    f"{_fmt(cad['subset_multi_volume'], 6)} mm³ (multi-argument) against "
+                    f"{_fmt(cad['subset_exact_volume'], 6)} mm³ exact; faces: ours {cad['subset_faces']['ours']}, "
+                    f"(a) {cad['subset_faces']['sequential']}, (b) {cad['subset_faces']['multi']}; baseline "
+                    f"solids valid: {cad['baselines_valid']}.", ""]
+            rows = [["ours", _fmt(cad["subset_ours_seconds"]), "1", _fmt(cad["ours_seconds"]), "1"],
+                    ["(a) one boolean at a time", _fmt(cad["subset_sequential_seconds"]),
+                     _fmt(cad["sequential_vs_ours_subset"]), _fmt(cad["sequential_estimated_seconds"]) + " (est.)",
+                     _fmt(cad["sequential_vs_ours_estimated"]) + " (est.)"],
+                    ["(b) one multi-argument fuse", _fmt(cad["subset_multi_seconds"]),
+                     _fmt(cad["multi_vs_ours_subset"]), _fmt(cad["multi_estimated_seconds"]) + " (est.)",
+                     _fmt(cad["multi_vs_ours_estimated"]) + " (est.)"]]
+            out += _table(["method", "subset s (measured)", "x ours (subset)", "whole puzzle s", "x ours (whole)"],
+                          rows)
+        else:
+            out += [f"Baselines not measured: {cad.get('baseline_status')}: {cad.get('baseline_error')}", ""]
+
+    V = S["verification"]
+    out += ["## 6. Verification cost against partition cost", "",
+            f"Over {V['cases']} generated puzzles, verification took a median {_fmt(V['median_ratio'])} x the "
+            f"partition time (max {_fmt(V['max_ratio'])} x); every puzzle verified: {V['all_verified']}. Verify time "
+            f"grows like voxels^{_fmt(V['fit_verify_vs_voxels']['exponent'])} across these cases.", ""]
+    rows = [[r["kind"], r["label"], _fmt(r["voxels"]), _fmt(r["pieces"]), _fmt(r["partition_seconds"]),
+             _fmt(r["verify_seconds"]), _fmt(r["ratio"])] for r in V["rows"] if r["kind"] != "corpus"]
+    out += _table(["kind", "case", "voxels", "pieces", "partition s", "verify s", "verify/partition"], rows)
+
+    out += ["## Stage times of the full-pipeline cases", "",
+            "Seconds per stage (meshes = eroded triangle meshes and volumes; solids = B-rep per piece; "
+            "export_step writes one file per piece and the assembly; export_3mf includes the plate layout).", ""]
+    stage_cols = [s for s in STAGES if any((c.get("times") or {}).get(s) is not None
+                                           for c in cases if c["kind"] == "song")]
+    rows = []
+    for r in [c for c in cases if c["kind"] == "song" and c["status"] == "ok"]:
+        rows.append([f"{r['label']} K={r['pieces_asked']}"] + [_fmt(r["times"].get(s)) for s in stage_cols]
+                    + [_fmt(r.get("peak_rss_mb"))])
+    out += _table(["case"] + stage_cols + ["peak MB"], rows)
+    return "\n".join(out).rstrip() + "\n"
+
+
+def _environment() -> dict:
+    import build123d
+
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    try:
+        memory = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 1024**3
+    except (ValueError, OSError, AttributeError):
+        memory = None
+    return {"cpu": cpu, "cpus": os.cpu_count(), "memory_gb": memory, "python": platform.python_version(),
+            "numpy": np.__version__, "build123d": getattr(build123d, "__version__", "?"),
+            "platform": platform.platform(terse=True)}
+
+
+# ----------------------------------------------------------------------------------------------------------
+# entry point
+
+
+def run_bench(quick: bool, out_dir: Path) -> int:
+    """Run the suite (``quick``: one small case of each kind, under a minute) and write the results.
+
+    Writes ``out_dir/results.json``, ``out_dir/BENCHMARKS.md`` and ``out_dir/benchmarks.png``; the full suite
+    also writes ``BENCHMARKS.md`` and ``docs/benchmarks.png`` at the repository root. Returns 0, or 1 when a
+    generated puzzle failed verification.
+    """
+    out_dir = Path(out_dir)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(f"{out_dir}: cannot create the benchmark folder: {exc.strerror or exc}") from exc
+    began = time.perf_counter()
+    plan = _plan(quick)
+    runner = _Runner()
+    cases: list[dict] = []
+    print(f"interlock bench{' --quick' if quick else ''}: results go to {out_dir}", flush=True)
+    for note in plan.notes:
+        print(f"  note: {note}", flush=True)
+
+    def section(title: str, items: list[Case], job: str = "puzzle") -> list[dict]:
+        print(f"== {title} ({len(items)} case{'s' if len(items) != 1 else ''})", flush=True)
+        done: list[dict] = []
+        failed_grids: dict[tuple, dict] = {}
+        for n, case in enumerate(items, 1):
+            grid_key = (case.model, case.voxels, case.cube, case.size)
+            if case.kind == "corpus" and grid_key in failed_grids:
+                rec = _base_record(case)
+                prior = failed_grids[grid_key]
+                rec.update(status=prior["status"], error=prior["error"], not_run="same grid failed to load or "
+                           "voxelize in an earlier case", voxels_asked=case.voxels)
+            else:
+                print(f"  [{case.kind} {n}/{len(items)}] {case.label} K={case.pieces} seed {case.seed} ...",
+                      flush=True)
+                rec = runner.run(job, case)
+                if rec["status"] == "bad_input" and rec.get("grid_shape") is None:
+                    failed_grids[grid_key] = rec
+            print(f"    {_line(rec)}", flush=True)
+            done.append(rec)
+        return done
+
+    cases += section("Song 2012 Table 1", plan.song)
+    cases += section("records on small cubes", plan.records, job="records")
+    cases += section("corpus", plan.corpus)
+    cases += section("scaling", plan.scaling)
+
+    print("== CAD solids: ours against per-voxel boolean fusion", flush=True)
+    cad_ours = runner.run("cad_ours", plan.cad)
+    if cad_ours["status"] == "ok":
+        print(f"    ours: {len(cad_ours['per_piece'])} solids of {cad_ours['voxels']} voxels in "
+              f"{_fmt(cad_ours['ours_seconds'])} s, all valid: {cad_ours['success']}", flush=True)
+        base_case = Case(**{**asdict(plan.cad), "timeout": plan.cad.extra["baseline_timeout"]})
+        print(f"    baselines on {plan.cad_subset_note} (slow by design) ...", flush=True)
+        cad_base = runner.run("cad_baseline", base_case)
+    else:
+        print(f"    {_line(cad_ours)}", flush=True)
+        cad_base = {**_base_record(plan.cad), "status": "not_run", "error": "the CAD puzzle was not made"}
+    cad_ours["kind"], cad_base["kind"] = "cad", "cad_baseline"
+    cases += [cad_ours, cad_base]
+
+    puzzles = [c for c in cases if c["kind"] in ("song", "corpus", "scaling")]
+    summaries = {
+        "song": _song_summary([c for c in cases if c["kind"] == "song"]),
+        "records": [{"label": c["label"], "song": c.get("song_record"), "ours": c.get("record"),
+                     "stop_reason": c.get("stop_reason")} for c in cases if c["kind"] == "records"],
+        "corpus": ({"skipped": next(n for n in plan.notes if n.startswith("corpus"))} if not plan.corpus
+                   else _corpus_summary([c for c in cases if c["kind"] == "corpus"])),
+        "scaling": _scaling_summary([c for c in cases if c["kind"] == "scaling"]),
+        "cad": _cad_summary(cad_ours, cad_base, plan.cad_subset_note),
+        "verification": _verification_summary(puzzles),
+    }
+    scaling_model = plan.scaling[0].label.split(" ")[0] if plan.scaling else "–"
+    starts = [c["start_rss_mb"] for c in cases if c.get("start_rss_mb")]
+    results = {
+        "quick": quick, "version": __version__, "environment": _environment(),
+        "results_file": str(out_dir / "results.json"),
+        "wall_seconds": time.perf_counter() - began, "baseline_rss_mb": _median(starts),
+        "settings": {"short_seconds": SHORT_SECONDS, "repeats": REPEATS, "clearance": CLEARANCE,
+                     "model_size": MODEL_SIZE, "case_fields": list(CASE_FIELDS), "stages": list(STAGES)},
+        "scaling_model": scaling_model, "cad_label": plan.cad.label,
+        "notes": plan.notes, "summaries": summaries, "cases": cases,
+    }
+    try:
+        (out_dir / "results.json").write_text(json.dumps(results, indent=1, default=_json_default) + "\n")
+        plot = out_dir / "benchmarks.png"
+        note = _plot(results, plot)
+        if note:
+            results["notes"].append(note)
+        (out_dir / "BENCHMARKS.md").write_text(markdown(results, None if note else "benchmarks.png"))
+        if not quick and (_REPO_ROOT / "pyproject.toml").is_file():
+            if not note:
+                (_REPO_ROOT / "docs").mkdir(exist_ok=True)
+                shutil.copyfile(plot, _REPO_ROOT / "docs" / "benchmarks.png")
+            (_REPO_ROOT / "BENCHMARKS.md").write_text(markdown(results, None if note else "docs/benchmarks.png"))
+    except OSError as exc:
+        raise OutputError(f"{out_dir}: cannot write the benchmark results: {exc.strerror or exc}") from exc
+    bad = [c for c in puzzles if c.get("verification") and not c["verification"]["ok"]]
+    print(f"done in {_fmt(results['wall_seconds'])} s: {out_dir / 'results.json'}, {out_dir / 'BENCHMARKS.md'}"
+          + ("" if quick else f", {_REPO_ROOT / 'BENCHMARKS.md'}"), flush=True)
+    if bad:
+        print(f"{len(bad)} generated puzzle(s) failed verification: {', '.join(c['label'] for c in bad)}", flush=True)
+        return 1
+    return 0
+
+
+def _json_default(value):
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, np.floating):
+        return float(value)
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, (set, tuple)):
+        return list(value)
+    return str(value)

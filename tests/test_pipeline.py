@@ -1,0 +1,132 @@
+"""End to end: `interlock make` on code-built meshes, `interlock verify` on what it wrote."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from generator.cli import main
+from generator.erosion import eroded_volume
+from generator.pipeline import MakeOptions, make_puzzle, parse_formats
+from generator.puzzle_file import read_puzzle_json
+from generator.verify import verify_puzzle
+
+from conftest import shared_models
+
+
+def _write_mesh(tmp_path: Path, mesh: trimesh.Trimesh, name: str) -> Path:
+    path = tmp_path / name
+    mesh.export(path)
+    return path
+
+
+@pytest.fixture
+def box_file(tmp_path: Path) -> Path:
+    return _write_mesh(tmp_path, trimesh.creation.box(extents=(40, 30, 20)), "box.stl")
+
+
+def test_make_writes_a_verified_puzzle(tmp_path: Path, box_file: Path, capsys) -> None:
+    out = tmp_path / "out"
+    code = main(["make", str(box_file), "--pieces", "6", "--voxels", "8", "--formats", "stl",
+                 "--no-render", "--out", str(out)])
+    assert code == 0
+    record = read_puzzle_json(out / "puzzle.json")
+    puzzle = record.puzzle
+    assert puzzle.piece_count == 6
+    assert len(puzzle.disassembly) == 5
+    assert puzzle.disassembly[0].direction == "+z"      # the key leaves upwards by default
+    assert (puzzle.labels > 0).sum() == 8 * 6 * 4       # 40x30x20 mm at 5 mm pitch, every cell kept
+    assert all(c.ok for c in verify_puzzle(puzzle.labels, puzzle.disassembly))
+    for piece in record.pieces:
+        cells = np.array(piece["voxels"])
+        assert piece["volume"] == pytest.approx(eroded_volume(cells, puzzle.pitch, 0.1), rel=1e-12)
+        mesh = trimesh.load(out / piece["files"]["stl"], force="mesh")
+        assert mesh.is_watertight and mesh.is_volume
+        assert mesh.volume == pytest.approx(piece["volume"], rel=1e-6)
+    capsys.readouterr()
+    assert main(["verify", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "FAIL" not in printed and printed.count("\n") >= 4
+
+
+def test_same_seed_gives_identical_puzzle_json(tmp_path: Path, box_file: Path) -> None:
+    texts = []
+    for run, seed in enumerate((3, 3, 4)):
+        out = tmp_path / f"run{run}"
+        assert main(["make", str(box_file), "--pieces", "5", "--voxels", "8", "--seed", str(seed),
+                     "--formats", "stl", "--no-render", "--out", str(out), "--quiet"]) == 0
+        texts.append((out / "puzzle.json").read_bytes())
+    assert texts[0] == texts[1]
+    assert texts[0] != texts[2]
+
+
+def test_existing_output_needs_force(tmp_path: Path, box_file: Path, capsys) -> None:
+    out = tmp_path / "out"
+    args = ["make", str(box_file), "--pieces", "4", "--voxels", "6", "--formats", "stl", "--no-render",
+            "--out", str(out), "--quiet"]
+    assert main(args) == 0
+    before = (out / "puzzle.json").read_bytes()
+    assert main(args) == 4
+    assert "--force" in capsys.readouterr().err
+    assert (out / "puzzle.json").read_bytes() == before
+    assert main(args + ["--force", "--seed", "1"]) == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["box.stl", "out"]   # no temporary folder left
+
+
+def test_clearance_too_large_for_the_pitch_names_the_size(tmp_path: Path, capsys) -> None:
+    small = _write_mesh(tmp_path, trimesh.creation.box(extents=(1.0, 1.0, 1.0)), "tiny.stl")
+    code = main(["make", str(small), "--voxels", "10", "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert "quarter of the voxel pitch" in err and "--size" in err and err.count("\n") == 1
+    assert not (tmp_path / "o").exists()
+
+
+def test_default_model_makes_all_default_formats(tmp_path: Path) -> None:
+    result = make_puzzle(MakeOptions(out=tmp_path / "demo", render=False))
+    names = {p.name for p in (tmp_path / "demo").iterdir()}
+    assert {"puzzle.json", "assembly.step", "puzzle.scad", "plate.3mf", "puzzle_freecad.py", "pieces",
+            "report.md"} <= names
+    assert len(list((tmp_path / "demo" / "pieces").glob("*.step"))) == result.puzzle.piece_count == 6
+    assert result.summary["grid"]["voxels"] == int((result.puzzle.labels > 0).sum())
+    assert all(v["ok"] for v in result.summary["verification"])
+
+
+def test_json_summary_is_machine_readable(tmp_path: Path, box_file: Path, capsys) -> None:
+    assert main(["make", str(box_file), "--pieces", "4", "--voxels", "6", "--formats", "stl", "--no-render",
+                 "--out", str(tmp_path / "o"), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert [p["id"] for p in summary["pieces"]] == [1, 2, 3, 4]
+    assert sum(p["voxels"] for p in summary["pieces"]) == summary["grid"]["voxels"]
+
+
+def test_formats_parse_all_and_reject_unknown() -> None:
+    assert parse_formats("all")[:4] == ("stl", "step", "scad", "3mf")
+    assert parse_formats("STL, step") == ("stl", "step")
+    with pytest.raises(Exception, match="unknown format 'obj'"):
+        parse_formats("stl,obj")
+
+
+# Corpus runs: every watertight model at --size 120 --voxels 12, with 6 and 10 pieces. A model thinner than
+# a cell must give its clear error instead of a puzzle.
+CORPUS = shared_models("wt_")
+
+
+@pytest.mark.shared
+@pytest.mark.parametrize("pieces", [6, 10])
+@pytest.mark.parametrize("model", CORPUS, ids=[p.name for p in CORPUS])
+def test_corpus_model_gives_a_verified_puzzle(tmp_path: Path, model: Path, pieces: int, capsys) -> None:
+    out = tmp_path / "out"
+    code = main(["make", str(model), "--size", "120", "--voxels", "12", "--pieces", str(pieces),
+                 "--formats", "stl", "--no-render", "--out", str(out), "--quiet", "--time-limit", "120"])
+    err = capsys.readouterr().err
+    if code == 2 and "thinner than one voxel" in err:
+        assert err.count("\n") == 1 and not out.exists()
+        return
+    assert code == 0, err
+    capsys.readouterr()
+    assert main(["verify", str(out)]) == 0
