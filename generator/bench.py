@@ -29,6 +29,7 @@ touches them).
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import multiprocessing
@@ -270,8 +271,6 @@ def _exports(puzzle, meshes: dict, solids: dict, rec: dict, repeat: bool) -> Non
 
 def _puzzle_job(case: Case) -> dict:
     """A puzzle case: every stage of ``interlock make`` timed on its own."""
-    from .erosion import eroded_volume, piece_mesh
-    from .solids import piece_solid
     from .verify import verify_puzzle
 
     rec = _base_record(case)
@@ -308,6 +307,18 @@ def _puzzle_job(case: Case) -> dict:
     rec["success"] = rec["verification"]["ok"] and puzzle.piece_count == case.pieces
     rec["status"] = "ok" if rec["verification"]["ok"] else "verify_failed"
 
+    try:
+        _after_partition(case, rec, grid, mesh, puzzle)
+    except Exception as exc:  # keep the figures measured so far; the failing stage is a result too
+        rec.setdefault("export_errors", {})["after_partition"] = _one_line(exc)
+    return rec
+
+
+def _after_partition(case: Case, rec: dict, grid, mesh, puzzle) -> None:
+    """Meshes, solids, exports and (optionally) render of a made puzzle, timed into ``rec``."""
+    from .erosion import eroded_volume, piece_mesh
+    from .solids import piece_solid
+
     cells = {p: puzzle.piece_voxels(p) for p in range(1, puzzle.piece_count + 1)}
     meshes, rec["times"]["meshes"], rec["runs"]["meshes"] = _timed(
         lambda: {p: (piece_mesh(c, puzzle.pitch, CLEARANCE, puzzle.origin), eroded_volume(c, puzzle.pitch, CLEARANCE))
@@ -331,7 +342,6 @@ def _puzzle_job(case: Case) -> dict:
                     lambda: render_all(meshes, puzzle, Path(tmp), source_mesh=mesh, grid=grid), False)
             except Exception as exc:
                 rec.setdefault("export_errors", {})["render"] = _one_line(exc)
-    return rec
 
 
 def _records_job(case: Case) -> dict:
@@ -429,40 +439,51 @@ def _cad_ours_job(case: Case) -> dict:
     return rec
 
 
+def _fuse_one_at_a_time(boxes: list):
+    shape = boxes[0]
+    for box in boxes[1:]:
+        shape = shape.fuse(box)
+    return shape.clean()
+
+
+def _fuse_all_at_once(boxes: list):
+    return boxes[0].fuse(*boxes[1:]).clean() if len(boxes) > 1 else boxes[0]
+
+
+_BASELINES = {"sequential": _fuse_one_at_a_time, "multi": _fuse_all_at_once}
+
+
 def _cad_baseline_job(case: Case) -> dict:
-    """The two naive baselines on the pieces ``extra['subset']`` of the CAD puzzle (slow by design)."""
+    """The naive baselines (slow by design) on a few pieces, with our solids of the same pieces beside them.
+
+    ``extra['baseline_sets']`` lists ``[method, cube edge, pieces K, [piece ids]]``: the puzzle is cut with
+    the case's seed (the cut is deterministic, so the CAD puzzle itself is the same as in ``cad_ours``).
+    """
     from .erosion import eroded_volume
-    from .solids import shape_is_valid
+    from .solids import piece_solid, shape_is_valid
 
     rec = _base_record(case)
-    grid, puzzle = _cad_puzzle(case)
-    rec.update(grid_shape=list(grid.shape), voxels=grid.count, pieces_reached=puzzle.piece_count, status="ok")
-    subset = {}
-    for p in case.extra["subset"]:
-        c = puzzle.piece_voxels(p)
-        entry: dict = {"voxels": len(c), "exact_volume": eroded_volume(c, puzzle.pitch, CLEARANCE)}
-        started = time.perf_counter()
-        boxes = inset_boxes(c, puzzle.pitch, CLEARANCE, puzzle.origin)
-        entry["boxes_seconds"] = time.perf_counter() - started
-        started = time.perf_counter()
-        shape = boxes[0]
-        for box in boxes[1:]:
-            shape = shape.fuse(box)
-        shape = shape.clean()
-        entry["sequential_seconds"] = entry["boxes_seconds"] + time.perf_counter() - started
-        entry["sequential"] = {"valid": shape_is_valid(shape), "faces": len(shape.faces()),
-                               "volume": float(shape.volume)}
-        print(f"      baseline piece {p} ({len(c)} voxels): one boolean at a time {entry['sequential_seconds']:.2f} s",
-              flush=True)
-        boxes = inset_boxes(c, puzzle.pitch, CLEARANCE, puzzle.origin)
-        started = time.perf_counter()
-        shape = boxes[0].fuse(*boxes[1:]).clean() if len(boxes) > 1 else boxes[0]
-        entry["multi_seconds"] = entry["boxes_seconds"] + time.perf_counter() - started
-        entry["multi"] = {"valid": shape_is_valid(shape), "faces": len(shape.faces()), "volume": float(shape.volume)}
-        print(f"      baseline piece {p}: one multi-argument fuse {entry['multi_seconds']:.2f} s", flush=True)
-        subset[p] = entry
-    rec["subset"] = subset
-    rec["success"] = True
+    puzzles: dict[tuple[int, int], object] = {}
+    entries = []
+    for method, n, k, ids in case.extra["baseline_sets"]:
+        if (n, k) not in puzzles:
+            puzzles[(n, k)] = _partition(_cube_grid(n), k, case.seed, case.time_limit)
+        puzzle = puzzles[(n, k)]
+        for p in ids:
+            c = puzzle.piece_voxels(p)
+            _, ours, _ = _timed(lambda c=c: piece_solid(c, puzzle.pitch, CLEARANCE, puzzle.origin), case.repeat)
+            started = time.perf_counter()
+            boxes = inset_boxes(c, puzzle.pitch, CLEARANCE, puzzle.origin)
+            boxes_seconds = time.perf_counter() - started
+            shape = _BASELINES[method](boxes)
+            seconds = time.perf_counter() - started
+            entries.append({"method": method, "cube": n, "pieces": k, "piece": int(p), "voxels": len(c),
+                            "seconds": seconds, "boxes_seconds": boxes_seconds, "ours_seconds": ours,
+                            "valid": shape_is_valid(shape), "faces": len(shape.faces()), "volume": float(shape.volume),
+                            "exact_volume": eroded_volume(c, puzzle.pitch, CLEARANCE)})
+            print(f"      baseline {method} on piece {p} of cube {n}^3 K={k} ({len(c)} voxels): {seconds:.2f} s "
+                  f"(ours {ours:.3f} s)", flush=True)
+    rec.update(entries=entries, success=True, status="ok")
     return rec
 
 
@@ -471,7 +492,7 @@ _JOBS: dict[str, Callable[[Case], dict]] = {"puzzle": _puzzle_job, "records": _r
 
 
 def run_case(job: str, case: Case) -> dict:
-    """Run one case in this process and return its record (the child side of :func:`_isolated`)."""
+    """Run one case in this process and return its record (what each child process of the suite runs)."""
     start_rss = _rss_mb()
     began = time.perf_counter()
     try:
@@ -609,34 +630,34 @@ def _plan(quick: bool) -> _Plan:
         scaling += [Case("scaling", "cube 8^3", "cube", pieces=k, cube=8, time_limit=20, timeout=60, exports=False,
                          extra={"series": "pieces"}) for k in (4, 6, 8)]
         cad = Case("cad", "cube 8^3", "cube", pieces=6, cube=8, time_limit=30, timeout=90,
-                   extra={"subset": [1], "baseline_timeout": 90})
+                   extra={"baseline_sets": [["sequential", 8, 6, [1]], ["multi", 8, 6, [1]]], "baseline_timeout": 90})
         for case in [*song, *records, *corpus, *scaling, cad]:
             case.repeat = False  # a smoke run: every stage once
         return _Plan(song, records, corpus, scaling, cad, "piece 1", notes)
 
     song = []
     for model, target, k, minutes in SONG_TABLE1:
-        limit = 120.0 if k <= 10 else 240.0
+        limit = 120.0 if k <= 10 else (180.0 if k <= 100 else 240.0)
         extra = {"song_minutes": minutes, "song_grid": list(target)}
         if model == "cube":
             song.append(Case("song", "cube 25^3", "cube", pieces=k, cube=target[0], time_limit=limit,
-                             timeout=limit + 600, extra=extra))
+                             timeout=limit + 300, extra=extra))
         elif bunny is not None:
             song.append(Case("song", f"bunny ~{'x'.join(map(str, target))}", str(bunny), pieces=k,
-                             target_shape=target, time_limit=limit, timeout=limit + 600,
+                             target_shape=target, time_limit=limit, timeout=limit + 300,
                              render=(k == 10 and target[0] == 30), extra=extra))
         else:
             notes.append(f"Song case bunny {target} K={k} skipped: {BUNNY} is absent")
-    records = [Case("records", f"cube {n}^3", "cube", cube=n, time_limit=150, timeout=240, repeat=False,
-                    extra={"song_record": r, "k_start": 3, "k_max": None, "attempt_limit": 45})
+    records = [Case("records", f"cube {n}^3", "cube", cube=n, time_limit=120, timeout=240, repeat=False,
+                    extra={"song_record": r, "k_start": 3, "k_max": None, "attempt_limit": 40})
                for n, r in SONG_RECORDS.items()]
     corpus = [Case("corpus", m.stem, str(m), pieces=k, seed=s, voxels=v, time_limit=10, timeout=90, exports=False,
                    extra={"voxels_asked": v})
               for m in wt_models for v in (12, 20) for k in (6, 12) for s in (0, 1, 2)]
     if bunny is not None:
-        scaling = [Case("scaling", f"bunny {v} voxels", str(bunny), pieces=10, voxels=v, time_limit=120,
+        scaling = [Case("scaling", f"bunny {v} voxels", str(bunny), pieces=10, voxels=v, time_limit=90,
                         timeout=400, exports=False, extra={"series": "grid"}) for v in (10, 20, 40, 60)]
-        scaling += [Case("scaling", "bunny 30 voxels", str(bunny), pieces=k, voxels=30, time_limit=120, timeout=400,
+        scaling += [Case("scaling", "bunny 30 voxels", str(bunny), pieces=k, voxels=30, time_limit=90, timeout=400,
                          exports=False, extra={"series": "pieces"}) for k in (5, 10, 20, 50, 100, 200)]
     else:
         scaling = [Case("scaling", f"cube {n}^3", "cube", pieces=10, cube=n, time_limit=120, timeout=400,
@@ -644,8 +665,10 @@ def _plan(quick: bool) -> _Plan:
         scaling += [Case("scaling", "cube 20^3", "cube", pieces=k, cube=20, time_limit=120, timeout=400,
                          exports=False, extra={"series": "pieces"}) for k in (5, 10, 20, 50, 100, 200)]
     cad = Case("cad", "cube 22^3", "cube", pieces=10, cube=22, time_limit=120, timeout=600,
-               extra={"subset": [1, 2], "baseline_timeout": 900})
-    return _Plan(song, records, corpus, scaling, cad, "pieces 1 and 2", notes)
+               extra={"baseline_sets": [["multi", 22, 10, [1, 2]], ["sequential", 9, 10, [1]],
+                                        ["sequential", 12, 10, [1, 2]]], "baseline_timeout": 900})
+    return _Plan(song, records, corpus, scaling, cad, "(b) on pieces 1-2 of the CAD puzzle, (a) on pieces of "
+                 "9^3 and 12^3 K=10 puzzles", notes)
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -744,35 +767,43 @@ def _scaling_summary(cases: list[dict]) -> dict:
 
 
 def _cad_summary(ours: dict, base: dict, subset_note: str) -> dict:
+    """Ours on the whole puzzle; each baseline measured on its subset, then estimated for the whole puzzle
+    (linearly per voxel, and with a power law fitted to the subset's piece sizes when they differ)."""
     out = {"subset_note": subset_note, "ours_status": ours["status"], "baseline_status": base["status"]}
     if ours["status"] != "ok":
+        out["ours_error"] = ours.get("error")
         return out
     per = ours["per_piece"]
-    total_vox = sum(v["voxels"] for v in per.values())
+    sizes = [v["voxels"] for v in per.values()]
+    total_vox = sum(sizes)
     out.update(voxels=total_vox, pieces=len(per), ours_seconds=ours["ours_seconds"],
-               ours_per_voxel=ours["ours_seconds"] / total_vox, ours_valid=ours["success"])
+               ours_per_voxel=ours["ours_seconds"] / total_vox, ours_valid=ours["success"],
+               ours_faces=sum(v["faces"] for v in per.values()))
     if base["status"] != "ok":
         out["baseline_error"] = base.get("error")
         return out
-    sub = base["subset"]
-    sub_ids = list(sub)
-    sub_vox = sum(sub[p]["voxels"] for p in sub_ids)
-    ours_sub = sum(per[int(p)]["seconds"] if int(p) in per else per[str(p)]["seconds"] for p in sub_ids)
-    seq = sum(sub[p]["sequential_seconds"] for p in sub_ids)
-    multi = sum(sub[p]["multi_seconds"] for p in sub_ids)
-    out.update(subset_pieces=[int(p) for p in sub_ids], subset_voxels=sub_vox, subset_ours_seconds=ours_sub,
-               subset_sequential_seconds=seq, subset_multi_seconds=multi,
-               sequential_vs_ours_subset=seq / ours_sub, multi_vs_ours_subset=multi / ours_sub,
-               sequential_estimated_seconds=seq / sub_vox * total_vox, multi_estimated_seconds=multi / sub_vox * total_vox)
-    out["subset_exact_volume"] = sum(sub[p]["exact_volume"] for p in sub_ids)
-    out["subset_sequential_volume"] = sum(sub[p]["sequential"]["volume"] for p in sub_ids)
-    out["subset_multi_volume"] = sum(sub[p]["multi"]["volume"] for p in sub_ids)
-    out["baselines_valid"] = all(sub[p]["sequential"]["valid"] and sub[p]["multi"]["valid"] for p in sub_ids)
-    out["subset_faces"] = {"ours": sum(per[int(p)]["faces"] for p in sub_ids),
-                           "sequential": sum(sub[p]["sequential"]["faces"] for p in sub_ids),
-                           "multi": sum(sub[p]["multi"]["faces"] for p in sub_ids)}
-    out["sequential_vs_ours_estimated"] = out["sequential_estimated_seconds"] / ours["ours_seconds"]
-    out["multi_vs_ours_estimated"] = out["multi_estimated_seconds"] / ours["ours_seconds"]
+    methods = {}
+    for method in _BASELINES:
+        rows = [e for e in base["entries"] if e["method"] == method]
+        if not rows:
+            continue
+        vox = sum(e["voxels"] for e in rows)
+        seconds = sum(e["seconds"] for e in rows)
+        ours_sub = sum(e["ours_seconds"] for e in rows)
+        fit = fit_exponent([e["voxels"] for e in rows], [e["seconds"] for e in rows])
+        m = {"subset": [f"piece {e['piece']} of cube {e['cube']}^3 K={e['pieces']} ({e['voxels']} voxels)"
+                        for e in rows],
+             "subset_voxels": vox, "subset_seconds": seconds, "subset_ours_seconds": ours_sub,
+             "vs_ours_subset": seconds / ours_sub if ours_sub else None,
+             "linear_estimate_seconds": seconds / vox * total_vox, "fit": fit,
+             "valid": all(e["valid"] for e in rows), "faces": sum(e["faces"] for e in rows),
+             "volume": sum(e["volume"] for e in rows), "exact_volume": sum(e["exact_volume"] for e in rows)}
+        m["vs_ours_linear_estimate"] = m["linear_estimate_seconds"] / ours["ours_seconds"]
+        if fit["exponent"] is not None and fit["r2"] is not None and len({e["voxels"] for e in rows}) >= 2:
+            m["power_estimate_seconds"] = float(sum(np.exp(fit["intercept"]) * v ** fit["exponent"] for v in sizes))
+            m["vs_ours_power_estimate"] = m["power_estimate_seconds"] / ours["ours_seconds"]
+        methods[method] = m
+    out["methods"] = methods
     return out
 
 
@@ -801,6 +832,7 @@ def _plot(results: dict, path: Path) -> str | None:
 
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
+        import matplotlib.ticker
     except ImportError:
         return "plot not drawn: matplotlib is not installed"
     scaling = results["summaries"]["scaling"]
@@ -821,11 +853,13 @@ def _plot(results: dict, path: Path) -> str | None:
                     label=f"fit: t ~ x^{fit['exponent']:.2f}")
         ax.set_xscale("log")
         ax.set_yscale("log")
+        for axis in (ax.xaxis, ax.yaxis):
+            axis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda v, _: f"{v:g}"))
+            axis.set_minor_formatter(matplotlib.ticker.NullFormatter())
         ax.set_xlabel(xlabel)
         ax.set_ylabel("seconds")
         ax.grid(True, which="both", alpha=0.3)
-        if pts:
-            ax.set_title(f"{series}: {results['scaling_model']}")
+        ax.set_title(results["scaling_titles"][series], fontsize=10)
     song_pts = [(r["pieces_asked"], r["song_minutes"] * 60) for r in results["cases"]
                 if r["kind"] == "song" and r.get("song_minutes") and r.get("song_grid") == [30, 29, 23]]
     if song_pts and "bunny" in results["scaling_model"]:
@@ -837,6 +871,13 @@ def _plot(results: dict, path: Path) -> str | None:
     fig.savefig(path, dpi=110, metadata={"Software": None})
     plt.close(fig)
     return None
+
+
+def _scaling_titles(cases: list[Case]) -> dict:
+    grid = [c for c in cases if c.extra.get("series") == "grid"]
+    pieces = [c for c in cases if c.extra.get("series") == "pieces"]
+    return {"grid": f"partition time against grid size ({grid[0].label.split(' ')[0]}, K={grid[0].pieces})"
+            if grid else "grid", "pieces": f"partition time against K ({pieces[0].label})" if pieces else "pieces"}
 
 
 def _table(header: list[str], rows: list[list]) -> list[str]:
@@ -870,7 +911,8 @@ def markdown(results: dict, image: str | None) -> str:
            f"raw figures in `{results['results_file']}`. Suite wall time {_fmt(results['wall_seconds'] / 60)} min.", "",
            f"Machine: {env['cpu']}, {env['cpus']} logical CPUs (shared with other work while this ran), "
            f"{_fmt(env['memory_gb'])} GB RAM; Python {env['python']}, numpy {env['numpy']}, build123d "
-           f"{env['build123d']}, {env['platform']}.", "",
+           f"{env['build123d']}, {env['platform']}; `generator/partition.py` sha256 {env.get('partition_sha256')}… "
+           "(the stages are imported once when the suite starts).", "",
            "Method: every case runs in a fresh child process forked from a server that has imported the stages once "
            "(so a crash or a runaway case is isolated, with a per-case timeout). *Peak MB* is that child's "
            f"`ru_maxrss`, which includes the ~{_fmt(results.get('baseline_rss_mb'))} MB the imported libraries "
@@ -954,28 +996,31 @@ def markdown(results: dict, image: str | None) -> str:
         out += [f"Puzzle: {results['cad_label']}, {cad['pieces']} pieces, {cad['voxels']} voxels. Ours "
                 f"(`generator.solids.piece_solid`, every piece): {_fmt(cad['ours_seconds'])} s "
                 f"({_fmt(cad['ours_per_voxel'] * 1000)} ms per voxel), all valid: {cad['ours_valid']}.", ""]
-        if cad.get("subset_sequential_seconds") is not None:
-            out += [f"The baselines build one box per voxel (faces on the piece boundary inset by the clearance) "
-                    f"and fuse them with build123d, (a) one boolean at a time then `clean()`, (b) "
-                    f"`boxes[0].fuse(*boxes[1:]).clean()`. They are slow, so they ran only on {cad['subset_note']} "
-                    f"({cad['subset_voxels']} voxels) in the same run; the whole-puzzle baseline figures are "
-                    "**extrapolated linearly per voxel** from that subset (an optimistic estimate for (a), whose "
-                    "cost grows faster than linearly with the piece). The inset-box union also keeps the "
-                    "clearance-sized slivers at concave edges that the exact erosion removes: on the subset its "
-                    f"volume is {_fmt(cad['subset_sequential_volume'], 6)} mm³ (one at a time) and "
-                    f"{_fmt(cad['subset_multi_volume'], 6)} mm³ (multi-argument) against "
-                    f"{_fmt(cad['subset_exact_volume'], 6)} mm³ exact; faces: ours {cad['subset_faces']['ours']}, "
-                    f"(a) {cad['subset_faces']['sequential']}, (b) {cad['subset_faces']['multi']}; baseline "
-                    f"solids valid: {cad['baselines_valid']}.", ""]
-            rows = [["ours", _fmt(cad["subset_ours_seconds"]), "1", _fmt(cad["ours_seconds"]), "1"],
-                    ["(a) one boolean at a time", _fmt(cad["subset_sequential_seconds"]),
-                     _fmt(cad["sequential_vs_ours_subset"]), _fmt(cad["sequential_estimated_seconds"]) + " (est.)",
-                     _fmt(cad["sequential_vs_ours_estimated"]) + " (est.)"],
-                    ["(b) one multi-argument fuse", _fmt(cad["subset_multi_seconds"]),
-                     _fmt(cad["multi_vs_ours_subset"]), _fmt(cad["multi_estimated_seconds"]) + " (est.)",
-                     _fmt(cad["multi_vs_ours_estimated"]) + " (est.)"]]
-            out += _table(["method", "subset s (measured)", "x ours (subset)", "whole puzzle s", "x ours (whole)"],
-                          rows)
+        if cad.get("methods"):
+            out += ["The baselines build one box per voxel (faces on the piece boundary inset by the clearance) and "
+                    "fuse them with build123d: (a) one boolean at a time, then `clean()`; (b) "
+                    "`boxes[0].fuse(*boxes[1:]).clean()`. They are slow, so each ran on a subset only "
+                    "(listed below; ours was timed on the same pieces in the same process). The whole-puzzle "
+                    "baseline figures are **estimates, not measurements**: extrapolated linearly per voxel from the "
+                    "subset (a lower bound when the cost grows faster than the piece) and, where the subset has "
+                    "pieces of different sizes, from a power law t = a·v^b fitted to them and summed over the "
+                    "puzzle's piece sizes. The inset-box union also keeps the clearance-sized slivers at concave "
+                    "edges that the exact erosion removes, so its volume is slightly larger.", ""]
+            rows = [["ours (`piece_solid`)", "same pieces", "–", "1", _fmt(cad["ours_seconds"]) + " (measured)", "1",
+                     "–", "–", "yes" if cad["ours_valid"] else "NO"]]
+            names = {"sequential": "(a) one boolean at a time", "multi": "(b) one multi-argument fuse"}
+            for method, m in cad["methods"].items():
+                est = _fmt(m["linear_estimate_seconds"])
+                ratio = _fmt(m["vs_ours_linear_estimate"])
+                if m.get("power_estimate_seconds") is not None:
+                    est += f" linear / {_fmt(m['power_estimate_seconds'])} power (b={_fmt(m['fit']['exponent'])})"
+                    ratio += f" / {_fmt(m['vs_ours_power_estimate'])}"
+                rows.append([names[method], "; ".join(m["subset"]), _fmt(m["subset_seconds"]),
+                             _fmt(m["vs_ours_subset"]), est, ratio,
+                             f"{_fmt(m['volume'], 6)} vs {_fmt(m['exact_volume'], 6)}", str(m["faces"]),
+                             "yes" if m["valid"] else "NO"])
+            out += _table(["method", "subset", "subset s", "x ours (same pieces)", "whole puzzle s",
+                           "x ours (whole, est.)", "subset volume mm³ vs exact", "subset faces", "valid"], rows)
         else:
             out += [f"Baselines not measured: {cad.get('baseline_status')}: {cad.get('baseline_error')}", ""]
 
@@ -1016,7 +1061,12 @@ def _environment() -> dict:
         memory = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 1024**3
     except (ValueError, OSError, AttributeError):
         memory = None
+    try:  # which partitioner was measured (it changes often)
+        partition_sha = hashlib.sha256((Path(__file__).parent / "partition.py").read_bytes()).hexdigest()[:12]
+    except OSError:
+        partition_sha = None
     return {"cpu": cpu, "cpus": os.cpu_count(), "memory_gb": memory, "python": platform.python_version(),
+            "partition_sha256": partition_sha,
             "numpy": np.__version__, "build123d": getattr(build123d, "__version__", "?"),
             "platform": platform.platform(terse=True)}
 
@@ -1038,6 +1088,7 @@ def run_bench(quick: bool, out_dir: Path) -> int:
     except OSError as exc:
         raise OutputError(f"{out_dir}: cannot create the benchmark folder: {exc.strerror or exc}") from exc
     began = time.perf_counter()
+    environment = _environment()
     plan = _plan(quick)
     runner = _Runner()
     cases: list[dict] = []
@@ -1099,12 +1150,12 @@ def run_bench(quick: bool, out_dir: Path) -> int:
     scaling_model = plan.scaling[0].label.split(" ")[0] if plan.scaling else "–"
     starts = [c["start_rss_mb"] for c in cases if c.get("start_rss_mb")]
     results = {
-        "quick": quick, "version": __version__, "environment": _environment(),
+        "quick": quick, "version": __version__, "environment": environment,
         "results_file": str(out_dir / "results.json"),
         "wall_seconds": time.perf_counter() - began, "baseline_rss_mb": _median(starts),
         "settings": {"short_seconds": SHORT_SECONDS, "repeats": REPEATS, "clearance": CLEARANCE,
                      "model_size": MODEL_SIZE, "case_fields": list(CASE_FIELDS), "stages": list(STAGES)},
-        "scaling_model": scaling_model, "cad_label": plan.cad.label,
+        "scaling_model": scaling_model, "cad_label": plan.cad.label, "scaling_titles": _scaling_titles(plan.scaling),
         "notes": plan.notes, "summaries": summaries, "cases": cases,
     }
     try:

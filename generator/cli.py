@@ -163,6 +163,32 @@ def _address_space() -> int:
         return 0
 
 
+def _preload_stages(formats: tuple[str, ...], render: bool) -> None:
+    """Import the modules a run will use before capping memory, so ``--max-memory`` budgets the run's
+    data rather than the libraries' code (numpy alone maps ~350 MB of address space)."""
+    import importlib
+
+    names = ["generator.default_model", "generator.load", "generator.voxelize", "generator.partition",
+             "generator.verify", "generator.erosion", "generator.export_stl", "generator.puzzle_file",
+             "generator.report", "manifold3d", "scipy.sparse.csgraph"]
+    wanted = set(formats)
+    if "step" in wanted:
+        names += ["generator.export_step", "generator.solids"]
+    if wanted & {"3mf", "scad"}:
+        names += ["generator.plate", "generator.export_3mf", "generator.export_scad"]
+    if "freecad" in wanted:
+        names.append("generator.export_freecad")
+    if wanted & {"xmpuzzle", "puzzlecad"}:
+        names.append("generator.export_burr")
+    if render:
+        names += ["generator.render", "generator.viewer", "pyvista"]
+    for name in names:
+        try:
+            importlib.import_module(name)
+        except ImportError:
+            pass  # make_puzzle reports a missing stage in its own words
+
+
 def _limit_memory(megabytes: float) -> None:
     """Cap this process's address space (RLIMIT_AS) at its current size plus ``megabytes``.
 
@@ -184,7 +210,7 @@ def _limit_memory(megabytes: float) -> None:
 
 
 def _cmd_make(args: argparse.Namespace) -> int:
-    from .pipeline import DEFAULT_FORMATS, MakeOptions, check_options, make_puzzle, parse_formats, preload_stages
+    from .pipeline import DEFAULT_FORMATS, MakeOptions, check_options, make_puzzle, parse_formats
 
     options = MakeOptions(
         model=args.model, out=args.out, pieces=args.pieces,
@@ -195,7 +221,7 @@ def _cmd_make(args: argparse.Namespace) -> int:
         plate=args.plate, render=not args.no_render, force=args.force, max_memory_mb=args.max_memory)
     if options.max_memory_mb is not None:
         check_options(options)  # refuse bad options before touching the limits
-        preload_stages(options)
+        _preload_stages(options.formats, options.render)
         _limit_memory(options.max_memory_mb)
     result = make_puzzle(options, bar_factory=_progress_bar_factory(not args.quiet and not args.json))
     if args.json:
@@ -224,13 +250,43 @@ def _puzzle_file(folder: Path) -> Path:
     return file
 
 
+def _volumes_check(record):
+    """Each recorded piece volume against the exact eroded volume of the piece's voxels.
+
+    ``verify_directory`` compares each mesh with the recorded volume; this ties the recorded volume to
+    the voxel lists, so a voxel moved from one piece to another by hand no longer passes.
+    """
+    import numpy as np
+
+    from .erosion import eroded_volume
+    from .verify import Check
+
+    pitch, clearance = record.puzzle.pitch, record.clearance
+    if not 0 < clearance < pitch / 2:
+        return Check("volumes", False, f"clearance {clearance:g} mm is not between 0 and half the pitch "
+                                       f"{pitch:g} mm, so the pieces have no printable shape")
+    recorded = [p for p in sorted(record.pieces, key=lambda p: p["id"]) if "volume" in p]
+    for piece in recorded:
+        cells = np.asarray(piece["voxels"], dtype=np.int64)
+        expected = eroded_volume(cells, pitch, clearance)
+        if abs(expected - float(piece["volume"])) > 1e-9 * max(abs(expected), 1.0):
+            return Check("volumes", False, f"piece {piece['id']}: its {len(cells)} voxels give {expected:.9g} mm^3 "
+                                           f"at clearance {clearance:g} mm, but puzzle.json records "
+                                           f"{float(piece['volume']):.9g} mm^3 (were its voxels edited?)")
+    if not recorded:
+        return Check("volumes", False, f"none of the {len(record.pieces)} pieces records its volume")
+    return Check("volumes", True, f"the recorded volumes of all {len(recorded)} pieces match their voxels "
+                                  f"at clearance {clearance:g} mm")
+
+
 def _cmd_verify(args: argparse.Namespace) -> int:
     from .puzzle_file import read_puzzle_json
     from .verify import verify_directory
 
     folder = args.folder
-    read_puzzle_json(_puzzle_file(folder))  # an unreadable file is bad input (exit 2), not a failed check
+    record = read_puzzle_json(_puzzle_file(folder))  # an unreadable file is bad input (exit 2), not a failed check
     checks = verify_directory(folder)
+    checks.append(_volumes_check(record))
     for check in checks:
         print(f"{'ok  ' if check.ok else 'FAIL'} {check.name}: {check.detail}")
     failed = [c for c in checks if not c.ok]
@@ -306,6 +362,19 @@ def _silence_stdout() -> None:
         pass
 
 
+def _route_library_logs(debug: bool) -> None:
+    """Library warnings (trimesh logs parse failures with tracebacks) show only with --debug."""
+    import logging
+
+    root = logging.getLogger()
+    if root.handlers:
+        return  # the embedding program configured logging itself
+    if debug:
+        logging.basicConfig(level=logging.WARNING, format="%(name)s: %(message)s")
+    else:
+        root.addHandler(logging.NullHandler())
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run one command; returns the exit status. Every failure is one ``interlock: ...`` line on stderr."""
     parser = build_parser()
@@ -316,6 +385,7 @@ def main(argv: list[str] | None = None) -> int:
               file=sys.stderr)
         return EXIT_BAD_INPUT
     debug = getattr(args, "debug", False)
+    _route_library_logs(debug)
     previous_term = None
     try:
         previous_term = signal.signal(signal.SIGTERM, _raise_interrupt)  # SIGTERM cleans up like Ctrl-C

@@ -37,6 +37,7 @@ __all__ = [
     "boundary_faces",
     "refined_to_mm",
     "PolygonFace",
+    "shoelace",
     "piece_polygons",
     "piece_mesh",
 ]
@@ -269,6 +270,11 @@ def _split_at_repeats(pts: list[tuple[int, int]]) -> list[list[tuple[int, int]]]
     return [pts]
 
 
+def shoelace(x: np.ndarray, y: np.ndarray) -> float:
+    """Signed area of the closed polygon (x, y): positive when counter-clockwise."""
+    return 0.5 * float(x[:-1] @ y[1:] - x[1:] @ y[:-1] + x[-1] * y[0] - x[0] * y[-1])
+
+
 def _face_records(cells: ArrayLike) -> list[tuple[int, int, int, list[np.ndarray]]]:
     """Every planar face as (axis, normal, plane, loops of full unit-step 3D refined points)."""
     kept, offset = refined_occupancy(cells)
@@ -292,9 +298,9 @@ def _face_records(cells: ArrayLike) -> list[tuple[int, int, int, list[np.ndarray
                     if normal < 0:
                         p3 = p3[::-1]
                     # outer loop (counter-clockwise in u, v) first
-                    area2 = np.sum(uv[:, 0] * np.roll(uv[:, 1], -1) - np.roll(uv[:, 0], -1) * uv[:, 1])
+                    area = shoelace(uv[:, 0], uv[:, 1])
                     comp = per_comp[int(labels[cell])]
-                    if area2 > 0:
+                    if area > 0:
                         comp.insert(0, p3)
                     else:
                         comp.append(p3)

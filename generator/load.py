@@ -11,7 +11,10 @@ bodies) are done and reported in
 from __future__ import annotations
 
 import hashlib
+import logging
 import warnings
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -91,9 +94,9 @@ def load_mesh(path: str | Path, size: float | None = None) -> LoadedMesh:
 
     fmt = SUPPORTED_FORMATS[ext]
     try:
-        with warnings.catch_warnings(), np.errstate(all="ignore"):
+        with warnings.catch_warnings(), np.errstate(all="ignore"), _quiet_trimesh():
             warnings.simplefilter("ignore")
-            loaded = trimesh.load(str(path), file_type=ext[1:], force="mesh", process=False)
+            loaded = trimesh.load(_trimesh_source(path, data), file_type=ext[1:], force="mesh", process=False)
     except MemoryError:
         raise  # not a property of the file: the caller reports it (exit 3)
     except Exception as exc:  # trimesh raises many types; the user gets one line
@@ -102,7 +105,8 @@ def load_mesh(path: str | Path, size: float | None = None) -> LoadedMesh:
     if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0:
         raise BadInputError(f"{label}: no triangles found in the file (is it a valid {fmt} file? "
                             f"open it in a mesh editor and export it again)")
-    return prepare_mesh(loaded, name=path.stem, size=size, source_file=path.name,
+    # names undecodable in UTF-8 (surrogate escapes) get U+FFFD, so they can go into puzzle.json and reports
+    return prepare_mesh(loaded, name=_printable(path.stem), size=size, source_file=_printable(path.name),
                         sha256=hashlib.sha256(data).hexdigest(), label=label)
 
 
@@ -116,7 +120,7 @@ def prepare_mesh(mesh: trimesh.Trimesh, name: str, size: float | None = None, *,
     label = label or source_file or name
     _check_size(size)
     try:
-        with warnings.catch_warnings(), np.errstate(all="ignore"):
+        with warnings.catch_warnings(), np.errstate(all="ignore"), _quiet_trimesh():
             warnings.simplefilter("ignore")
             report_merge = not (source_file or "").lower().endswith(".stl") and not _has_uv(mesh)
             checked, repairs = _check_and_repair(mesh, label, report_merge)
@@ -410,6 +414,36 @@ def _count_holes(mesh: trimesh.Trimesh) -> int:
     inverse = inverse.reshape(-1, 2)
     graph = coo_matrix((np.ones(len(inverse)), (inverse[:, 0], inverse[:, 1])), shape=(len(nodes),) * 2)
     return int(connected_components(graph, directed=False)[0])
+
+
+@contextmanager
+def _quiet_trimesh() -> Iterator[None]:
+    """Mute trimesh's log while it reads and repairs: it logs parse failures with tracebacks, which we
+    turn into one line of our own."""
+    logger = logging.getLogger("trimesh")
+    level = logger.level
+    logger.setLevel(logging.CRITICAL + 1)
+    try:
+        yield
+    finally:
+        logger.setLevel(level)
+
+
+def _printable(text: str) -> str:
+    """``text`` with undecodable file-name bytes (surrogate escapes) replaced by U+FFFD."""
+    return text.encode("utf-8", "surrogateescape").decode("utf-8", "replace")
+
+
+def _trimesh_source(path: Path, data: bytes):
+    """The path for trimesh, or the bytes when the name is not valid UTF-8 (trimesh cannot open such names;
+    a glTF or OBJ read from bytes loses its side files, which only matters for such odd names)."""
+    import io
+
+    try:
+        str(path).encode("utf-8")
+    except UnicodeEncodeError:
+        return io.BytesIO(data)
+    return str(path)
 
 
 def _check_stl_bytes(label: str, data: bytes) -> None:

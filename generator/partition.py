@@ -69,10 +69,15 @@ TARGET_SLACK = float("inf")
 CANDIDATES = 1
 FAR_SIDE = 0
 ROOM_FACTOR = 1.0
-CONNECT_BUDGET = 400
-COST_MODE = 0
-LAST_WEIGHT = 1.0
-DEPTH_POWER = 1.0
+CONNECT_BUDGET = 150
+COST_MODE = 2
+LAST_WEIGHT = 6.0
+LAST_SHARE = 16.0
+ENDGAME = 0
+SIZE_JITTER = 0.0
+ANCHOR_MODE = 0
+ENDGAME_SEEDS = 32
+DEPTH_POWER = 3.0
 
 
 @dataclass(frozen=True)
@@ -122,13 +127,19 @@ def ray_counts(mask: np.ndarray, axis: int, sign: int) -> tuple[np.ndarray, np.n
     cumulative = np.cumsum(oriented, axis=axis, dtype=np.int32)
     total = np.take(cumulative, [-1], axis=axis)
     beyond = total - cumulative
-    run = np.zeros_like(cumulative)
+    # run = (index of the first empty cell after t) - t - 1, from a reversed running minimum.
     length = oriented.shape[axis]
-    for t in range(length - 2, -1, -1):
-        here = [slice(None)] * 3
-        nxt = [slice(None)] * 3
-        here[axis], nxt[axis] = t, t + 1
-        run[tuple(here)] = np.where(oriented[tuple(nxt)], run[tuple(nxt)] + 1, 0)
+    shape = [1, 1, 1]
+    shape[axis] = length
+    index = np.arange(length, dtype=np.int32).reshape(shape)
+    empty_at = np.where(oriented, np.int32(length), index)
+    first_empty = np.flip(np.minimum.accumulate(np.flip(empty_at, axis), axis=axis), axis)
+    after = np.full_like(first_empty, length)
+    lead = [slice(None)] * 3
+    trail = [slice(None)] * 3
+    lead[axis], trail[axis] = slice(None, -1), slice(1, None)
+    after[tuple(lead)] = first_empty[tuple(trail)]
+    run = after - index - 1
     if sign < 0:
         beyond, run = np.flip(beyond, axis), np.flip(run, axis)
     return beyond, run
@@ -173,7 +184,8 @@ class _RemainderView:
     Hot loops read plain Python lists: a per-element numpy read costs more than the work it guards.
     """
 
-    def __init__(self, geometry: _Geometry, remainder: np.ndarray, access: np.ndarray, direction: int):
+    def __init__(self, geometry: _Geometry, remainder: np.ndarray, access: np.ndarray, direction: int,
+                 depth: np.ndarray | None = None):
         self.geometry = geometry
         self.remainder = remainder
         self.direction = direction
@@ -186,6 +198,7 @@ class _RemainderView:
         self.behind = behind.ravel().tolist()
         self.gapfree = (beyond == run).ravel().tolist()
         self.access = access.ravel().tolist()
+        self.depth = None if depth is None else depth.ravel().tolist()
         self.step = geometry.offsets[direction]
 
     def closure(self, voxel: int) -> list[int]:
@@ -422,7 +435,14 @@ class _Growth:
             if not self.shadow_ok(q):
                 continue
             anchor, length = self.line_anchor(q, direction)
-            score = length + self.rng.random() * 0.5
+            if ANCHOR_MODE == 1:
+                score = -length + self.rng.random() * 0.5
+            elif ANCHOR_MODE == 2:
+                score = v.depth[anchor] + self.rng.random() * 0.5
+            elif ANCHOR_MODE == 3:
+                score = v.depth[anchor] + length * 0.1 + self.rng.random() * 0.5
+            else:
+                score = length + self.rng.random() * 0.5
             if best is None or score > best[1]:
                 best = (anchor, score)
         if best is None:
@@ -586,25 +606,28 @@ class _Partitioner:
                 rng: np.random.Generator) -> tuple[np.ndarray, int] | None:
         left = self.options.pieces - len(pieces)
         size = int(remainder.sum())
-        target = max(1, int(round(min(size / (left - 1 + LAST_WEIGHT),
+        last_weight = min(LAST_WEIGHT, max(1.0, self.options.pieces / LAST_SHARE))
+        target = max(1, int(round(min(size / (left - 1 + last_weight),
                                           TARGET_SLACK * self.total / self.options.pieces))))
+        if SIZE_JITTER:
+            target = max(1, int(round(target * (1 + SIZE_JITTER * (2 * rng.random() - 1)))))
         cap = max(target + 2, int(target * 1.5))
         access = accessibility(remainder, self.options.alpha, self.options.accessibility_passes)
+        depth = ndimage.distance_transform_cdt(remainder, metric="taxicab").astype(np.float64)
         if COST_MODE:
-            depth = ndimage.distance_transform_cdt(remainder, metric="taxicab").astype(np.float64)
             access = depth ** DEPTH_POWER if COST_MODE == 1 else access * depth ** DEPTH_POWER
         if not pieces:
             seeds = self.key_seeds(remainder, access, rng)
         else:
             seeds = [(v, d) for v, d, _ in self.later_seeds(remainder, access, pieces[-1], rng, target)]
-            seeds = seeds[:SEEDS_PER_PIECE]
+            seeds = seeds[:SEEDS_PER_PIECE if left > ENDGAME else ENDGAME_SEEDS]
         views: dict[int, _RemainderView] = {}
         found = []
         for seed_voxel, direction in seeds:
             if len(found) >= CANDIDATES:
                 break
             if direction not in views:
-                views[direction] = _RemainderView(self.geometry, remainder, access, direction)
+                views[direction] = _RemainderView(self.geometry, remainder, access, direction, depth)
             view = views[direction]
             for _ in range(GROWTHS_PER_SEED):
                 growth = self.grow(view, seed_voxel, pieces, target, cap, rng)
@@ -614,7 +637,7 @@ class _Partitioner:
                 if cells is None:
                     continue
                 if left > 2:
-                    next_target = max(1, (size - len(cells)) / (left - 2 + LAST_WEIGHT))
+                    next_target = max(1, (size - len(cells)) / (left - 2 + last_weight))
                     room = self.next_room(remainder, cells, direction, next_target)
                     if not room:
                         continue

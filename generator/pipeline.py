@@ -123,13 +123,16 @@ def check_options(options: MakeOptions) -> None:
                             f"--clearance below {options.pitch / 4:g}")
 
 
-def check_clearance(clearance: float, pitch: float, extents: np.ndarray) -> None:
-    """The clearance must stay below a quarter of the voxel pitch, or the pieces lose their shape."""
+def check_clearance(clearance: float, pitch: float, extents: np.ndarray, label: str | None = None) -> None:
+    """The clearance must stay below a quarter of the voxel pitch, or the pieces lose their shape.
+
+    ``label`` (the model's file name) starts the message when given.
+    """
     if clearance >= pitch / 4:
         longest = float(np.max(extents))
         suggestion = longest * (4 * clearance / pitch) * 1.25
         raise BadInputError(
-            f"--clearance {clearance:g} mm is not below a quarter of the voxel pitch {pitch:.4g} mm: the model is "
+            f"{label + ': ' if label else ''}--clearance {clearance:g} mm is not below a quarter of the voxel pitch {pitch:.4g} mm: the model is "
             f"only {longest:.4g} mm long (units may not be mm); scale it with e.g. --size {suggestion:.0f} "
             f"or use a smaller --clearance")
 
@@ -269,6 +272,46 @@ def atomic_output(destination: Path, force: bool) -> Iterator[Path]:
         raise
 
 
+class _NoBar:
+    def update(self, n: int = 1) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+def _bar(factory, total: int, desc: str, unit: str = "piece"):
+    """A progress bar from ``factory`` (tqdm-like), or one that does nothing."""
+    return factory(total=total, desc=desc, unit=unit) if factory is not None else _NoBar()
+
+
+@contextmanager
+def time_limit(seconds: float, expired: Callable[[], BaseException]) -> Iterator[None]:
+    """Raise ``expired()`` inside the block if it runs longer than ``seconds`` (SIGALRM).
+
+    A backstop for ``--time-limit``: the partitioner watches its own deadline between pieces, but a
+    single piece of a huge grid can take far longer. Only active in the main thread where SIGALRM exists.
+    """
+    import signal
+    import threading
+
+    if (not hasattr(signal, "setitimer") or threading.current_thread() is not threading.main_thread()
+            or not np.isfinite(seconds)):
+        yield
+        return
+
+    def fire(signum, frame) -> None:  # noqa: ARG001 - signal handler signature
+        raise expired()
+
+    previous = signal.signal(signal.SIGALRM, fire)
+    signal.setitimer(signal.ITIMER_REAL, max(seconds, 1e-3))
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)
+
+
 class Stopwatch:
     """Times named stages for the summary."""
 
@@ -282,48 +325,6 @@ class Stopwatch:
             yield
         finally:
             self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - started
-
-
-def piece_neighbours(labels: np.ndarray) -> dict[int, list[int]]:
-    """For each piece, the pieces it touches face to face."""
-    pairs: set[tuple[int, int]] = set()
-    for axis in range(3):
-        a = np.moveaxis(labels, axis, 0)[:-1].ravel()
-        b = np.moveaxis(labels, axis, 0)[1:].ravel()
-        mask = (a != b) & (a > 0) & (b > 0)
-        for x, y in np.unique(np.stack([a[mask], b[mask]], axis=1), axis=0).tolist() if mask.any() else []:
-            pairs.add((x, y))
-            pairs.add((y, x))
-    result: dict[int, list[int]] = {p: [] for p in range(1, int(labels.max()) + 1)}
-    for x, y in sorted(pairs):
-        result[x].append(y)
-    return result
-
-
-def preload_stages(options: MakeOptions) -> None:
-    """Import every module a run with these options will use (the CLI does this before capping memory,
-    so ``--max-memory`` budgets the run's own data, not the libraries)."""
-    import importlib
-
-    names = ["generator.default_model", "generator.load", "generator.voxelize", "generator.partition",
-             "generator.verify", "generator.erosion", "generator.export_stl", "generator.puzzle_file",
-             "generator.report", "manifold3d", "scipy.sparse.csgraph"]
-    formats = set(options.formats)
-    if "step" in formats:
-        names += ["generator.export_step", "generator.solids"]
-    if formats & {"3mf", "scad"}:
-        names += ["generator.plate", "generator.export_3mf", "generator.export_scad"]
-    if "freecad" in formats:
-        names.append("generator.export_freecad")
-    if formats & {"xmpuzzle", "puzzlecad"}:
-        names.append("generator.export_burr")
-    if options.render:
-        names += ["generator.render", "generator.viewer", "pyvista"]
-    for name in names:
-        try:
-            importlib.import_module(name)
-        except ImportError:
-            pass  # make_puzzle reports a missing stage in its own words
 
 
 def make_puzzle(options: MakeOptions, progress: Callable[[str], object] | None = None,
@@ -349,7 +350,7 @@ def make_puzzle(options: MakeOptions, progress: Callable[[str], object] | None =
     mesh = loaded.mesh
     extents = np.asarray(mesh.extents, dtype=float)
     pitch = options.pitch if options.pitch is not None else float(extents.max()) / options.voxels
-    check_clearance(options.clearance, pitch, extents)
+    check_clearance(options.clearance, pitch, extents, label=loaded.source_file or loaded.name)
     out_dir = Path(options.out) if options.out is not None else default_out_dir(loaded.name)
     check_destination(out_dir, options.force, options.model)
 
@@ -365,22 +366,27 @@ def make_puzzle(options: MakeOptions, progress: Callable[[str], object] | None =
             f"{loaded.source_file or loaded.name}: {grid.count} voxels are too few for {options.pieces} pieces "
             f"(at least {2 * options.pieces}); use more --voxels or fewer --pieces")
 
-    bar = bar_factory(total=options.pieces, desc="partition", unit="piece") if bar_factory else None
+    bar = _bar(bar_factory, options.pieces, "partition")
     state = {"n": 0}
 
     def on_progress(done: int, total: int) -> None:
-        if bar is not None:
-            bar.update(done - state["n"])  # type: ignore[attr-defined]
+        bar.update(done - state["n"])
         state["n"] = done
 
+    def overrun() -> UnreachableError:
+        done = state["n"]
+        return UnreachableError(
+            f"could not cut {options.pieces} pieces within --time-limit {options.time_limit:g} s (stopped while "
+            f"cutting piece {done + 1} of {options.pieces} from {grid.count} voxels); use fewer --voxels, "
+            f"fewer --pieces or a longer --time-limit", best_pieces=done + 1 if done else 0)
+
     try:
-        with watch.stage("partition"):
+        with watch.stage("partition"), time_limit(options.time_limit * 1.1 + 1.0, overrun):
             puzzle = partition(grid, PartitionOptions(
                 pieces=options.pieces, seed=options.seed, beta=options.beta,
                 key_direction=options.key_direction, time_limit=options.time_limit), progress=on_progress)
     finally:
-        if bar is not None:
-            bar.close()  # type: ignore[attr-defined]
+        bar.close()
 
     with watch.stage("verify"):
         checks = verify_puzzle(puzzle.labels, puzzle.disassembly, filled=grid.filled)
@@ -390,14 +396,14 @@ def make_puzzle(options: MakeOptions, progress: Callable[[str], object] | None =
                                f"try another --seed", best_pieces=0)
 
     with atomic_output(out_dir, options.force) as work:
-        written = write_outputs(puzzle, grid, loaded, options, work, watch)
+        written = write_outputs(puzzle, grid, loaded, options, work, watch, bar_factory)
         summary = build_summary(puzzle, grid, loaded, options, checks, watch, written.volumes, out_dir)
-        write_summary_files(summary, work, options, puzzle, loaded, grid, watch, written)
+        write_summary_files(summary, work, options, puzzle, loaded, grid, watch, written, bar_factory)
     return MakeResult(puzzle=puzzle, out_dir=out_dir, summary=summary)
 
 
 def write_outputs(puzzle: Puzzle, grid: VoxelGrid, loaded, options: MakeOptions, work: Path,
-                  watch: Stopwatch) -> WrittenPieces:
+                  watch: Stopwatch, bar_factory=None) -> WrittenPieces:
     """Write pieces, CAD files and puzzle.json into ``work``."""
     from .erosion import eroded_volume, piece_mesh
     from .export_stl import write_piece_stls
@@ -409,7 +415,12 @@ def write_outputs(puzzle: Puzzle, grid: VoxelGrid, loaded, options: MakeOptions,
     cells = {p: puzzle.piece_voxels(p) for p in range(1, count + 1)}
     with watch.stage("solids"):
         volumes = {p: eroded_volume(cells[p], puzzle.pitch, options.clearance) for p in cells}
-        meshes = {p: piece_mesh(cells[p], puzzle.pitch, options.clearance, puzzle.origin) for p in cells}
+        bar = _bar(bar_factory, count, "meshes")
+        meshes = {}
+        for p in cells:
+            meshes[p] = piece_mesh(cells[p], puzzle.pitch, options.clearance, puzzle.origin)
+            bar.update()
+        bar.close()
     if "stl" in formats:
         with watch.stage("export stl"):
             for piece, path in write_piece_stls(meshes, work).items():
@@ -418,7 +429,12 @@ def write_outputs(puzzle: Puzzle, grid: VoxelGrid, loaded, options: MakeOptions,
         from .export_step import write_assembly_step, write_piece_steps
         from .solids import piece_solid
         with watch.stage("solids"):
-            solids = {p: piece_solid(cells[p], puzzle.pitch, options.clearance, puzzle.origin) for p in cells}
+            bar = _bar(bar_factory, count, "solids")
+            solids = {}
+            for p in cells:
+                solids[p] = piece_solid(cells[p], puzzle.pitch, options.clearance, puzzle.origin)
+                bar.update()
+            bar.close()
         with watch.stage("export step"):
             for piece, path in write_piece_steps(solids, work, puzzle.key).items():
                 piece_files[piece]["step"] = path.relative_to(work).as_posix()
@@ -467,25 +483,23 @@ def write_outputs(puzzle: Puzzle, grid: VoxelGrid, loaded, options: MakeOptions,
 
 def build_summary(puzzle: Puzzle, grid: VoxelGrid, loaded, options: MakeOptions, checks, watch: Stopwatch,
                   volumes: dict[int, float], out_dir: Path) -> dict:
-    """The plain dict behind the summary table, report.md and ``--json``."""
-    neighbours = piece_neighbours(puzzle.labels)
-    counts = np.bincount(puzzle.labels.ravel(), minlength=puzzle.piece_count + 1)[1:]
+    """The plain dict behind the summary table, report.md and ``--json`` (keys: see generator.report)."""
+    from .report import grid_summary, pieces_summary
+
+    mesh = loaded.mesh
     return {
+        "title": loaded.name,
         "input": {"file": loaded.source_file or f"(built-in {loaded.name} model)", "sha256": loaded.sha256,
-                  "extents_mm": [round(float(e), 4) for e in loaded.mesh.extents],
+                  "triangles": int(len(mesh.faces)), "volume": float(mesh.volume),
+                  "extents_mm": [round(float(e), 4) for e in mesh.extents],
                   "scale": loaded.scale, "repairs": list(loaded.repairs)},
-        "grid": {"shape": list(grid.shape), "pitch": grid.pitch, "voxels": grid.count,
-                 "mesh_volume": float(grid.mesh_volume), "voxel_volume": float(grid.volume),
-                 "fill_ratio": float(grid.volume / grid.mesh_volume) if grid.mesh_volume else None,
-                 "notes": list(grid.notes)},
-        "clearance": options.clearance,
-        "seed": options.seed,
-        "pieces": [{"id": p, "voxels": int(counts[p - 1]), "volume": volumes[p],
-                    "direction": puzzle.direction_of(p), "neighbours": neighbours[p]}
-                   for p in range(1, puzzle.piece_count + 1)],
+        "grid": grid_summary(grid),
+        "puzzle": {"pieces": puzzle.piece_count, "seed": options.seed, "clearance": options.clearance,
+                   "key": puzzle.key},
+        "pieces": pieces_summary(puzzle, volumes),
         "verification": [{"name": c.name, "ok": c.ok, "detail": c.detail} for c in checks],
         "partition": {k: (round(v, 3) if isinstance(v, float) else v) for k, v in puzzle.stats.items()},
-        "timings": watch.seconds,
+        "timings": dict(watch.seconds),
         "out_dir": str(out_dir),
         "files": [],
         "images": [],
@@ -493,7 +507,7 @@ def build_summary(puzzle: Puzzle, grid: VoxelGrid, loaded, options: MakeOptions,
 
 
 def write_summary_files(summary: dict, work: Path, options: MakeOptions, puzzle: Puzzle, loaded, grid: VoxelGrid,
-                        watch: Stopwatch, written: WrittenPieces) -> None:
+                        watch: Stopwatch, written: WrittenPieces, bar_factory=None) -> None:
     """Pictures, viewer and report (the report lists every file written, so it comes last)."""
     meshes = written.meshes
     if options.render:
@@ -503,7 +517,10 @@ def write_summary_files(summary: dict, work: Path, options: MakeOptions, puzzle:
         except ImportError as exc:  # pragma: no cover - rendering is part of the package
             raise BadInputError(f"rendering is unavailable ({exc}); use --no-render") from exc
         with watch.stage("render"):
-            images = render_all(meshes, puzzle, work, source_mesh=loaded.mesh, grid=grid)
+            bar = _bar(bar_factory, 6, "render", unit="picture")
+            images = render_all(meshes, puzzle, work, source_mesh=loaded.mesh, grid=grid,
+                                progress=lambda name, done, total: bar.update())
+            bar.close()
             write_viewer(meshes, puzzle, work / "viewer.html")
         summary["images"] = [Path(p).name for p in images]
     summary["timings"] = dict(watch.seconds)

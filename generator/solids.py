@@ -12,7 +12,7 @@ import numpy as np
 from build123d import Solid
 from numpy.typing import ArrayLike
 from OCP.BRep import BRep_Builder
-from OCP.BRepBuilderAPI import BRepBuilderAPI_MakeEdge, BRepBuilderAPI_MakeFace
+from OCP.BRepBuilderAPI import BRepBuilderAPI_MakeEdge, BRepBuilderAPI_MakeFace, BRepBuilderAPI_MakeVertex
 from OCP.BRepCheck import BRepCheck_Analyzer
 from OCP.BRepLib import BRepLib
 from OCP.gp import gp_Dir, gp_Pln, gp_Pnt
@@ -20,7 +20,7 @@ from OCP.TopoDS import TopoDS_Shell, TopoDS_Solid, TopoDS_Wire
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
-from generator.erosion import PolygonFace, piece_polygons
+from generator.erosion import PolygonFace, piece_polygons, shoelace
 from generator.puzzle import Puzzle
 
 __all__ = ["piece_solid", "puzzle_solids", "shape_is_valid"]
@@ -42,12 +42,12 @@ def _face_components(n_vertices: int, faces: list[PolygonFace]) -> np.ndarray:
 
 
 def _signed_volume_term(vertices: np.ndarray, face: PolygonFace) -> float:
-    """This face's share of the enclosed signed volume (divergence theorem): x_axis * normal * area / 3."""
+    """This face's share of the enclosed signed volume (divergence theorem): (n . p) * area / 3.
+
+    Positive sums mark an outer shell, negative ones the shell of an enclosed cavity.
+    """
     u, v = (face.axis + 1) % 3, (face.axis + 2) % 3
-    area = 0.0
-    for ids in face.loops:
-        p = vertices[ids]
-        area += 0.5 * float(np.sum(p[:, u] * np.roll(p[:, v], -1) - np.roll(p[:, u], -1) * p[:, v]))
+    area = sum(shoelace(vertices[ids, u], vertices[ids, v]) for ids in face.loops)
     # loops run counter-clockwise seen from outside, so in (u, v) the signed area already carries the normal
     return float(vertices[face.loops[0][0], face.axis]) * area / 3.0
 
@@ -55,8 +55,6 @@ def _signed_volume_term(vertices: np.ndarray, face: PolygonFace) -> float:
 def _shell_faces(vertices: np.ndarray, faces: list[PolygonFace]):
     """OCP faces of a polygon surface, with one shared TopoDS_Vertex / TopoDS_Edge per vertex / edge."""
     builder = BRep_Builder()
-    from OCP.BRepBuilderAPI import BRepBuilderAPI_MakeVertex
-
     topo_vertices: dict[int, object] = {}
     edges: dict[tuple[int, int], object] = {}
 
@@ -106,8 +104,8 @@ def piece_solid(cells: np.ndarray, pitch: float, clearance: float, origin: Array
     """The eroded piece as one valid build123d Solid in model coordinates (mm).
 
     One closed outer shell (plus one per enclosed cavity, if the piece wraps around empty cells), one planar
-    face per flat region, no internal faces. Raises ValueError when the cells
-    are not 6-connected (the erosion would fall apart) or if OCCT does not accept the result as valid.
+    face per flat region, no internal faces. Raises ValueError when the cells are not 6-connected (the
+    erosion would fall apart into several solids) or if OCCT does not accept the result as valid.
     """
     vertices, faces = piece_polygons(cells, pitch, clearance, origin)
     labels = _face_components(len(vertices), faces)

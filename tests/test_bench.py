@@ -84,9 +84,12 @@ def test_quick_records_scaling_cad_and_verification_summaries(quick_run):
     cad = results["summaries"]["cad"]
     assert cad["ours_status"] == "ok" and cad["ours_valid"] is True
     assert cad["voxels"] == 512
-    for key in ("sequential_vs_ours_subset", "multi_vs_ours_subset", "sequential_estimated_seconds",
-                "multi_estimated_seconds"):
-        assert cad[key] > 0
+    assert set(cad["methods"]) == {"sequential", "multi"}
+    for method in cad["methods"].values():
+        assert method["subset_voxels"] > 0 and method["valid"] is True
+        assert method["vs_ours_subset"] > 0 and method["linear_estimate_seconds"] > 0
+        # the inset-box union keeps the concave-edge slivers the exact erosion removes: never smaller
+        assert method["volume"] >= method["exact_volume"] - 1e-6
     verification = results["summaries"]["verification"]
     assert verification["cases"] >= 1 and verification["all_verified"] is True
 

@@ -130,3 +130,22 @@ def test_corpus_model_gives_a_verified_puzzle(tmp_path: Path, model: Path, piece
     assert code == 0, err
     capsys.readouterr()
     assert main(["verify", str(out)]) == 0
+
+
+def test_pieces_have_no_enclosed_cavity_so_step_keeps_one_solid_each() -> None:
+    """A hollow model: the voxelizer fills the cavity, so every piece's B-rep is one closed shell."""
+    from generator.load import prepare_mesh
+    from generator.partition import PartitionOptions, partition
+    from generator.solids import piece_solid
+    from generator.voxelize import voxelize
+
+    outer = trimesh.creation.box(extents=(30, 30, 30))
+    inner = trimesh.creation.box(extents=(12, 12, 12))
+    inner.invert()
+    hollow = trimesh.util.concatenate([outer, inner])
+    grid = voxelize(prepare_mesh(hollow, name="hollow").mesh, voxels=6)
+    assert grid.count == 6 ** 3                      # the 2x2x2-cell cavity was filled
+    puzzle = partition(grid, PartitionOptions(pieces=5, seed=0))
+    for piece in range(1, puzzle.piece_count + 1):
+        solid = piece_solid(puzzle.piece_voxels(piece), puzzle.pitch, 0.1, puzzle.origin)
+        assert len(solid.shells()) == 1

@@ -1,0 +1,158 @@
+"""The partitioner on shapes built in code: every result is checked by the independent verifier."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from generator.errors import EXIT_BAD_INPUT, EXIT_UNREACHABLE, BadInputError, UnreachableError
+from generator.partition import PartitionOptions, accessibility, partition, ray_counts
+from generator.puzzle import DIRECTION_NAMES, VoxelGrid, direction_vector
+from generator.verify import verify_puzzle
+
+
+def grid(filled: np.ndarray) -> VoxelGrid:
+    return VoxelGrid(filled=filled.astype(bool), pitch=2.0, origin=np.array([1.0, -3.0, 0.5]))
+
+
+def cube(n: int) -> np.ndarray:
+    return np.ones((n, n, n), dtype=bool)
+
+
+def l_shape() -> np.ndarray:
+    """An L of two 8x4x6 slabs sharing a corner block (144 + 96 voxels)."""
+    filled = np.zeros((8, 8, 6), dtype=bool)
+    filled[:, :4, :] = True
+    filled[:4, :, :] = True
+    return filled
+
+
+def ring() -> np.ndarray:
+    """A square torus: a 10x10x4 block with a 4x4 hole through it along z (genus 1)."""
+    filled = np.ones((10, 10, 4), dtype=bool)
+    filled[3:7, 3:7, :] = False
+    return filled
+
+
+def mug() -> np.ndarray:
+    """A U / mug: a 9x9x8 box hollowed from the top, walls and floor two voxels thick."""
+    filled = np.ones((9, 9, 8), dtype=bool)
+    filled[2:7, 2:7, 2:] = False
+    return filled
+
+
+def assert_valid(puzzle, filled: np.ndarray, pieces: int) -> None:
+    checks = verify_puzzle(puzzle.labels, puzzle.disassembly, filled)
+    assert all(c.ok for c in checks), [c for c in checks if not c.ok]
+    assert puzzle.piece_count == pieces
+    assert len(puzzle.disassembly) == pieces - 1
+    assert set(np.unique(puzzle.labels[filled])) == set(range(1, pieces + 1))
+    assert not puzzle.labels[~filled].any()
+
+
+@pytest.mark.parametrize(
+    ("name", "shape", "pieces"),
+    [("cube", cube(6), 6), ("cube", cube(10), 10), ("l_shape", l_shape(), 8), ("ring", ring(), 6),
+     ("mug", mug(), 6)],
+)
+def test_partitions_verify(name: str, shape: np.ndarray, pieces: int) -> None:
+    puzzle = partition(grid(shape), PartitionOptions(pieces=pieces, seed=1, time_limit=30))
+    assert_valid(puzzle, shape, pieces)
+    assert puzzle.pitch == 2.0
+    np.testing.assert_array_equal(puzzle.origin, [1.0, -3.0, 0.5])
+
+
+@pytest.mark.parametrize("direction", DIRECTION_NAMES)
+def test_key_leaves_along_requested_direction(direction: str) -> None:
+    filled = cube(6)
+    puzzle = partition(grid(filled), PartitionOptions(pieces=5, seed=3, key_direction=direction, time_limit=30))
+    assert_valid(puzzle, filled, 5)
+    first = puzzle.disassembly[0]
+    assert first.piece == 1 == puzzle.key
+    assert first.direction == direction
+    # Nothing else lies beyond the key along its direction.
+    step = direction_vector(direction)
+    for cell in puzzle.piece_voxels(1):
+        pos = cell + step
+        while np.all((pos >= 0) & (pos < filled.shape)):
+            assert puzzle.labels[tuple(pos)] in (0, 1)
+            pos = pos + step
+
+
+def test_same_seed_same_labels_other_seed_differs() -> None:
+    filled = cube(8)
+    first = partition(grid(filled), PartitionOptions(pieces=8, seed=5, time_limit=30))
+    again = partition(grid(filled), PartitionOptions(pieces=8, seed=5, time_limit=30))
+    other = partition(grid(filled), PartitionOptions(pieces=8, seed=6, time_limit=30))
+    assert first.labels.tobytes() == again.labels.tobytes()
+    assert first.disassembly == again.disassembly
+    assert first.labels.tobytes() != other.labels.tobytes()
+    assert first.seed == 5 and other.seed == 6
+
+
+def test_impossible_count_is_unreachable() -> None:
+    # A one-voxel-thick plate: nothing can block a piece along z, so not even a key exists.
+    filled = np.ones((5, 4, 1), dtype=bool)
+    with pytest.raises(UnreachableError) as info:
+        partition(grid(filled), PartitionOptions(pieces=3, time_limit=0.5))
+    assert info.value.exit_code == EXIT_UNREACHABLE == 3
+    assert info.value.best_pieces < 3
+    message = str(info.value)
+    assert "3 pieces" in message and "best" in message and "\n" not in message
+
+
+def test_tiny_time_limit_reports_best() -> None:
+    filled = cube(12)
+    with pytest.raises(UnreachableError) as info:
+        partition(grid(filled), PartitionOptions(pieces=60, time_limit=0.05))
+    assert 0 <= info.value.best_pieces < 60
+    assert f"best: {info.value.best_pieces} pieces" in str(info.value)
+
+
+@pytest.mark.parametrize(("shape", "pieces"), [(cube(4), 2), (cube(4), 0), (np.ones((2, 2, 2), bool), 5)])
+def test_bad_input(shape: np.ndarray, pieces: int) -> None:
+    with pytest.raises(BadInputError) as info:
+        partition(grid(shape), PartitionOptions(pieces=pieces))
+    assert info.value.exit_code == EXIT_BAD_INPUT
+
+
+def test_unknown_key_direction() -> None:
+    with pytest.raises(BadInputError):
+        partition(grid(cube(4)), PartitionOptions(pieces=3, key_direction="up"))
+
+
+def test_progress_reports_levels() -> None:
+    seen: list[tuple[int, int]] = []
+    partition(grid(cube(6)), PartitionOptions(pieces=6, seed=2, time_limit=30), lambda a, b: seen.append((a, b)))
+    assert seen and all(total == 6 for _, total in seen)
+    assert max(done for done, _ in seen) == 5
+
+
+def test_ray_counts_against_brute_force() -> None:
+    rng = np.random.default_rng(0)
+    mask = rng.random((5, 4, 6)) < 0.6
+    for axis in range(3):
+        for sign in (1, -1):
+            beyond, run = ray_counts(mask, axis, sign)
+            for cell in np.ndindex(mask.shape):
+                line = []
+                pos = list(cell)
+                while True:
+                    pos[axis] += sign
+                    if not 0 <= pos[axis] < mask.shape[axis]:
+                        break
+                    line.append(bool(mask[tuple(pos)]))
+                contiguous = 0
+                while contiguous < len(line) and line[contiguous]:
+                    contiguous += 1
+                assert beyond[cell] == sum(line)
+                assert run[cell] == contiguous
+
+
+def test_accessibility_lower_at_corners() -> None:
+    value = accessibility(cube(5))
+    assert value[0, 0, 0] < value[0, 0, 2] < value[0, 2, 2] < value[2, 2, 2]
+    assert value[~cube(5)].size == 0
+    single = np.zeros((3, 3, 3), bool)
+    single[1, 1, 1] = True
+    assert accessibility(single)[1, 1, 1] == 0.0
