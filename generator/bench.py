@@ -1108,8 +1108,9 @@ def run_bench(quick: bool, out_dir: Path) -> int:
                 rec.update(status=prior["status"], error=prior["error"], not_run="same grid failed to load or "
                            "voxelize in an earlier case", voxels_asked=case.voxels)
             else:
-                print(f"  [{case.kind} {n}/{len(items)}] {case.label} K={case.pieces} seed {case.seed} ...",
-                      flush=True)
+                what = (f"K from {case.extra.get('k_start', 3)} up" if case.kind == "records"
+                        else f"K={case.pieces} seed {case.seed}")
+                print(f"  [{case.kind} {n}/{len(items)}] {case.label} {what} ...", flush=True)
                 rec = runner.run(job, case)
                 if rec["status"] == "bad_input" and rec.get("grid_shape") is None:
                     failed_grids[grid_key] = rec

@@ -163,11 +163,28 @@ def _address_space() -> int:
         return 0
 
 
+#: Imported up front with Ctrl-C held (see :func:`_import_uninterrupted`).
+CORE_MODULES = ("numpy", "scipy.ndimage", "trimesh", "generator.load", "generator.verify")
+
+
+def _import_uninterrupted(names) -> None:
+    """Import modules with SIGINT/SIGTERM held until done: trimesh wraps its optional imports in
+    ``except BaseException``, so a Ctrl-C landing there would be swallowed and the run would go on."""
+    import importlib
+
+    from .pipeline import signals_deferred
+
+    with signals_deferred():
+        for name in names:
+            try:
+                importlib.import_module(name)
+            except ImportError:
+                pass  # the stage that needs it reports that in its own words
+
+
 def _preload_stages(formats: tuple[str, ...], render: bool) -> None:
     """Import the modules a run will use before capping memory, so ``--max-memory`` budgets the run's
     data rather than the libraries' code (numpy alone maps ~350 MB of address space)."""
-    import importlib
-
     names = ["generator.default_model", "generator.load", "generator.voxelize", "generator.partition",
              "generator.verify", "generator.erosion", "generator.export_stl", "generator.puzzle_file",
              "generator.report", "manifold3d", "scipy.sparse.csgraph"]
@@ -182,11 +199,7 @@ def _preload_stages(formats: tuple[str, ...], render: bool) -> None:
         names.append("generator.export_burr")
     if render:
         names += ["generator.render", "generator.viewer", "pyvista"]
-    for name in names:
-        try:
-            importlib.import_module(name)
-        except ImportError:
-            pass  # make_puzzle reports a missing stage in its own words
+    _import_uninterrupted(names)
 
 
 def _limit_memory(megabytes: float) -> None:
@@ -298,12 +311,32 @@ def _cmd_verify(args: argparse.Namespace) -> int:
     return EXIT_VERIFY_FAILED
 
 
+def _drawable(folder: Path) -> None:
+    """Check a folder before drawing it: a readable puzzle.json whose every piece has its STL file."""
+    from .puzzle_file import read_puzzle_json
+
+    if not folder.is_dir():
+        raise BadInputError(f"{folder}: no such folder (give a folder written by 'interlock make')")
+    record = read_puzzle_json(_puzzle_file(folder))
+    for piece in sorted(record.pieces, key=lambda p: p["id"]):
+        name = piece.get("files", {}).get("stl")
+        if name is None:
+            raise BadInputError(f"{folder}: piece {piece['id']} lists no STL file in puzzle.json; make the puzzle "
+                                f"again with --formats including stl")
+        relative = Path(name)
+        target = folder / relative
+        if relative.is_absolute() or ".." in relative.parts:
+            raise BadInputError(f"{folder}: piece {piece['id']}'s file {name} is outside the folder; make the "
+                                f"puzzle again")
+        if not target.is_file() or target.stat().st_size == 0:
+            what = "is empty" if target.is_file() else "is missing"
+            raise BadInputError(f"{folder}: piece {piece['id']}'s mesh {name} {what}; make the puzzle again")
+
+
 def _cmd_render(args: argparse.Namespace) -> int:
     from .render import render_directory
 
-    if not args.folder.is_dir():
-        raise BadInputError(f"{args.folder}: no such folder (give a folder written by 'interlock make')")
-    _puzzle_file(args.folder)
+    _drawable(args.folder)
     for path in render_directory(args.folder):
         print(path)
     return 0
@@ -317,7 +350,7 @@ def _cmd_view(args: argparse.Namespace) -> int:
         raise BadInputError(f"{folder}: no such folder (give a folder written by 'interlock make')")
     page = folder / "viewer.html"
     if not page.is_file():
-        _puzzle_file(folder)  # open_viewer writes the page from puzzle.json and the piece meshes
+        _drawable(folder)  # open_viewer writes the page from puzzle.json and the piece meshes
     print(open_viewer(folder))
     return 0
 
@@ -378,7 +411,10 @@ def _route_library_logs(debug: bool) -> None:
 def main(argv: list[str] | None = None) -> int:
     """Run one command; returns the exit status. Every failure is one ``interlock: ...`` line on stderr."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as done:  # --help, --version, or a usage error already printed on one line
+        return done.code if isinstance(done.code, int) else EXIT_BAD_INPUT
     if args.command is None:
         parser.print_help()
         print("interlock: error: no command given; choose one of make, verify, render, view, bench",
@@ -392,6 +428,8 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, OSError, AttributeError):  # not the main thread, or no SIGTERM here
         pass
     try:
+        if args.command != "bench":
+            _import_uninterrupted(CORE_MODULES)
         return COMMANDS[args.command](args)
     except InterlockError as err:
         if debug:

@@ -79,6 +79,8 @@ def load_mesh(path: str | Path, size: float | None = None) -> LoadedMesh:
         raise BadInputError(f"{label}: file not found (check the path: {path})")
     if path.is_dir():
         raise BadInputError(f"{label}: is a directory, not a mesh file (give the path of one model file)")
+    if not path.is_file():  # a pipe or a device would block or never end
+        raise BadInputError(f"{label}: is not a regular file (a pipe or a device?); give the path of a model file")
     ext = path.suffix.lower()
     if ext not in SUPPORTED_FORMATS:
         shown = f"'{path.suffix}'" if path.suffix else "no extension"
@@ -174,6 +176,13 @@ def _check_and_repair(source: trimesh.Trimesh, label: str,
     faces = np.asarray(source.faces, dtype=np.int64)
     if len(faces) == 0:
         raise BadInputError(f"{label}: the mesh has no triangles (export the model again)")
+    if vertices.ndim != 2 or vertices.shape[1] != 3:
+        per = vertices.shape[1] if vertices.ndim == 2 else 1
+        raise BadInputError(f"{label}: vertices have {per} coordinates instead of 3 (some vertex lines are "
+                            f"incomplete); export the model again")
+    if faces.ndim != 2 or faces.shape[1] != 3:
+        per = faces.shape[1] if faces.ndim == 2 else 1
+        raise BadInputError(f"{label}: faces have {per} corners instead of 3; export the model again")
     bad = int((~np.isfinite(vertices).all(axis=1)).sum())
     if bad:
         what = "1 vertex has" if bad == 1 else f"{bad} vertices have"

@@ -35,10 +35,19 @@ How a piece is grown (Song 2012, section 4)
   run would swallow them) never join the piece, so however it grows the first non-piece voxel on that line
   still blocks it. A direction with no such line yet gets a *blocking path*: the shortest path of cheap voxels
   from the piece to a voxel whose neighbour can serve.
-* Expansion adds adjacent voxels with probability proportional to s^-beta, s the accessibility sum of what
-  the voxel brings along, until the piece has its target size m = |R| / (pieces left).
-* The remainder must stay connected; small pockets cut off by the piece are absorbed into it when that keeps
-  it valid. A failed piece is retried from other seeds, then the previous piece is re-cut, then the whole
+* Expansion adds adjacent voxels with probability proportional to s^-beta, s the cost sum of what the
+  voxel brings along, until the piece has its target size. The cost of a voxel is its accessibility times
+  its depth in the remainder (taxicab distance to the outside) cubed: pieces then peel the remainder from
+  the outside, and it stays compact instead of being tunnelled into a skeleton of thin walls on which the
+  last pieces can no longer grow.
+* Target sizes: the pieces left share the remainder evenly, with the last piece (which stays) counted as
+  up to LAST_WEIGHT pieces (K / LAST_SHARE); a bigger final remainder keeps the last stages feasible.
+* Seeds of later pieces are ranked by *room*: the size of the face-connected region around the seed whose
+  rays along d are gap-free, where the piece can grow without dragging far voxels along.
+* The remainder must stay connected: a voxel is taken only when its remainder neighbours stay connected
+  inside its 3x3x3 block or, failing that, through a short search in the remainder. Small pockets cut off
+  by the piece are absorbed into it when that keeps it valid. A piece that leaves the next one no seed is
+  refused. A failed piece is retried from other seeds, then the previous piece is re-cut, then the whole
   search restarts with another random stream, until ``time_limit``.
 """
 
@@ -64,20 +73,20 @@ SEEDS_PER_PIECE = 8
 GROWTHS_PER_SEED = 2
 #: How many blocking-path candidates (nearest first) are compared by accessibility cost.
 BLOCKING_CANDIDATES = 24
-#: Experimental knobs.
-TARGET_SLACK = float("inf")
-CANDIDATES = 1
-FAR_SIDE = 0
-ROOM_FACTOR = 1.0
+#: How many remainder voxels the connectivity search may visit when the 3x3x3 test is not enough.
 CONNECT_BUDGET = 150
-COST_MODE = 2
-LAST_WEIGHT = 6.0
-LAST_SHARE = 16.0
-ENDGAME = 0
-SIZE_JITTER = 0.0
-ANCHOR_MODE = 0
-ENDGAME_SEEDS = 32
+#: Growth cost of a voxel is its accessibility times (its depth in the remainder) ** DEPTH_POWER, so
+#: pieces peel the remainder from the outside and leave it compact instead of tunnelling through it.
 DEPTH_POWER = 3.0
+#: The last piece (which stays) is planned as LAST_WEIGHT ordinary pieces, at most K / LAST_SHARE:
+#: a bigger, more solid final remainder keeps the hard last stages feasible.
+WEIGHT_PER_FAILURE = 0.0
+LAST_MIN = 1.0
+SMALL_REMAINDER = 0
+SMALL_GROWTHS = 4
+STALL_BACKUPS = 0
+STALL_UNDO = 0.2
+LAST_SHARE = 16.0
 
 
 @dataclass(frozen=True)
@@ -184,8 +193,7 @@ class _RemainderView:
     Hot loops read plain Python lists: a per-element numpy read costs more than the work it guards.
     """
 
-    def __init__(self, geometry: _Geometry, remainder: np.ndarray, access: np.ndarray, direction: int,
-                 depth: np.ndarray | None = None):
+    def __init__(self, geometry: _Geometry, remainder: np.ndarray, access: np.ndarray, direction: int):
         self.geometry = geometry
         self.remainder = remainder
         self.direction = direction
@@ -193,12 +201,10 @@ class _RemainderView:
         beyond, run = ray_counts(remainder, axis, sign)
         behind, _ = ray_counts(remainder, axis, -sign)
         self.in_r = remainder.ravel().tolist()
-        self.run = run.ravel().tolist()
         self.beyond = beyond.ravel().tolist()
         self.behind = behind.ravel().tolist()
         self.gapfree = (beyond == run).ravel().tolist()
         self.access = access.ravel().tolist()
-        self.depth = None if depth is None else depth.ravel().tolist()
         self.step = geometry.offsets[direction]
 
     def closure(self, voxel: int) -> list[int]:
@@ -350,8 +356,6 @@ class _Growth:
             _LOCAL_CACHE[rest] = local
         if local:
             return True
-        if CONNECT_BUDGET <= 0:
-            return False
         return self.joined_around(voxel)
 
     def joined_around(self, voxel: int) -> bool:
@@ -435,14 +439,7 @@ class _Growth:
             if not self.shadow_ok(q):
                 continue
             anchor, length = self.line_anchor(q, direction)
-            if ANCHOR_MODE == 1:
-                score = -length + self.rng.random() * 0.5
-            elif ANCHOR_MODE == 2:
-                score = v.depth[anchor] + self.rng.random() * 0.5
-            elif ANCHOR_MODE == 3:
-                score = v.depth[anchor] + length * 0.1 + self.rng.random() * 0.5
-            else:
-                score = length + self.rng.random() * 0.5
+            score = length + self.rng.random() * 0.5
             if best is None or score > best[1]:
                 best = (anchor, score)
         if best is None:
@@ -570,7 +567,9 @@ class _Partitioner:
         pieces: list[tuple[np.ndarray, int]] = []
         remainder = self.filled.copy()
         failures_at: dict[int, int] = {}
+        self.failures = 0
         backups = 0
+        deepest, stalled = 0, 0
         while len(pieces) < count - 1:
             if time.monotonic() > deadline:
                 return None
@@ -580,6 +579,8 @@ class _Partitioner:
                 cells, direction = piece
                 remainder.ravel()[cells] = False
                 pieces.append(piece)
+                if len(pieces) > deepest:
+                    deepest, stalled = len(pieces), 0
                 # [P1..Pj, Rj] is itself a recursive interlocking puzzle of j + 1 pieces.
                 self.best = max(self.best, len(pieces) + 1)
                 if self.progress is not None:
@@ -587,9 +588,18 @@ class _Partitioner:
                 continue
             self.stats["failed_pieces"] += 1
             failures_at[level] = failures_at.get(level, 0) + 1
+            self.failures += 1
             if level == 0 or backups > 4 * count:
                 return None
             undo = min(level, 1 + failures_at[level] // 3)
+            stalled += 1
+            if STALL_BACKUPS and stalled > STALL_BACKUPS:
+                # The chain of pieces ran into a dead end that local re-cuts do not get out of.
+                undo = min(level, max(undo, int(level * STALL_UNDO)))
+                stalled = 0
+                for k in list(failures_at):
+                    if k > level - undo:
+                        del failures_at[k]
             for _ in range(undo):
                 cells, _ = pieces.pop()
                 remainder.ravel()[cells] = True
@@ -606,30 +616,24 @@ class _Partitioner:
                 rng: np.random.Generator) -> tuple[np.ndarray, int] | None:
         left = self.options.pieces - len(pieces)
         size = int(remainder.sum())
-        last_weight = min(LAST_WEIGHT, max(1.0, self.options.pieces / LAST_SHARE))
-        target = max(1, int(round(min(size / (left - 1 + last_weight),
-                                          TARGET_SLACK * self.total / self.options.pieces))))
-        if SIZE_JITTER:
-            target = max(1, int(round(target * (1 + SIZE_JITTER * (2 * rng.random() - 1)))))
+        # Plan the sizes: the pieces left share the remainder evenly, the last one counting as several.
+        last_weight = max(LAST_MIN, self.options.pieces / LAST_SHARE) + WEIGHT_PER_FAILURE * self.failures
+        target = max(1, int(round(size / (left - 1 + last_weight))))
         cap = max(target + 2, int(target * 1.5))
         access = accessibility(remainder, self.options.alpha, self.options.accessibility_passes)
         depth = ndimage.distance_transform_cdt(remainder, metric="taxicab").astype(np.float64)
-        if COST_MODE:
-            access = depth ** DEPTH_POWER if COST_MODE == 1 else access * depth ** DEPTH_POWER
+        cost = access * depth**DEPTH_POWER
         if not pieces:
-            seeds = self.key_seeds(remainder, access, rng)
+            pool = self.key_seeds(remainder, cost, rng)
         else:
-            seeds = [(v, d) for v, d, _ in self.later_seeds(remainder, access, pieces[-1], rng, target)]
-            seeds = seeds[:SEEDS_PER_PIECE if left > ENDGAME else ENDGAME_SEEDS]
+            pool = [(v, d) for v, d, _ in self.later_seeds(remainder, cost, pieces[-1], rng, target)]
         views: dict[int, _RemainderView] = {}
-        found = []
-        for seed_voxel, direction in seeds:
-            if len(found) >= CANDIDATES:
-                break
+        small = size <= SMALL_REMAINDER
+        for seed_voxel, direction in (pool if small else pool[:SEEDS_PER_PIECE]):
             if direction not in views:
-                views[direction] = _RemainderView(self.geometry, remainder, access, direction, depth)
+                views[direction] = _RemainderView(self.geometry, remainder, cost, direction)
             view = views[direction]
-            for _ in range(GROWTHS_PER_SEED):
+            for _ in range(SMALL_GROWTHS if small else GROWTHS_PER_SEED):
                 growth = self.grow(view, seed_voxel, pieces, target, cap, rng)
                 if growth is None:
                     continue
@@ -637,19 +641,12 @@ class _Partitioner:
                 if cells is None:
                     continue
                 if left > 2:
-                    next_target = max(1, (size - len(cells)) / (left - 2 + last_weight))
-                    room = self.next_room(remainder, cells, direction, next_target)
-                    if not room:
+                    # Look one piece ahead: a piece that leaves the next one no seed is a dead end.
+                    next_target = max(1.0, (size - len(cells)) / (left - 2 + last_weight))
+                    if not self.next_room(remainder, cells, direction, next_target):
                         continue
-                    score = min(1.0, room / next_target) + min(1.0, len(cells) / target)
-                else:
-                    score = 1.0 + min(1.0, len(cells) / target)
-                found.append((-score, len(found), cells, direction))
-                break
-        if not found:
-            return None
-        found.sort(key=lambda f: (f[0], f[1]))
-        return found[0][2], found[0][3]
+                return cells, direction
+        return None
 
     def key_seeds(self, remainder: np.ndarray, access: np.ndarray,
                   rng: np.random.Generator) -> list[tuple[int, int]]:
@@ -669,10 +666,10 @@ class _Partitioner:
             if cells.size:
                 ranked.append(cells[rng.permutation(cells.size)])
         order = np.concatenate(ranked) if ranked else np.empty(0, dtype=np.int64)
-        return [(int(c), d) for c in order[:SEEDS_PER_PIECE]]
+        return [(int(c), d) for c in order]
 
     def later_seeds(self, remainder: np.ndarray, access: np.ndarray, previous: tuple[np.ndarray, int],
-                    rng: np.random.Generator | None, target: int) -> list[tuple[int, int, int]]:
+                    rng: np.random.Generator | None, target: float) -> list[tuple[int, int, int]]:
         """Remainder voxels touching the previous piece across a face whose normal d is perpendicular to its
         direction, with nothing of the remainder beyond them along d, as (seed, d, room).
 
@@ -697,7 +694,7 @@ class _Partitioner:
             if not flat_remainder[prev_cells + offset].any():
                 continue
             beyond, run = ray_counts(remainder, axis, sign)
-            seeds = np.unique(seeds[beyond.ravel()[seeds] <= FAR_SIDE])
+            seeds = np.unique(seeds[beyond.ravel()[seeds] == 0])
             if seeds.size == 0:
                 continue
             gapfree = remainder & (beyond == run)
@@ -710,11 +707,11 @@ class _Partitioner:
                 open_sides = sum(1 for e, o in enumerate(self.geometry.offsets)
                                  if e != d and not flat_remainder[s + o])
                 jitter = 1.0 if rng is None else 0.75 + 0.5 * rng.random()
-                found.append((room < ROOM_FACTOR * target, open_sides, access_flat[s] * jitter, s, d, room))
+                found.append((room < target, open_sides, access_flat[s] * jitter, s, d, room))
         found.sort()
         return [(s, d, room) for *_, s, d, room in found]
 
-    def next_room(self, remainder: np.ndarray, cells: np.ndarray, direction: int, target: int) -> int:
+    def next_room(self, remainder: np.ndarray, cells: np.ndarray, direction: int, target: float) -> int:
         """Look one piece ahead: the most gap-free room a seed of the next piece would have (0: dead end)."""
         rest = remainder.copy()
         rest.ravel()[cells] = False

@@ -151,8 +151,11 @@ def check_destination(destination: Path, force: bool, model: Path | None = None)
     """
     destination = Path(destination)
     try:
-        exists = destination.exists() or destination.is_symlink()
-    except (OSError, ValueError) as exc:
+        os.lstat(destination)
+        exists = True
+    except (FileNotFoundError, NotADirectoryError):
+        exists = False
+    except (OSError, ValueError) as exc:  # e.g. a NUL byte, a name too long, no permission to look
         raise OutputError(f"{destination}: cannot use this path as --out ({exc}); choose another --out") from exc
     where = Path(os.path.abspath(destination))
     if exists:
@@ -189,24 +192,38 @@ def _read_only(folder: Path) -> bool:
 
 
 @contextmanager
-def _signals_deferred() -> Iterator[None]:
+def signals_deferred() -> Iterator[None]:
     """Hold Ctrl-C (SIGINT) and SIGTERM while the output folder is swapped in or cleaned up.
 
-    A signal that arrives meanwhile is delivered when the block ends, so a rename pair is never split
-    and a temporary folder is never left half-removed.
+    A signal that arrives meanwhile is only noted, and raised again once the block ends, so a rename
+    pair is never split and a temporary folder is never left half-removed. The CLI also imports trimesh
+    inside it: trimesh catches BaseException around its optional imports, which would swallow a Ctrl-C.
+    (The Python-level handlers are swapped rather than the thread's signal mask, because any thread may
+    receive the signal while the handler always runs in the main thread.)
     """
     import signal
     import threading
 
-    held = {signal.SIGINT, getattr(signal, "SIGTERM", signal.SIGINT)}
-    if not hasattr(signal, "pthread_sigmask") or threading.current_thread() is not threading.main_thread():
+    if threading.current_thread() is not threading.main_thread():
         yield
         return
-    previous = signal.pthread_sigmask(signal.SIG_BLOCK, held)
+    held: list[int] = []
+    previous = {}
+    for number in (signal.SIGINT, getattr(signal, "SIGTERM", None)):
+        if number is None:
+            continue
+        handler = signal.getsignal(number)
+        if handler in (signal.SIG_IGN, None):
+            continue  # ignored stays ignored; None: installed outside Python, leave it alone
+        previous[number] = handler
+        signal.signal(number, lambda signum, frame: held.append(signum))
     try:
         yield
     finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+        for number, handler in previous.items():
+            signal.signal(number, handler)
+        if held:
+            signal.raise_signal(held[0])  # now handled as usual (Ctrl-C raises KeyboardInterrupt)
 
 
 def _output_hint(exc: OSError) -> str:
@@ -242,12 +259,12 @@ def atomic_output(destination: Path, force: bool) -> Iterator[Path]:
                           f"{_output_hint(exc)}") from exc
 
     def cleanup() -> None:
-        with _signals_deferred():
+        with signals_deferred():
             shutil.rmtree(work, ignore_errors=True)
 
     try:
         yield work
-        with _signals_deferred():
+        with signals_deferred():
             old = None
             if target.exists():
                 old = parent / f".{target.name}.old-{os.getpid()}"
@@ -262,7 +279,11 @@ def atomic_output(destination: Path, force: bool) -> Iterator[Path]:
                 shutil.rmtree(old, ignore_errors=True)
     except OutputError as exc:
         cleanup()
-        raise OutputError(str(exc).replace(str(work), str(destination))) from exc
+        text = str(exc).replace(str(work), str(destination))
+        cause = exc.__cause__ or exc.__context__
+        if isinstance(cause, OSError) and "--out" not in text:
+            text += f"; {_output_hint(cause)}"
+        raise OutputError(text) from exc
     except OSError as exc:
         cleanup()
         raise OutputError(f"{destination}: cannot write the output: {exc.strerror or exc}; "
