@@ -51,7 +51,7 @@ from . import __version__
 from .errors import BadInputError, InterlockError, OutputError, UnreachableError
 
 __all__ = ["CASE_FIELDS", "Case", "SONG_TABLE1", "SONG_RECORDS", "run_bench", "run_case", "fit_exponent",
-           "inset_boxes"]
+           "inset_boxes", "markdown", "summarize", "write_results", "rebuild_report"]
 
 #: Song, Fu, Cohen-Or 2012, Table 1: (model, grid, pieces, minutes).
 SONG_TABLE1: tuple[tuple[str, tuple[int, int, int], int, float], ...] = (
@@ -799,7 +799,8 @@ def _cad_summary(ours: dict, base: dict, subset_note: str) -> dict:
              "valid": all(e["valid"] for e in rows), "faces": sum(e["faces"] for e in rows),
              "volume": sum(e["volume"] for e in rows), "exact_volume": sum(e["exact_volume"] for e in rows)}
         m["vs_ours_linear_estimate"] = m["linear_estimate_seconds"] / ours["ours_seconds"]
-        if fit["exponent"] is not None and fit["r2"] is not None and len({e["voxels"] for e in rows}) >= 2:
+        spread = max(e["voxels"] for e in rows) / max(1, min(e["voxels"] for e in rows))
+        if fit["exponent"] is not None and spread >= 1.5:  # a power law needs pieces of clearly different sizes
             m["power_estimate_seconds"] = float(sum(np.exp(fit["intercept"]) * v ** fit["exponent"] for v in sizes))
             m["vs_ours_power_estimate"] = m["power_estimate_seconds"] / ours["ours_seconds"]
         methods[method] = m
@@ -855,7 +856,8 @@ def _plot(results: dict, path: Path) -> str | None:
         ax.set_yscale("log")
         for axis in (ax.xaxis, ax.yaxis):
             axis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda v, _: f"{v:g}"))
-            axis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+            axis.set_minor_formatter(matplotlib.ticker.FuncFormatter(
+                lambda v, _: f"{v:g}" if f"{v:.0e}"[0] in "25" else ""))
         ax.set_xlabel(xlabel)
         ax.set_ylabel("seconds")
         ax.grid(True, which="both", alpha=0.3)
@@ -864,6 +866,16 @@ def _plot(results: dict, path: Path) -> str | None:
                 if r["kind"] == "song" and r.get("song_minutes") and r.get("song_grid") == [30, 29, 23]]
     if song_pts and "bunny" in results["scaling_model"]:
         axes[1].plot(*zip(*song_pts), "s", color="tab:orange", label="Song 2012, bunny ~30x29x23 (published)")
+        ours = [(r["pieces_asked"], r["times"]["partition"], r["success"]) for r in results["cases"]
+                if r["kind"] == "song" and r.get("song_grid") == [30, 29, 23] and r["times"].get("partition")]
+        reached = [(k, t) for k, t, ok in ours if ok]
+        if reached:
+            axes[1].plot(*zip(*reached), "o", mfc="none", color="tab:blue", markersize=9,
+                         label="ours, same Song cases (reached)")
+        missed = [(k, t) for k, t, ok in ours if not ok]
+        if missed:
+            axes[1].plot(*zip(*missed), "+", color="tab:red", markersize=11,
+                         label="ours, same Song cases (not reached in limit)")
     for ax in axes:
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=8)
@@ -983,9 +995,11 @@ def markdown(results: dict, image: str | None) -> str:
         fit = sc["fit"]
         rows = [[p["grid"], _fmt(p["x"]), _fmt(p["seconds"]), "yes" if p["success"] else f"no (best {p['reached']})"]
                 for p in sc["points"]]
+        remark = (" The low R² says the time is not a power of the size over this range (see the table)."
+                  if fit.get("r2") is not None and fit["r2"] < 0.5 else "")
         out += [f"Partition time {title}, {results['scaling_model']}: growth exponent "
                 f"{_fmt(fit['exponent'])} (least squares on log-log over {fit['points']} reached points, "
-                f"R² {_fmt(fit['r2'])}).", ""]
+                f"R² {_fmt(fit['r2'])}).{remark}", ""]
         out += _table(["grid", "voxels" if series == "grid" else "K", "partition s", "reached"], rows)
 
     out += ["## 5. CAD solids: ours against per-voxel boolean fusion", ""]
@@ -1129,7 +1143,7 @@ def run_bench(quick: bool, out_dir: Path) -> int:
         print(f"    ours: {len(cad_ours['per_piece'])} solids of {cad_ours['voxels']} voxels in "
               f"{_fmt(cad_ours['ours_seconds'])} s, all valid: {cad_ours['success']}", flush=True)
         base_case = Case(**{**asdict(plan.cad), "timeout": plan.cad.extra["baseline_timeout"]})
-        print(f"    baselines on {plan.cad_subset_note} (slow by design) ...", flush=True)
+        print(f"    baselines, slow by design: {plan.cad_subset_note} ...", flush=True)
         cad_base = runner.run("cad_baseline", base_case)
     else:
         print(f"    {_line(cad_ours)}", flush=True)
@@ -1137,18 +1151,6 @@ def run_bench(quick: bool, out_dir: Path) -> int:
     cad_ours["kind"], cad_base["kind"] = "cad", "cad_baseline"
     cases += [cad_ours, cad_base]
 
-    puzzles = [c for c in cases if c["kind"] in ("song", "corpus", "scaling")]
-    summaries = {
-        "song": _song_summary([c for c in cases if c["kind"] == "song"]),
-        "records": [{"label": c["label"], "song": c.get("song_record"), "ours": c.get("record"),
-                     "stop_reason": c.get("stop_reason")} for c in cases if c["kind"] == "records"],
-        "corpus": ({"skipped": next(n for n in plan.notes if n.startswith("corpus"))} if not plan.corpus
-                   else _corpus_summary([c for c in cases if c["kind"] == "corpus"])),
-        "scaling": _scaling_summary([c for c in cases if c["kind"] == "scaling"]),
-        "cad": _cad_summary(cad_ours, cad_base, plan.cad_subset_note),
-        "verification": _verification_summary(puzzles),
-    }
-    scaling_model = plan.scaling[0].label.split(" ")[0] if plan.scaling else "–"
     starts = [c["start_rss_mb"] for c in cases if c.get("start_rss_mb")]
     results = {
         "quick": quick, "version": __version__, "environment": environment,
@@ -1156,30 +1158,69 @@ def run_bench(quick: bool, out_dir: Path) -> int:
         "wall_seconds": time.perf_counter() - began, "baseline_rss_mb": _median(starts),
         "settings": {"short_seconds": SHORT_SECONDS, "repeats": REPEATS, "clearance": CLEARANCE,
                      "model_size": MODEL_SIZE, "case_fields": list(CASE_FIELDS), "stages": list(STAGES)},
-        "scaling_model": scaling_model, "cad_label": plan.cad.label, "scaling_titles": _scaling_titles(plan.scaling),
-        "notes": plan.notes, "summaries": summaries, "cases": cases,
+        "scaling_model": plan.scaling[0].label.split(" ")[0] if plan.scaling else "–",
+        "cad_label": plan.cad.label, "cad_subset_note": plan.cad_subset_note,
+        "scaling_titles": _scaling_titles(plan.scaling), "notes": plan.notes, "cases": cases,
     }
-    try:
-        (out_dir / "results.json").write_text(json.dumps(results, indent=1, default=_json_default) + "\n")
-        plot = out_dir / "benchmarks.png"
-        note = _plot(results, plot)
-        if note:
-            results["notes"].append(note)
-        (out_dir / "BENCHMARKS.md").write_text(markdown(results, None if note else "benchmarks.png"))
-        if not quick and (_REPO_ROOT / "pyproject.toml").is_file():
-            if not note:
-                (_REPO_ROOT / "docs").mkdir(exist_ok=True)
-                shutil.copyfile(plot, _REPO_ROOT / "docs" / "benchmarks.png")
-            (_REPO_ROOT / "BENCHMARKS.md").write_text(markdown(results, None if note else "docs/benchmarks.png"))
-    except OSError as exc:
-        raise OutputError(f"{out_dir}: cannot write the benchmark results: {exc.strerror or exc}") from exc
-    bad = [c for c in puzzles if c.get("verification") and not c["verification"]["ok"]]
+    write_results(results, out_dir, root=not quick)
+    bad = [c for c in cases if c["kind"] in _PUZZLE_KINDS and c.get("verification") and not c["verification"]["ok"]]
     print(f"done in {_fmt(results['wall_seconds'])} s: {out_dir / 'results.json'}, {out_dir / 'BENCHMARKS.md'}"
           + ("" if quick else f", {_REPO_ROOT / 'BENCHMARKS.md'}"), flush=True)
     if bad:
         print(f"{len(bad)} generated puzzle(s) failed verification: {', '.join(c['label'] for c in bad)}", flush=True)
         return 1
     return 0
+
+
+_PUZZLE_KINDS = ("song", "corpus", "scaling")
+
+
+def summarize(results: dict) -> dict:
+    """The per-kind summaries of results.json, computed from its raw ``cases`` alone."""
+    cases = results["cases"]
+    corpus = [c for c in cases if c["kind"] == "corpus"]
+    skipped = next((n for n in results["notes"] if n.startswith("corpus")), "no corpus models")
+    empty = {**_base_record(Case("cad", "", "cube")), "status": "not_run"}
+    return {
+        "song": _song_summary([c for c in cases if c["kind"] == "song"]),
+        "records": [{"label": c["label"], "song": c.get("song_record"), "ours": c.get("record"),
+                     "stop_reason": c.get("stop_reason")} for c in cases if c["kind"] == "records"],
+        "corpus": _corpus_summary(corpus) if corpus else {"skipped": skipped},
+        "scaling": _scaling_summary([c for c in cases if c["kind"] == "scaling"]),
+        "cad": _cad_summary(next((c for c in cases if c["kind"] == "cad"), empty),
+                            next((c for c in cases if c["kind"] == "cad_baseline"), empty),
+                            results.get("cad_subset_note", "")),
+        "verification": _verification_summary([c for c in cases if c["kind"] in _PUZZLE_KINDS]),
+    }
+
+
+def write_results(results: dict, out_dir: Path, root: bool) -> None:
+    """(Re)compute the summaries and write results.json, the plot and BENCHMARKS.md into ``out_dir``; with
+    ``root``, also BENCHMARKS.md and docs/benchmarks.png at the repository root."""
+    out_dir = Path(out_dir)
+    results["summaries"] = summarize(results)
+    try:
+        (out_dir / "results.json").write_text(json.dumps(results, indent=1, default=_json_default) + "\n")
+        plot = out_dir / "benchmarks.png"
+        note = _plot(results, plot)
+        notes = results["notes"] + ([note] if note else [])
+        report = {**results, "notes": notes}
+        (out_dir / "BENCHMARKS.md").write_text(markdown(report, None if note else "benchmarks.png"))
+        if root and (_REPO_ROOT / "pyproject.toml").is_file():
+            if not note:
+                (_REPO_ROOT / "docs").mkdir(exist_ok=True)
+                shutil.copyfile(plot, _REPO_ROOT / "docs" / "benchmarks.png")
+            (_REPO_ROOT / "BENCHMARKS.md").write_text(markdown(report, None if note else "docs/benchmarks.png"))
+    except OSError as exc:
+        raise OutputError(f"{out_dir}: cannot write the benchmark results: {exc.strerror or exc}") from exc
+
+
+def rebuild_report(out_dir: Path = Path("outputs/bench")) -> None:
+    """Rewrite the summaries, plot and BENCHMARKS.md from an existing ``out_dir/results.json`` without running
+    anything (after a change to the report itself). The root copies are rewritten for a full run's results."""
+    results = json.loads((Path(out_dir) / "results.json").read_text())
+    results.setdefault("cad_subset_note", (results.get("summaries") or {}).get("cad", {}).get("subset_note", ""))
+    write_results(results, Path(out_dir), root=not results["quick"])
 
 
 def _json_default(value):

@@ -41,14 +41,17 @@ How a piece is grown (Song 2012, section 4)
   the outside, and it stays compact instead of being tunnelled into a skeleton of thin walls on which the
   last pieces can no longer grow.
 * Target sizes: the pieces left share the remainder evenly, with the last piece (which stays) counted as
-  up to LAST_WEIGHT pieces (K / LAST_SHARE); a bigger final remainder keeps the last stages feasible.
+  K / LAST_SHARE pieces (at least LAST_MIN), about a ninth of the volume: a bigger, solid final remainder
+  keeps the last stages feasible.
 * Seeds of later pieces are ranked by *room*: the size of the face-connected region around the seed whose
   rays along d are gap-free, where the piece can grow without dragging far voxels along.
 * The remainder must stay connected: a voxel is taken only when its remainder neighbours stay connected
   inside its 3x3x3 block or, failing that, through a short search in the remainder. Small pockets cut off
   by the piece are absorbed into it when that keeps it valid. A piece that leaves the next one no seed is
-  refused. A failed piece is retried from other seeds, then the previous piece is re-cut, then the whole
-  search restarts with another random stream, until ``time_limit``.
+  refused. A failed piece is retried from other seeds (every seed, when the remainder is small), then the
+  previous pieces are re-cut; after STALL_BACKUPS failures without reaching a new depth the last fifth of
+  the pieces is re-cut, and after too many back-ups the whole search restarts with another random
+  stream, until ``time_limit``.
 """
 
 from __future__ import annotations
@@ -78,15 +81,18 @@ CONNECT_BUDGET = 150
 #: Growth cost of a voxel is its accessibility times (its depth in the remainder) ** DEPTH_POWER, so
 #: pieces peel the remainder from the outside and leave it compact instead of tunnelling through it.
 DEPTH_POWER = 3.0
-#: The last piece (which stays) is planned as LAST_WEIGHT ordinary pieces, at most K / LAST_SHARE:
-#: a bigger, more solid final remainder keeps the hard last stages feasible.
-WEIGHT_PER_FAILURE = 0.0
-LAST_MIN = 1.0
-SMALL_REMAINDER = 0
+#: The last piece (which stays) is planned as K / LAST_SHARE ordinary pieces, at least LAST_MIN: a
+#: bigger, more solid final remainder keeps the hard last stages feasible (about 1/9 of the volume).
+LAST_SHARE = 8.0
+LAST_MIN = 2.5
+#: Remainders of at most this many voxels try every seed, SMALL_GROWTHS times each: tiny pieces have
+#: few possibilities and each try is cheap.
+SMALL_REMAINDER = 400
 SMALL_GROWTHS = 4
-STALL_BACKUPS = 0
+#: After STALL_BACKUPS failures without a new deepest level, re-cut the last STALL_UNDO of the pieces:
+#: the chain of pieces ran into a dead end that re-cutting the last one or two does not get out of.
+STALL_BACKUPS = 40
 STALL_UNDO = 0.2
-LAST_SHARE = 16.0
 
 
 @dataclass(frozen=True)
@@ -567,7 +573,6 @@ class _Partitioner:
         pieces: list[tuple[np.ndarray, int]] = []
         remainder = self.filled.copy()
         failures_at: dict[int, int] = {}
-        self.failures = 0
         backups = 0
         deepest, stalled = 0, 0
         while len(pieces) < count - 1:
@@ -588,12 +593,11 @@ class _Partitioner:
                 continue
             self.stats["failed_pieces"] += 1
             failures_at[level] = failures_at.get(level, 0) + 1
-            self.failures += 1
             if level == 0 or backups > 4 * count:
                 return None
             undo = min(level, 1 + failures_at[level] // 3)
             stalled += 1
-            if STALL_BACKUPS and stalled > STALL_BACKUPS:
+            if stalled > STALL_BACKUPS:
                 # The chain of pieces ran into a dead end that local re-cuts do not get out of.
                 undo = min(level, max(undo, int(level * STALL_UNDO)))
                 stalled = 0
@@ -617,7 +621,7 @@ class _Partitioner:
         left = self.options.pieces - len(pieces)
         size = int(remainder.sum())
         # Plan the sizes: the pieces left share the remainder evenly, the last one counting as several.
-        last_weight = max(LAST_MIN, self.options.pieces / LAST_SHARE) + WEIGHT_PER_FAILURE * self.failures
+        last_weight = max(LAST_MIN, self.options.pieces / LAST_SHARE)
         target = max(1, int(round(size / (left - 1 + last_weight))))
         cap = max(target + 2, int(target * 1.5))
         access = accessibility(remainder, self.options.alpha, self.options.accessibility_passes)
