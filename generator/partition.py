@@ -232,6 +232,7 @@ class _RemainderView:
         return found
 
 
+#: Answers of the 3x3x3 connectivity test by neighbourhood pattern; a pure function, so shared by all runs.
 _LOCAL_CACHE: dict[tuple[bool, ...], bool] = {}
 
 
@@ -359,6 +360,8 @@ class _Growth:
         local = _LOCAL_CACHE.get(rest)
         if local is None:
             local = _locally_connected(g, rest)
+            if len(_LOCAL_CACHE) > 500_000:
+                _LOCAL_CACHE.clear()
             _LOCAL_CACHE[rest] = local
         if local:
             return True
@@ -817,6 +820,12 @@ def partition(grid: VoxelGrid, options: PartitionOptions, progress: ProgressCall
         raise BadInputError(
             f"--pieces {options.pieces} needs at least {2 * options.pieces} voxels, the model has {total}; "
             f"use more --voxels or fewer --pieces")
+    for axis, name in enumerate("xyz"):
+        # All in one layer: every group of pieces slides along this axis, so no stage can interlock.
+        if np.count_nonzero(grid.filled.any(axis=tuple(a for a in range(3) if a != axis))) == 1:
+            raise UnreachableError(
+                f"could not cut {options.pieces} pieces (best: 0 pieces): the model is one voxel thin along "
+                f"{name}, where nothing can stop a piece sliding; use more --voxels", best_pieces=0)
     started = time.monotonic()
     search = _Partitioner(grid, options, progress)
     pieces = search.run()

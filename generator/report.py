@@ -236,7 +236,15 @@ def summary_table(summary: Mapping) -> str:
         failed = [c["name"] for c in checks if not c.get("ok")]
         lines.append(f"verification: {len(checks) - len(failed)}/{len(checks)} passed"
                      + (f"; FAILED: {', '.join(failed)}" if failed else ""))
+    grid = summary.get("grid") or {}
+    if grid.get("shape"):
+        ratio = fill_ratio(grid)
+        lines.append(f"grid: {'x'.join(str(n) for n in grid['shape'])} cells of {float(grid['pitch']):.4g} mm, "
+                     f"{grid.get('voxels')} voxels" + (f", fill {ratio:.3f} of the mesh volume" if ratio else ""))
     timings = summary.get("timings") or {}
     if timings:
-        lines.append(f"time: {sum(float(t) for t in timings.values()):.1f} s")
+        stages = ", ".join(f"{name} {float(t):.2f}" for name, t in timings.items())
+        lines.append(f"time: {sum(float(t) for t in timings.values()):.1f} s ({stages})")
+    if summary.get("out_dir"):
+        lines.append(f"wrote: {summary['out_dir']}")
     return "\n".join(lines)

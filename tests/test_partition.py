@@ -101,6 +101,24 @@ def test_impossible_count_is_unreachable() -> None:
     assert "3 pieces" in message and "best" in message and "\n" not in message
 
 
+def test_one_voxel_thin_model_fails_at_once() -> None:
+    filled = np.zeros((6, 1, 5), dtype=bool)
+    filled[:, 0, :] = True
+    with pytest.raises(UnreachableError) as info:
+        partition(grid(filled), PartitionOptions(pieces=4, time_limit=60))
+    assert info.value.best_pieces == 0
+    assert "thin along y" in str(info.value)
+
+
+def test_impossible_count_in_thick_model_is_unreachable() -> None:
+    # 12 pieces from a 2x2x8 bar is far beyond what the search reaches: it gives up at the time limit.
+    filled = np.ones((2, 2, 8), dtype=bool)
+    with pytest.raises(UnreachableError) as info:
+        partition(grid(filled), PartitionOptions(pieces=12, time_limit=1.0))
+    assert info.value.exit_code == EXIT_UNREACHABLE
+    assert f"best: {info.value.best_pieces} pieces" in str(info.value)
+
+
 def test_tiny_time_limit_reports_best() -> None:
     filled = cube(12)
     with pytest.raises(UnreachableError) as info:

@@ -89,4 +89,5 @@ def test_summary_table_has_fixed_columns(tmp_path):
     assert all(r[column:].split()[0] == r.split()[3] for r in rows)
     assert all(r[:column].endswith("  ") and len(r[:column].split()) == 3 for r in rows)
     assert lines[6] == "verification: 1/2 passed; FAILED: printable"
-    assert lines[7] == "time: 3.8 s"
+    assert lines[7] == "grid: 4x3x2 cells of 2 mm, 24 voxels, fill 0.960 of the mesh volume"
+    assert lines[8].startswith("time: 3.8 s (") and "partition" in lines[8]
