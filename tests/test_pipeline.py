@@ -117,11 +117,14 @@ def test_formats_parse_all_and_reject_unknown() -> None:
 CORPUS = shared_models("wt_")
 
 #: (model, pieces) the partitioner does not reach yet at 12 voxels (issue 2 stays open for them): the model has
-#: too few voxels for that many pieces with its branches (knight: 51 voxels, fertility: 96).
+#: too few voxels for that many pieces with its branches (knight: 51 voxels, fertility: 96). Non-strict, so the
+#: day one of them starts to pass it is reported as XPASS.
 NOT_REACHED_YET = {
     ("wt_genus1_quadknot.obj", 10), ("wt_genus4_fertility.off", 6), ("wt_genus4_fertility.off", 10),
     ("wt_mech_featuretype.stl", 10), ("wt_organic_knight.off", 6), ("wt_organic_knight.off", 10),
     ("wt_simple_cylinder.stl", 10),
+    # a thin-walled lid: 27 voxels at 12 cells, walls one cell thick in places, no key can be blocked yet
+    ("wt_thin_arduino_case_top_thingi65004.stl", 6), ("wt_thin_arduino_case_top_thingi65004.stl", 10),
 }
 
 
