@@ -288,12 +288,7 @@ class _Growth:
         attached: set[int] = set()
         # Grow the attached set from the voxels that touch the piece (or the first voxel, for a seed).
         frontier = [u for u in added if any(self.in_piece[u + o] for o in offsets)] or added[:1]
-        while frontier:
-            u = frontier.pop()
-            if u in attached:
-                continue
-            attached.add(u)
-            frontier.extend(w for w in (u + o for o in offsets) if w in group and w not in attached)
+        self._spread(frontier, group, attached)
         loose = [u for u in added if u not in attached]
         extra: list[int] = []
         while loose:
@@ -305,15 +300,19 @@ class _Growth:
                     if not self.in_piece[x] and x not in group:
                         group.add(x)
                         extra.append(x)
-            frontier = [loose[0]] + path
-            while frontier:
-                u = frontier.pop()
-                if u in attached:
-                    continue
-                attached.add(u)
-                frontier.extend(w for w in (u + o for o in offsets) if w in group and w not in attached)
+            self._spread([loose[0]] + path, group, attached)
             loose = [u for u in group if u not in attached]
         return extra + added
+
+    def _spread(self, frontier: list[int], group: set[int], attached: set[int]) -> None:
+        """Flood ``attached`` from ``frontier`` through face neighbours that are in ``group``."""
+        offsets = self.view.geometry.offsets
+        while frontier:
+            u = frontier.pop()
+            if u in attached:
+                continue
+            attached.add(u)
+            frontier.extend(w for w in (u + o for o in offsets) if w in group and w not in attached)
 
     def short_path(self, start: int, taken: set[int], depth: int = 4) -> list[int] | None:
         """Gap-free voxels joining ``start`` to the piece or to an attached voxel, at most ``depth`` long."""

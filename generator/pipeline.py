@@ -333,6 +333,17 @@ def time_limit(seconds: float, expired: Callable[[], BaseException]) -> Iterator
         signal.signal(signal.SIGALRM, previous)
 
 
+def _per_piece(build: Callable, cells: dict, puzzle: Puzzle, clearance: float, bar_factory, desc: str) -> dict:
+    """``build(cells, pitch, clearance, origin)`` for every piece, with a progress bar."""
+    bar = _bar(bar_factory, len(cells), desc)
+    built = {}
+    for piece, piece_cells in cells.items():
+        built[piece] = build(piece_cells, puzzle.pitch, clearance, puzzle.origin)
+        bar.update()
+    bar.close()
+    return built
+
+
 class Stopwatch:
     """Times named stages for the summary."""
 
@@ -436,12 +447,7 @@ def write_outputs(puzzle: Puzzle, grid: VoxelGrid, loaded, options: MakeOptions,
     cells = {p: puzzle.piece_voxels(p) for p in range(1, count + 1)}
     with watch.stage("solids"):
         volumes = {p: eroded_volume(cells[p], puzzle.pitch, options.clearance) for p in cells}
-        bar = _bar(bar_factory, count, "meshes")
-        meshes = {}
-        for p in cells:
-            meshes[p] = piece_mesh(cells[p], puzzle.pitch, options.clearance, puzzle.origin)
-            bar.update()
-        bar.close()
+        meshes = _per_piece(piece_mesh, cells, puzzle, options.clearance, bar_factory, "meshes")
     if "stl" in formats:
         with watch.stage("export stl"):
             for piece, path in write_piece_stls(meshes, work).items():
@@ -450,12 +456,7 @@ def write_outputs(puzzle: Puzzle, grid: VoxelGrid, loaded, options: MakeOptions,
         from .export_step import write_assembly_step, write_piece_steps
         from .solids import piece_solid
         with watch.stage("solids"):
-            bar = _bar(bar_factory, count, "solids")
-            solids = {}
-            for p in cells:
-                solids[p] = piece_solid(cells[p], puzzle.pitch, options.clearance, puzzle.origin)
-                bar.update()
-            bar.close()
+            solids = _per_piece(piece_solid, cells, puzzle, options.clearance, bar_factory, "solids")
         with watch.stage("export step"):
             for piece, path in write_piece_steps(solids, work, puzzle.key).items():
                 piece_files[piece]["step"] = path.relative_to(work).as_posix()
