@@ -6,6 +6,8 @@ from pathlib import Path
 
 import pytest
 
+from generator.cli import main
+
 REPO_ROOT = Path(__file__).resolve().parents[1]
 SHARED_MODELS = REPO_ROOT.parent / "shared" / "models"
 
@@ -31,3 +33,17 @@ def shared_models_dir() -> Path:
     if not SHARED_MODELS.is_dir():
         pytest.skip(f"{SHARED_MODELS} is absent (it exists only beside the development checkout)")
     return SHARED_MODELS
+
+
+def run_cli(capsys, *argv) -> tuple[int, str, str]:
+    """Exit status, stdout and stderr of one ``interlock`` command run in-process."""
+    code = main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def one_line(err: str) -> str:
+    """The single stderr line of a failed command (asserting that there is exactly one, no traceback)."""
+    assert err.endswith("\n") and err.count("\n") == 1, repr(err)
+    assert "Traceback" not in err and err.startswith("interlock: ")
+    return err.rstrip("\n")

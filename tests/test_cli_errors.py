@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 import trimesh
 
+from conftest import one_line, run_cli
 from generator.cli import build_parser, main
 from generator.erosion import eroded_volume
 
@@ -26,19 +27,8 @@ from conftest import shared_models
 SMALL = ["--pieces", "3", "--voxels", "6", "--formats", "stl", "--no-render", "--time-limit", "30"]
 
 
-def run(capsys, *argv) -> tuple[int, str, str]:
-    """Exit status, stdout and stderr of one ``interlock`` command."""
-    code = main([str(a) for a in argv])
-    out, err = capsys.readouterr()
-    return code, out, err
+run = run_cli
 
-
-def one_line(err: str) -> str:
-    """The single stderr line of a failed command (asserting that there is exactly one, no traceback)."""
-    assert err.endswith("\n") and err.count("\n") == 1, repr(err)
-    assert "Traceback" not in err
-    assert err.startswith("interlock: ")
-    return err.rstrip("\n")
 
 
 def leftovers(root: Path) -> list[str]:

@@ -23,6 +23,7 @@ import trimesh
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
+from conftest import one_line, run_cli
 from generator.cli import main
 from generator.errors import BadInputError, UnreachableError
 from generator.load import load_mesh
@@ -33,16 +34,8 @@ INTERLOCK = Path(sys.executable).parent / "interlock"
 FAST = ["--formats", "stl", "--no-render", "--quiet"]
 
 
-def run(capsys, *argv) -> tuple[int, str, str]:
-    code = main([str(a) for a in argv])
-    out, err = capsys.readouterr()
-    return code, out, err
+run = run_cli
 
-
-def one_line(err: str) -> str:
-    assert err.endswith("\n") and err.count("\n") == 1, repr(err)
-    assert "Traceback" not in err and err.startswith("interlock: ")
-    return err.rstrip("\n")
 
 
 def leftovers(root: Path) -> list[str]:
