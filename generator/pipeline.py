@@ -359,8 +359,7 @@ class Stopwatch:
             self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - started
 
 
-def make_puzzle(options: MakeOptions, progress: Callable[[str], object] | None = None,
-                bar_factory: Callable[..., object] | None = None) -> MakeResult:
+def make_puzzle(options: MakeOptions, bar_factory: Callable[..., object] | None = None) -> MakeResult:
     """Run every stage and write the output folder. Raises InterlockError subclasses on failure.
 
     ``bar_factory(total=..., desc=...)`` makes a progress bar with ``update(n)`` / ``close()`` (e.g. tqdm);
