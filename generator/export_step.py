@@ -11,7 +11,7 @@ from pathlib import Path
 from build123d import Color, Compound, Solid, export_step
 
 from generator.errors import OutputError
-from generator.export_stl import PIECES_DIR, piece_filename, piece_stem
+from generator.export_stl import PIECES_DIR, piece_filename, piece_label
 
 __all__ = ["default_piece_colors", "piece_label", "write_piece_steps", "write_assembly_step"]
 
@@ -26,12 +26,6 @@ def default_piece_colors(piece_count: int) -> dict[int, tuple[float, float, floa
         hue = ((piece - 1) * 0.381966) % 1.0
         colors[piece] = colorsys.hsv_to_rgb(hue, 0.65, 0.9)
     return colors
-
-
-def piece_label(piece: int, piece_count: int, key: int) -> str:
-    """The name of a piece in CAD files: ``piece-01 (key)`` for the key, ``piece-02`` for the others."""
-    stem = piece_stem(piece, piece_count)
-    return f"{stem} (key)" if piece == key else stem
 
 
 def _labelled(solid: Solid, label: str, rgb: tuple[float, float, float] | None) -> Solid:

@@ -21,6 +21,12 @@ def piece_stem(piece: int, piece_count: int) -> str:
     return f"piece-{int(piece):0{width}d}"
 
 
+def piece_label(piece: int, piece_count: int, key: int = 1) -> str:
+    """The display name of a piece in CAD and print files: ``piece-01 (key)`` for the key, ``piece-02`` else."""
+    stem = piece_stem(piece, piece_count)
+    return f"{stem} (key)" if piece == key else stem
+
+
 def piece_filename(piece: int, piece_count: int, ext: str) -> str:
     """The file name of one piece, e.g. ``piece_filename(3, 12, "stl") == "piece-03.stl"``."""
     return f"{piece_stem(piece, piece_count)}.{ext.lstrip('.')}"

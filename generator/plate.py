@@ -21,7 +21,7 @@ from typing import Mapping
 import numpy as np
 
 from .errors import BadInputError
-from .export_stl import piece_stem
+from .export_stl import piece_label
 
 __all__ = [
     "Placement",
@@ -50,12 +50,6 @@ def _proper_rotations() -> list[np.ndarray]:
 
 
 _ROTATIONS = _proper_rotations()
-
-
-def piece_label(piece: int, piece_count: int) -> str:
-    """The display name of a piece, e.g. ``"piece-01 (key)"``; piece 1 is always the key."""
-    name = piece_stem(piece, piece_count)
-    return f"{name} (key)" if piece == 1 else name
 
 
 @dataclass(frozen=True)
