@@ -51,7 +51,19 @@ How a piece is grown (Song 2012, section 4)
   refused. A failed piece is retried from other seeds (every seed, when the remainder is small), then the
   previous pieces are re-cut; after STALL_BACKUPS failures without reaching a new depth the last fifth of
   the pieces is re-cut, and after too many back-ups the whole search restarts with another random
-  stream, until ``time_limit``.
+  stream, until ``time_limit``. Restarts cycle the last piece's share and the depth weight through a
+  few values (LAST_MIN_CYCLE, DEPTH_POWER_CYCLE): small models often need a bigger last piece or a weaker
+  pull to the outside.
+
+Before and after the growth search
+----------------------------------
+* :func:`piece_count_bound` rejects at once a piece count no puzzle can have: every piece but the key
+  must be blocked both ways along each axis, so there are at most 1 + (face-adjacent voxel pairs along
+  the axis) pieces. This is what stops thin-walled models.
+* Models of at most EXACT_MAX_VOXELS voxels go to the exact solver (:mod:`generator.partition_exact`,
+  CP-SAT) after EXACT_AFTER_RESTARTS failed growth searches. It states the definitions themselves (not
+  the local conditions above) and either finds a puzzle, proves that none exists (exit 3 with that
+  proof), or runs out of its budget, after which the growth search goes on.
 """
 
 from __future__ import annotations
@@ -65,6 +77,7 @@ import numpy as np
 from scipy import ndimage
 
 from .errors import BadInputError, UnreachableError
+from .partition_exact import solve_tail
 from .puzzle import DIRECTION_NAMES, DisassemblyStep, Puzzle, VoxelGrid
 
 #: (axis, sign) of each direction index, in the order of DIRECTION_NAMES: +x -x +y -y +z -z.
@@ -85,6 +98,12 @@ DEPTH_POWER = 3.0
 #: bigger, more solid final remainder keeps the hard last stages feasible (about 1/9 of the volume).
 LAST_SHARE = 8.0
 LAST_MIN = 2.5
+#: Restarts cycle LAST_MIN and DEPTH_POWER through these values (the cycles have coprime lengths, so
+#: every pair comes up within 12 restarts); the first restart uses the defaults. Small models often
+#: only work out with a bigger last piece (the 3x3x12 cylinder and the featuretype model at 10 pieces
+#: need 4 to 9 shares) or with a weaker pull to the outside (a knotted tube 2 to 3 voxels thick).
+LAST_MIN_CYCLE = (LAST_MIN, 4.0, 6.0, 9.0)
+DEPTH_POWER_CYCLE = (DEPTH_POWER, 1.0, 2.0)
 #: Remainders of at most this many voxels try every seed, SMALL_GROWTHS times each: tiny pieces have
 #: few possibilities and each try is cheap.
 SMALL_REMAINDER = 400
@@ -93,6 +112,11 @@ SMALL_GROWTHS = 4
 #: the chain of pieces ran into a dead end that re-cutting the last one or two does not get out of.
 STALL_BACKUPS = 40
 STALL_UNDO = 0.2
+#: Models of at most this many voxels go to the exact solver after EXACT_AFTER_RESTARTS failed growth
+#: searches, for EXACT_BUDGET deterministic CP-SAT seconds (then the growth search goes on).
+EXACT_MAX_VOXELS = 160
+EXACT_AFTER_RESTARTS = 4
+EXACT_BUDGET = 60.0
 
 
 @dataclass(frozen=True)
@@ -546,6 +570,8 @@ class _Partitioner:
         self.total = int(self.filled.sum())
         self.progress = progress
         self.best = 0
+        self.last_min = LAST_MIN
+        self.depth_power = DEPTH_POWER
         self.key_direction = DIRECTION_NAMES.index(options.key_direction)
         self.stats = {"restarts": 0, "backups": 0, "failed_pieces": 0}
 
@@ -554,20 +580,56 @@ class _Partitioner:
         options = self.options
         deadline = time.monotonic() + options.time_limit
         restart = 0
+        exact = self.total <= EXACT_MAX_VOXELS
         while True:
             rng = np.random.default_rng([options.seed, restart])
+            self.last_min = LAST_MIN_CYCLE[restart % len(LAST_MIN_CYCLE)]
+            self.depth_power = DEPTH_POWER_CYCLE[restart % len(DEPTH_POWER_CYCLE)]
             pieces = self.attempt(rng, deadline)
             if pieces is not None:
                 self.stats["restarts"] = restart
                 return pieces
             restart += 1
+            self.stats["restarts"] = restart
+            if exact and restart >= EXACT_AFTER_RESTARTS:
+                pieces = self.exact(deadline)
+                if pieces is not None:
+                    return pieces
+                exact = False
             if time.monotonic() > deadline:
-                raise UnreachableError(
-                    f"could not cut {options.pieces} pieces within --time-limit {options.time_limit:g} s "
-                    f"(best: {self.best} pieces from {self.total} voxels); use more --voxels, fewer --pieces "
-                    f"or a longer --time-limit",
-                    best_pieces=self.best,
-                )
+                raise self.unreachable()
+
+    def unreachable(self) -> UnreachableError:
+        options = self.options
+        return UnreachableError(
+            f"could not cut {options.pieces} pieces within --time-limit {options.time_limit:g} s "
+            f"(best: {self.best} pieces from {self.total} voxels); use more --voxels, fewer --pieces "
+            f"or a longer --time-limit",
+            best_pieces=self.best)
+
+    def exact(self, deadline: float) -> list[tuple[np.ndarray, int]] | None:
+        """Hand the whole puzzle to the exact solver (:mod:`generator.partition_exact`) for EXACT_BUDGET
+        deterministic seconds. None when it runs out of budget; raises UnreachableError when it proves
+        that no puzzle exists."""
+        count = self.options.pieces
+        remaining = deadline - time.monotonic()
+        if remaining <= 0:
+            return None
+        result = solve_tail(self.filled, count, [], self.key_direction, budget=EXACT_BUDGET,
+                            time_limit=remaining, seed=self.options.seed)
+        self.stats["exact"] = result.status
+        if result.status == "infeasible":
+            raise UnreachableError(
+                f"could not cut {count} pieces (best: {self.best} pieces from {self.total} voxels): an "
+                f"exhaustive search proves that no {count}-piece puzzle with the key sliding "
+                f"{self.options.key_direction} exists at this resolution; use more --voxels or fewer --pieces",
+                best_pieces=self.best)
+        if result.status != "found":
+            return None
+        flat = result.labels.ravel()
+        pieces = [(np.flatnonzero(flat == n + 1), d) for n, d in enumerate(result.directions)]
+        pieces.append((np.flatnonzero(flat == count), -1))
+        return pieces
 
     def attempt(self, rng: np.random.Generator, deadline: float) -> list[tuple[np.ndarray, int]] | None:
         """One search from scratch; None when it backs up past the key or runs out of patience."""
@@ -623,12 +685,12 @@ class _Partitioner:
         left = self.options.pieces - len(pieces)
         size = int(remainder.sum())
         # Plan the sizes: the pieces left share the remainder evenly, the last one counting as several.
-        last_weight = max(LAST_MIN, self.options.pieces / LAST_SHARE)
+        last_weight = max(self.last_min, self.options.pieces / LAST_SHARE)
         target = max(1, int(round(size / (left - 1 + last_weight))))
         cap = max(target + 2, int(target * 1.5))
         access = accessibility(remainder, self.options.alpha, self.options.accessibility_passes)
         depth = ndimage.distance_transform_cdt(remainder, metric="taxicab").astype(np.float64)
-        cost = access * depth**DEPTH_POWER
+        cost = access * depth**self.depth_power
         if not pieces:
             pool = self.key_seeds(remainder, cost, rng)
         else:
@@ -804,6 +866,25 @@ def _piece_is_valid(geometry: _Geometry, cells: np.ndarray, rest: np.ndarray,
     return count == 1
 
 
+def piece_count_bound(filled: np.ndarray) -> tuple[int, str, int]:
+    """An upper bound on the pieces of any interlocking puzzle cut from ``filled``, as (bound, axis name,
+    voxel pairs).
+
+    In an interlocking assembly every piece but the key is blocked both ways along every axis, so it holds a
+    voxel whose neighbour along that axis is filled (by another piece). Pieces are disjoint, so there are at
+    most 1 + (number of face-adjacent voxel pairs along the axis) pieces; the bound is the smallest over the
+    three axes. It is what stops thin-walled models: a wall one voxel thick has few voxel pairs across it.
+    """
+    best = (int(filled.sum()), "x", int(filled.sum()))
+    for axis, name in enumerate("xyz"):
+        lead = [slice(None)] * 3
+        trail = [slice(None)] * 3
+        lead[axis], trail[axis] = slice(None, -1), slice(1, None)
+        pairs = int(np.count_nonzero(filled[tuple(lead)] & filled[tuple(trail)]))
+        best = min(best, (1 + pairs, name, pairs), key=lambda bound: bound[0])
+    return best
+
+
 def partition(grid: VoxelGrid, options: PartitionOptions, progress: ProgressCallback | None = None) -> Puzzle:
     """Cut ``grid`` into ``options.pieces`` pieces forming a recursive interlocking puzzle.
 
@@ -825,6 +906,13 @@ def partition(grid: VoxelGrid, options: PartitionOptions, progress: ProgressCall
             raise UnreachableError(
                 f"could not cut {options.pieces} pieces (best: 0 pieces): the model is one voxel thin along "
                 f"{name}, where nothing can stop a piece sliding; use more --voxels", best_pieces=0)
+    most, axis, pairs = piece_count_bound(grid.filled)
+    if options.pieces > most:
+        raise UnreachableError(
+            f"could not cut {options.pieces} pieces (best: 0 pieces): at most {most} are possible at this "
+            f"resolution: every piece but the key must be blocked along {axis}, and only {pairs} pairs of voxels "
+            f"touch along {axis}; use more --voxels or at most {most} --pieces",
+            best_pieces=0)
     started = time.monotonic()
     search = _Partitioner(grid, options, progress)
     pieces = search.run()

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from generator.errors import EXIT_BAD_INPUT, EXIT_UNREACHABLE, BadInputError, UnreachableError
-from generator.partition import PartitionOptions, accessibility, partition, ray_counts
+from generator.partition import PartitionOptions, accessibility, partition, piece_count_bound, ray_counts
 from generator.puzzle import DIRECTION_NAMES, VoxelGrid, direction_vector
 from generator.verify import verify_puzzle
 
@@ -117,6 +117,53 @@ def test_impossible_count_in_thick_model_is_unreachable() -> None:
         partition(grid(filled), PartitionOptions(pieces=12, time_limit=1.0))
     assert info.value.exit_code == EXIT_UNREACHABLE
     assert f"best: {info.value.best_pieces} pieces" in str(info.value)
+
+
+def thin_wall() -> np.ndarray:
+    """A 6x6 wall one voxel thick (x = 1) with a 2-voxel boss behind it (x = 0): 2 voxel pairs along x."""
+    filled = np.zeros((2, 6, 6), dtype=bool)
+    filled[1] = True
+    filled[0, 2, 2:4] = True
+    return filled
+
+
+def test_piece_count_bound_counts_voxel_pairs_across_the_thinnest_axis() -> None:
+    assert piece_count_bound(thin_wall()) == (3, "x", 2)
+    assert piece_count_bound(cube(4)) == (49, "x", 48)   # 4 x 4 rows of 3 pairs, + 1
+
+
+def test_count_above_the_bound_fails_at_once_with_the_reason() -> None:
+    with pytest.raises(UnreachableError) as info:
+        partition(grid(thin_wall()), PartitionOptions(pieces=4, time_limit=60))
+    message = str(info.value)
+    assert info.value.best_pieces == 0
+    assert "at most 3 are possible" in message and "blocked along x" in message and "2 pairs" in message
+    assert "\n" not in message
+
+
+def test_rod_reaches_ten_pieces() -> None:
+    """A 3x3x12 rod (a cylinder at 12 voxels) needs a bigger last piece than the default plan: one of the
+    restarts that cycle the last piece's share gets there."""
+    filled = np.ones((3, 3, 12), dtype=bool)
+    assert_valid(partition(grid(filled), PartitionOptions(pieces=10, seed=0, time_limit=60)), filled, 10)
+
+
+def test_exact_solver_proves_a_count_impossible() -> None:
+    """Three pieces from a 2x2x3 block pass the bound (7) but no puzzle exists: the growth search fails,
+    the exact solver proves it, and the message says so."""
+    with pytest.raises(UnreachableError) as info:
+        partition(grid(np.ones((2, 2, 3), dtype=bool)), PartitionOptions(pieces=3, time_limit=60))
+    message = str(info.value)
+    assert "proves that no 3-piece puzzle with the key sliding +z exists" in message
+    assert "\n" not in message
+
+
+def test_exact_solver_finds_what_the_growth_search_misses() -> None:
+    """Three pieces from a 2x2x4 block: the growth search does not find them, the exact solver does."""
+    filled = np.ones((2, 2, 4), dtype=bool)
+    puzzle = partition(grid(filled), PartitionOptions(pieces=3, time_limit=60))
+    assert_valid(puzzle, filled, 3)
+    assert puzzle.stats["exact"] == "found"
 
 
 def test_tiny_time_limit_reports_best() -> None:

@@ -112,19 +112,22 @@ def test_formats_parse_all_and_reject_unknown() -> None:
 
 
 # Corpus runs: every watertight model at --size 120 --voxels 12, with 6 and 10 pieces. A model thinner than
-# a cell must give its clear error instead of a puzzle; a model one cell thin along an axis has no voxel puzzle
-# (a piece there cannot be blocked across that axis) and must say so with exit 3.
+# a cell must give its clear error instead of a puzzle; where no puzzle of that many pieces exists at this
+# resolution, the run must say so with exit 3 and the reason: one cell thin along an axis (the butterfly),
+# above the bound from voxel pairs (the Arduino lid: at most 3 pieces), or proved by the exact solver (the
+# knight: 51 voxels, none with 6 or 10 pieces).
 CORPUS = shared_models("wt_")
 
-#: (model, pieces) the partitioner does not reach yet at 12 voxels (issue 2 stays open for them): the model has
-#: too few voxels for that many pieces with its branches (knight: 51 voxels, fertility: 96). Non-strict, so the
-#: day one of them starts to pass it is reported as XPASS.
-NOT_REACHED_YET = {
-    ("wt_genus1_quadknot.obj", 10), ("wt_genus4_fertility.off", 6), ("wt_genus4_fertility.off", 10),
-    ("wt_mech_featuretype.stl", 10), ("wt_organic_knight.off", 6), ("wt_organic_knight.off", 10),
-    ("wt_simple_cylinder.stl", 10),
-    # a thin-walled lid: 27 voxels at 12 cells, walls one cell thick in places, no key can be blocked yet
-    ("wt_thin_arduino_case_top_thingi65004.stl", 6), ("wt_thin_arduino_case_top_thingi65004.stl", 10),
+#: (model, pieces) not reached yet (issue 2 stays open for them): a 6-piece fertility exists (the exact
+#: solver found one in 213 s, beyond the time limit), a 10-piece one is unknown. Non-strict, so the day
+#: one of them starts to pass it is reported as XPASS.
+NOT_REACHED_YET = {("wt_genus4_fertility.off", 6), ("wt_genus4_fertility.off", 10)}
+
+#: What each model must end with when it gives no puzzle: the reason named in its one-line error.
+NO_PUZZLE = {
+    "wt_thin_butterfly_thingi79741.stl": "thin along",
+    "wt_thin_arduino_case_top_thingi65004.stl": "at most 3 are possible",
+    "wt_organic_knight.off": "proves that no",
 }
 
 
@@ -143,13 +146,14 @@ def _corpus_params():
 def test_corpus_model_gives_a_verified_puzzle(tmp_path: Path, model: Path, pieces: int, capsys) -> None:
     out = tmp_path / "out"
     code = main(["make", str(model), "--size", "120", "--voxels", "12", "--pieces", str(pieces),
-                 "--formats", "stl", "--no-render", "--out", str(out), "--quiet", "--time-limit", "40"])
+                 "--formats", "stl", "--no-render", "--out", str(out), "--quiet", "--time-limit", "120"])
     err = capsys.readouterr().err
     assert not out.exists() or code == 0
     if code == 2 and "thinner than one voxel" in err:
         assert err.count("\n") == 1
         return
-    if code == 3 and "thin along" in err:
+    if model.name in NO_PUZZLE:
+        assert code == 3 and NO_PUZZLE[model.name] in err, err
         assert err.count("\n") == 1
         return
     assert code == 0, err

@@ -1,0 +1,405 @@
+"""Exact search for a recursive interlocking puzzle, or for its last pieces, with a constraint solver
+(OR-Tools CP-SAT).
+
+The growth search of :mod:`generator.partition` is fast on large models but on small or thin ones keeps
+missing the few cuts that work, and it can never tell that there are none. Small models are small enough
+to state the problem exactly and hand it to CP-SAT:
+
+* every free voxel joins exactly one of the pieces still to cut, and every piece is 6-connected (each
+  voxel but one root per piece has a neighbour of its piece one step closer to the root);
+* piece p slides to infinity along its direction d_p once pieces 1..p-1 have gone (no voxel of a later
+  piece lies on a ray from piece p along d_p);
+* every stage with three or more pieces left is interlocking with its key as the only movable part:
+  for each axis, the blocking graph of the pieces in place is strongly connected, or is so without the
+  key (DESIA: then the key alone is the second component). Strong connectivity is written as forward
+  and backward reachability from the last piece in at most n - 1 steps.
+
+Pieces already cut may be given as fixed, and the model is then the tail of the puzzle only; with nothing
+fixed it is the whole puzzle (as the partitioner uses it), and an INFEASIBLE answer is then a proof that
+no such puzzle exists for this voxel model with that key direction. The conditions are the definitions themselves, not the growth search's
+sufficient local ones, and the independent checker in :mod:`generator.verify` re-checks every answer.
+
+Budgets are CP-SAT *deterministic* time, so the same input gives the same puzzle on any machine; the
+wall-clock ``time_limit`` only decides when to give up.
+"""
+
+from __future__ import annotations
+
+import os
+import select
+import signal
+import threading
+from contextlib import contextmanager
+from dataclasses import dataclass
+from typing import Iterator
+
+import numpy as np
+from ortools.sat.python import cp_model
+
+#: (axis, sign) of each direction index, in the order of DIRECTION_NAMES: +x -x +y -y +z -z.
+_AXIS_SIGN = ((0, 1), (0, -1), (1, 1), (1, -1), (2, 1), (2, -1))
+
+
+@dataclass(frozen=True)
+class ExactResult:
+    """What the solver answered: ``status`` is "found", "infeasible" (proved) or "unknown" (out of
+    budget). When found, ``labels`` holds piece ids 1..K on the grid and ``directions`` the direction index
+    of pieces 1..K-1."""
+
+    status: str
+    labels: np.ndarray | None = None
+    directions: tuple[int, ...] = ()
+
+
+class _Cells:
+    """The filled cells of the grid, numbered, with their face neighbours and the next filled cell along
+    each direction (rays skip empty cells)."""
+
+    def __init__(self, filled: np.ndarray):
+        self.coords = np.argwhere(filled)
+        self.count = len(self.coords)
+        index = np.full(filled.shape, -1, dtype=np.int64)
+        index[tuple(self.coords.T)] = np.arange(self.count)
+        self.index = index
+        self.neighbour = np.full((self.count, 6), -1, dtype=np.int64)
+        self.next_along = np.full((self.count, 6), -1, dtype=np.int64)
+        for direction, (axis, sign) in enumerate(_AXIS_SIGN):
+            oriented = index if sign > 0 else np.flip(index, axis)
+            moved = np.moveaxis(oriented, axis, -1)
+            length = moved.shape[-1]
+            # Next filled cell beyond each position: a reversed running "last seen" along the axis.
+            following = np.full(moved.shape, -1, dtype=np.int64)
+            seen = np.full(moved.shape[:-1], -1, dtype=np.int64)
+            for t in range(length - 1, -1, -1):
+                following[..., t] = seen
+                here = moved[..., t]
+                seen = np.where(here >= 0, here, seen)
+            adjacent = np.full(moved.shape, -1, dtype=np.int64)
+            adjacent[..., :-1] = moved[..., 1:]
+            cells = moved >= 0
+            self.next_along[moved[cells], direction] = following[cells]
+            self.neighbour[moved[cells], direction] = adjacent[cells]
+
+
+def solve_tail(filled: np.ndarray, pieces: int, fixed: list[tuple[np.ndarray, int]], key_direction: int,
+               budget: float, time_limit: float, seed: int = 0, min_size: int = 1,
+               max_size: int | None = None) -> ExactResult:
+    """Cut the voxels of ``filled`` not in ``fixed`` into the remaining pieces of a ``pieces``-piece
+    recursive interlocking puzzle whose first pieces are ``fixed`` (each a boolean mask and its direction
+    index, in removal order).
+
+    ``budget`` is in CP-SAT deterministic seconds, ``time_limit`` in wall-clock seconds; ``min_size`` is
+    the least and ``max_size`` the most voxels of each new piece (1 and None leave the search complete).
+    """
+    cells = _Cells(filled)
+    first_free = len(fixed)
+    if pieces - first_free < 1:
+        raise ValueError("nothing left to cut")
+    piece_of = np.full(cells.count, -1, dtype=np.int64)
+    for number, (mask, _) in enumerate(fixed):
+        piece_of[cells.index[mask]] = number
+    free = np.flatnonzero(piece_of < 0)
+    if free.size < (pieces - first_free) * min_size:
+        return ExactResult("infeasible")
+    model = _TailModel(cells, pieces, piece_of, [d for _, d in fixed], key_direction, min_size,
+                       free.size if max_size is None else max_size)
+    solver = cp_model.CpSolver()
+    solver.parameters.max_deterministic_time = float(budget)
+    solver.parameters.max_time_in_seconds = max(0.01, float(time_limit))
+    # One worker: CP-SAT is then deterministic, and on two cores it proved fastest.
+    solver.parameters.num_workers = 1
+    solver.parameters.random_seed = int(seed) % (1 << 31)
+    # Signals go to Python's handlers (Ctrl-C, SIGTERM, the pipeline's time-limit alarm), which run once
+    # Solve returns; _stopped_by_signals makes it return at once.
+    solver.parameters.catch_sigint_signal = False
+    with _stopped_by_signals(solver):
+        status = solver.Solve(model.model)
+    if status == cp_model.INFEASIBLE:
+        return ExactResult("infeasible")
+    if status not in (cp_model.OPTIMAL, cp_model.FEASIBLE):
+        return ExactResult("unknown")
+    labels = np.zeros(filled.shape, dtype=np.int32)
+    assigned = piece_of.copy()
+    for v in free.tolist():
+        assigned[v] = next(p for p, var in model.member[v].items() if solver.BooleanValue(var))
+    labels[tuple(cells.coords.T)] = assigned + 1
+    directions = [d for _, d in fixed]
+    for p in range(first_free, pieces - 1):
+        directions.append(next(e for e in range(6) if solver.BooleanValue(model.direction[p][e])))
+    return ExactResult("found", labels, tuple(directions))
+
+
+@contextmanager
+def _stopped_by_signals(solver: cp_model.CpSolver) -> Iterator[None]:
+    """Stop ``solver`` as soon as a signal with a Python handler arrives.
+
+    Python runs signal handlers only between bytecodes, so during the solver's native search Ctrl-C
+    would wait for its budget to run out. A wakeup pipe (``signal.set_wakeup_fd``) receives a byte for
+    every such signal even then, and a watcher thread stops the search on it; the handler itself runs
+    when Solve returns. Outside the main thread (where handlers cannot be set) this does nothing.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    wake_read, wake_write = os.pipe()
+    done_read, done_write = os.pipe()
+    os.set_blocking(wake_write, False)
+    try:
+        previous = signal.set_wakeup_fd(wake_write)
+    except ValueError:
+        previous = None
+    if previous is not None and previous != -1:
+        signal.set_wakeup_fd(previous)   # someone else listens already: leave their pipe alone
+        previous = None
+
+    def watch() -> None:
+        ready, _, _ = select.select([wake_read, done_read], [], [])
+        if wake_read in ready:
+            solver.StopSearch()
+
+    watcher = threading.Thread(target=watch, name="interlock-solver-stop", daemon=True)
+    watcher.start()
+    try:
+        yield
+    finally:
+        os.write(done_write, b"x")
+        watcher.join()
+        if previous is not None:
+            signal.set_wakeup_fd(-1)
+        for fd in (wake_read, wake_write, done_read, done_write):
+            os.close(fd)
+
+
+class _TailModel:
+    """The CP-SAT model of :func:`solve_tail`. Literals of fixed pieces are Python booleans, so the model
+    only holds the free voxels and the pieces still to cut."""
+
+    def __init__(self, cells: _Cells, pieces: int, piece_of: np.ndarray, fixed_directions: list[int],
+                 key_direction: int, min_size: int, max_size: int):
+        self.model = m = cp_model.CpModel()
+        self.cells = cells
+        self.pieces = pieces
+        self.piece_of = piece_of
+        first = len(fixed_directions)
+        self.first_free = first
+        self.max_size = max(1, min(max_size, len(np.flatnonzero(piece_of < 0))))
+        free = np.flatnonzero(piece_of < 0).tolist()
+        self.free = free
+        # member[v][p]: voxel v is in piece p (only for free voxels; a fixed voxel's piece is known).
+        self.member: dict[int, dict[int, cp_model.IntVar]] = {}
+        for v in free:
+            self.member[v] = {p: m.NewBoolVar(f"x{v}_{p}") for p in range(first, pieces)}
+            m.AddExactlyOne(self.member[v].values())
+        for p in range(first, pieces):
+            m.Add(sum(self.member[v][p] for v in free) >= min_size)
+            m.Add(sum(self.member[v][p] for v in free) <= max_size)
+        # later[v][p]: voxel v is in a piece removed after p (still in place once p has gone).
+        self.later: dict[int, dict[int, object]] = {}
+        for v in free:
+            row: dict[int, object] = {}
+            for p in range(first, pieces - 1):
+                row[p] = m.NewBoolVar("")
+                m.Add(row[p] == sum(self.member[v][q] for q in range(p + 1, pieces)))
+            self.later[v] = row
+        self.direction: dict[int, list] = {}
+        for p in range(first, pieces - 1):
+            self.direction[p] = [m.NewBoolVar(f"d{p}_{e}") for e in range(6)]
+            m.AddExactlyOne(self.direction[p])
+        if first == 0:
+            m.Add(self.direction[0][key_direction] == 1)
+        self._slides()
+        self._interlocking()
+        self._connected()
+
+    # -- literals that may be constants -----------------------------------------------------------------
+    def is_in(self, v: int, p: int):
+        owner = int(self.piece_of[v])
+        if owner >= 0:
+            return owner == p
+        return self.member[v].get(p, False)
+
+    def is_later(self, v: int, p: int):
+        owner = int(self.piece_of[v])
+        if owner >= 0:
+            return owner > p
+        if p < self.first_free:
+            return True
+        return self.later[v][p]
+
+    def both(self, a, b):
+        """A literal implying a and b (None when that is impossible)."""
+        if a is False or b is False:
+            return None
+        if a is True:
+            return b
+        if b is True:
+            return a
+        lit = self.model.NewBoolVar("")
+        self.model.AddImplication(lit, a)
+        self.model.AddImplication(lit, b)
+        return lit
+
+    # -- constraints ------------------------------------------------------------------------------------
+    def _slides(self) -> None:
+        """Piece p leaves along d_p: no later voxel lies on a ray from it (only free pieces; fixed pieces
+        were cut so that the whole remainder lies off their rays)."""
+        m, cells = self.model, self.cells
+        for p in range(self.first_free, self.pieces - 1):
+            for e in range(6):
+                clear: dict[int, object] = {}
+
+                def ray_clear(v: int) -> object:
+                    # Literal implying: no later voxel beyond v along e.
+                    u = int(cells.next_along[v, e])
+                    if u < 0:
+                        return True
+                    if v in clear:
+                        return clear[v]
+                    later = self.is_later(u, p)
+                    rest = ray_clear(u)
+                    if later is True or rest is False:
+                        clear[v] = False
+                        return False
+                    lit = m.NewBoolVar("")
+                    if later is not False:
+                        m.AddImplication(lit, later.Not())
+                    if rest is not True:
+                        m.AddImplication(lit, rest)
+                    clear[v] = lit
+                    return lit
+
+                for v in self.free:
+                    ok = ray_clear(v)
+                    if ok is True:
+                        continue
+                    clause = [self.member[v][p].Not(), self.direction[p][e].Not()]
+                    if ok is not False:
+                        clause.append(ok)
+                    m.AddBoolOr(clause)
+
+    def _interlocking(self) -> None:
+        m, cells, pieces = self.model, self.cells, self.pieces
+        # blocks[axis][(i, j)]: a literal implying that piece j blocks piece i moving along +axis.
+        self.blocks: list[dict[tuple[int, int], object]] = []
+        for axis in range(3):
+            support: dict[tuple[int, int], list] = {}
+            for v in range(cells.count):
+                u = int(cells.neighbour[v, 2 * axis])
+                if u < 0:
+                    continue
+                for i in self._possible(v):
+                    for j in self._possible(u):
+                        if i == j:
+                            continue
+                        lit = self.both(self.is_in(v, i), self.is_in(u, j))
+                        if lit is not None:
+                            support.setdefault((i, j), []).append(lit)
+            edges: dict[tuple[int, int], object] = {}
+            for pair, lits in support.items():
+                if any(lit is True for lit in lits):
+                    edges[pair] = True
+                    continue
+                edge = m.NewBoolVar("")
+                m.AddBoolOr([edge.Not(), *lits])
+                edges[pair] = edge
+            self.blocks.append(edges)
+        for stage in range(pieces - 2):
+            in_place = list(range(stage, pieces))
+            for axis in range(3):
+                # Implied, but it helps the solver: a piece other than the key is blocked both ways.
+                for q in in_place[1:]:
+                    for outgoing in (True, False):
+                        lits = [self.blocks[axis].get((q, j) if outgoing else (j, q), False)
+                                for j in in_place if j != q]
+                        if any(lit is True for lit in lits):
+                            continue
+                        m.AddBoolOr([lit for lit in lits if lit is not False])
+                whole = self._strongly_connected(axis, in_place)
+                without_key = self._strongly_connected(axis, in_place[1:])
+                options = [lit for lit in (whole, without_key) if lit is not False]
+                if any(lit is True for lit in options):
+                    continue
+                m.AddBoolOr(options)
+
+    def _possible(self, v: int) -> range | tuple[int]:
+        owner = int(self.piece_of[v])
+        return (owner,) if owner >= 0 else range(self.first_free, self.pieces)
+
+    def _strongly_connected(self, axis: int, nodes: list[int]):
+        """A literal implying that the blocking graph along ``axis`` on ``nodes`` is strongly connected."""
+        m = self.model
+        edges = self.blocks[axis]
+        root = nodes[-1]
+        result = m.NewBoolVar("")
+        conditions = 0
+        for forward in (True, False):
+            reached: dict[int, object] = {n: (n == root) for n in nodes}
+            for _ in range(len(nodes) - 1):
+                step: dict[int, object] = {}
+                for n in nodes:
+                    if reached[n] is True:
+                        step[n] = True
+                        continue
+                    reasons = [] if reached[n] is False else [reached[n]]
+                    for q in nodes:
+                        edge = edges.get((q, n) if forward else (n, q), False)
+                        lit = self.both(reached[q], edge) if q != n else None
+                        if lit is True:
+                            reasons = None
+                            break
+                        if lit is not None:
+                            reasons.append(lit)
+                    if reasons is None:
+                        step[n] = True
+                    elif not reasons:
+                        step[n] = False
+                    else:
+                        lit = m.NewBoolVar("")
+                        m.AddBoolOr([lit.Not(), *reasons])
+                        step[n] = lit
+                reached = step
+            for n in nodes:
+                if reached[n] is False:
+                    return False
+                if reached[n] is not True:
+                    m.AddImplication(result, reached[n])
+                    conditions += 1
+        return result if conditions else True
+
+    def _connected(self) -> None:
+        """Every new piece is 6-connected: one root each, and every other voxel has a parent neighbour in
+        its piece with a smaller level."""
+        m, cells = self.model, self.cells
+        free = self.free
+        in_free = set(free)
+        level = {v: m.NewIntVar(0, self.max_size - 1, "") for v in free}
+        roots = {v: {p: m.NewBoolVar("") for p in range(self.first_free, self.pieces)} for v in free}
+        for p in range(self.first_free, self.pieces):
+            m.AddExactlyOne([roots[v][p] for v in free])
+            for v in free:
+                m.AddImplication(roots[v][p], self.member[v][p])
+            # The root is the piece's first voxel, so the solver does not try every voxel of a piece as its
+            # root (this made the proofs about three times faster). ``earlier`` is implied by any earlier
+            # voxel of the piece, and a root has none.
+            earlier = None
+            for v in free:
+                if earlier is not None:
+                    m.AddImplication(roots[v][p], earlier.Not())
+                seen = m.NewBoolVar("")
+                m.AddImplication(self.member[v][p], seen)
+                if earlier is not None:
+                    m.AddImplication(earlier, seen)
+                earlier = seen
+        for v in free:
+            parents = []
+            for e in range(6):
+                u = int(cells.neighbour[v, e])
+                if u < 0 or u not in in_free:
+                    continue
+                parent = m.NewBoolVar("")
+                parents.append(parent)
+                m.Add(level[u] + 1 <= level[v]).OnlyEnforceIf(parent)
+                for p in range(self.first_free, self.pieces):
+                    m.AddBoolOr([parent.Not(), self.member[v][p].Not(), self.member[u][p]])
+            m.AddExactlyOne(parents + list(roots[v].values()))
+
