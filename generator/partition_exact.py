@@ -16,8 +16,9 @@ to state the problem exactly and hand it to CP-SAT:
 
 Pieces already cut may be given as fixed, and the model is then the tail of the puzzle only; with nothing
 fixed it is the whole puzzle (as the partitioner uses it), and an INFEASIBLE answer is then a proof that
-no such puzzle exists for this voxel model with that key direction. The conditions are the definitions themselves, not the growth search's
-sufficient local ones, and the independent checker in :mod:`generator.verify` re-checks every answer.
+no such puzzle exists for this voxel model with that key direction. The conditions are the definitions
+themselves, not the growth search's sufficient local ones, and the independent checker in
+:mod:`generator.verify` re-checks every answer.
 
 Budgets are CP-SAT *deterministic* time, so the same input gives the same puzzle on any machine; the
 wall-clock ``time_limit`` only decides when to give up.
