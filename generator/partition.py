@@ -51,9 +51,9 @@ How a piece is grown (Song 2012, section 4)
   refused. A failed piece is retried from other seeds (every seed, when the remainder is small), then the
   previous pieces are re-cut; after STALL_BACKUPS failures without reaching a new depth the last fifth of
   the pieces is re-cut, and after too many back-ups the whole search restarts with another random
-  stream, until ``time_limit``. Restarts cycle the last piece's share and the depth weight through a
-  few values (LAST_MIN_CYCLE, DEPTH_POWER_CYCLE): small models often need a bigger last piece or a weaker
-  pull to the outside.
+  stream, until ``time_limit``. On models of at most PORTFOLIO_MAX_VOXELS voxels, restarts cycle the last
+  piece's share and the depth weight through a few values (LAST_MIN_CYCLE, DEPTH_POWER_CYCLE): small
+  models often need a bigger last piece or a weaker pull to the outside.
 
 Before and after the growth search
 ----------------------------------
@@ -102,8 +102,11 @@ LAST_MIN = 2.5
 #: every pair comes up within 12 restarts); the first restart uses the defaults. Small models often
 #: only work out with a bigger last piece (the 3x3x12 cylinder and the featuretype model at 10 pieces
 #: need 4 to 9 shares) or with a weaker pull to the outside (a knotted tube 2 to 3 voxels thick).
+#: Only models of at most PORTFOLIO_MAX_VOXELS voxels cycle: on large ones the defaults restart best
+#: (the 30-voxel bunny at 75 pieces took 62 s with the cycle, 25 s without).
 LAST_MIN_CYCLE = (LAST_MIN, 4.0, 6.0, 9.0)
 DEPTH_POWER_CYCLE = (DEPTH_POWER, 1.0, 2.0)
+PORTFOLIO_MAX_VOXELS = 2000
 #: Remainders of at most this many voxels try every seed, SMALL_GROWTHS times each: tiny pieces have
 #: few possibilities and each try is cheap.
 SMALL_REMAINDER = 400
@@ -583,8 +586,9 @@ class _Partitioner:
         exact = self.total <= EXACT_MAX_VOXELS
         while True:
             rng = np.random.default_rng([options.seed, restart])
-            self.last_min = LAST_MIN_CYCLE[restart % len(LAST_MIN_CYCLE)]
-            self.depth_power = DEPTH_POWER_CYCLE[restart % len(DEPTH_POWER_CYCLE)]
+            if self.total <= PORTFOLIO_MAX_VOXELS:
+                self.last_min = LAST_MIN_CYCLE[restart % len(LAST_MIN_CYCLE)]
+                self.depth_power = DEPTH_POWER_CYCLE[restart % len(DEPTH_POWER_CYCLE)]
             pieces = self.attempt(rng, deadline)
             if pieces is not None:
                 self.stats["restarts"] = restart
