@@ -591,7 +591,6 @@ class _Partitioner:
                 self.depth_power = DEPTH_POWER_CYCLE[restart % len(DEPTH_POWER_CYCLE)]
             pieces = self.attempt(rng, deadline)
             if pieces is not None:
-                self.stats["restarts"] = restart
                 return pieces
             restart += 1
             self.stats["restarts"] = restart
@@ -601,15 +600,12 @@ class _Partitioner:
                     return pieces
                 exact = False
             if time.monotonic() > deadline:
-                raise self.unreachable()
-
-    def unreachable(self) -> UnreachableError:
-        options = self.options
-        return UnreachableError(
-            f"could not cut {options.pieces} pieces within --time-limit {options.time_limit:g} s "
-            f"(best: {self.best} pieces from {self.total} voxels); use more --voxels, fewer --pieces "
-            f"or a longer --time-limit",
-            best_pieces=self.best)
+                raise UnreachableError(
+                    f"could not cut {options.pieces} pieces within --time-limit {options.time_limit:g} s "
+                    f"(best: {self.best} pieces from {self.total} voxels); use more --voxels, fewer --pieces "
+                    f"or a longer --time-limit",
+                    best_pieces=self.best,
+                )
 
     def exact(self, deadline: float) -> list[tuple[np.ndarray, int]] | None:
         """Hand the whole puzzle to the exact solver (:mod:`generator.partition_exact`) for EXACT_BUDGET
@@ -879,14 +875,12 @@ def piece_count_bound(filled: np.ndarray) -> tuple[int, str, int]:
     most 1 + (number of face-adjacent voxel pairs along the axis) pieces; the bound is the smallest over the
     three axes. It is what stops thin-walled models: a wall one voxel thick has few voxel pairs across it.
     """
-    best = (int(filled.sum()), "x", int(filled.sum()))
+    bounds = []
     for axis, name in enumerate("xyz"):
-        lead = [slice(None)] * 3
-        trail = [slice(None)] * 3
-        lead[axis], trail[axis] = slice(None, -1), slice(1, None)
-        pairs = int(np.count_nonzero(filled[tuple(lead)] & filled[tuple(trail)]))
-        best = min(best, (1 + pairs, name, pairs), key=lambda bound: bound[0])
-    return best
+        along = np.moveaxis(filled, axis, -1)
+        pairs = int(np.count_nonzero(along[..., :-1] & along[..., 1:]))
+        bounds.append((1 + pairs, name, pairs))
+    return min(bounds, key=lambda bound: bound[0])
 
 
 def partition(grid: VoxelGrid, options: PartitionOptions, progress: ProgressCallback | None = None) -> Puzzle:
@@ -904,13 +898,12 @@ def partition(grid: VoxelGrid, options: PartitionOptions, progress: ProgressCall
         raise BadInputError(
             f"--pieces {options.pieces} needs at least {2 * options.pieces} voxels, the model has {total}; "
             f"use more --voxels or fewer --pieces")
-    for axis, name in enumerate("xyz"):
-        # All in one layer: every group of pieces slides along this axis, so no stage can interlock.
-        if np.count_nonzero(grid.filled.any(axis=tuple(a for a in range(3) if a != axis))) == 1:
-            raise UnreachableError(
-                f"could not cut {options.pieces} pieces (best: 0 pieces): the model is one voxel thin along "
-                f"{name}, where nothing can stop a piece sliding; use more --voxels", best_pieces=0)
     most, axis, pairs = piece_count_bound(grid.filled)
+    if pairs == 0:
+        # All in one layer (the grid is one connected solid): every group of pieces slides along this axis.
+        raise UnreachableError(
+            f"could not cut {options.pieces} pieces (best: 0 pieces): the model is one voxel thin along "
+            f"{axis}, where nothing can stop a piece sliding; use more --voxels", best_pieces=0)
     if options.pieces > most:
         raise UnreachableError(
             f"could not cut {options.pieces} pieces (best: 0 pieces): at most {most} are possible at this "
