@@ -38,9 +38,17 @@ def voxelize(mesh: trimesh.Trimesh, voxels: int | None = None, pitch: float | No
     """Fill the cells whose centre is inside ``mesh``; give exactly one of ``voxels`` or ``pitch``.
 
     ``voxels`` is the number of cells along the longest side of the bounding box; ``pitch`` is the cell
-    size in mm. The grid starts at the mesh's bounding-box minimum and is cropped to the kept solid.
+    size in mm. The grid is centred on the mesh's bounding box and cropped to the kept solid.
     """
     pitch, shape, origin = grid_shape(mesh.bounds, voxels=voxels, pitch=pitch)
+    hint = "use more --voxels" if voxels is not None else "use a smaller --pitch (or a larger --size)"
+    extents = mesh.bounds[1] - mesh.bounds[0]
+    thinnest = int(np.argmin(extents))
+    if extents[thinnest] < pitch / 2:
+        # The centred grid would put a layer of cells through the middle of the sheet, over twice as thick
+        # as the model there.
+        raise BadInputError(f"model is thinner than one voxel: {extents[thinnest]:.4g} mm along "
+                            f"{'xyz'[thinnest]}, under half the pitch of {pitch:.4g} mm; {hint}")
     winding = winding_grid(mesh, pitch, origin, shape)
     filled = winding >= 1
     del winding
@@ -48,7 +56,6 @@ def voxelize(mesh: trimesh.Trimesh, voxels: int | None = None, pitch: float | No
     total = int(np.prod(shape))
     count = int(filled.sum())
     if count == 0:
-        hint = "use more --voxels" if voxels is not None else "use a smaller --pitch (or a larger --size)"
         raise BadInputError(f"model is thinner than one voxel: 0 of {total} cells filled at pitch "
                             f"{pitch:.4g} mm; {hint}")
 
@@ -116,7 +123,11 @@ def grid_shape(bounds: np.ndarray, voxels: int | None = None,
         raise BadInputError(f"a grid of {dims} = {float(np.prod(per_axis)):.0f} cells is more than the limit of "
                             f"{MAX_CELLS} (2**24); use fewer --voxels or a larger --pitch")
     shape = tuple(int(a) for a in per_axis)
-    return pitch, shape, bounds[0].copy()  # type: ignore[return-value]
+    # Centre the grid on the box: the slack of the last cell is split between both sides, so a symmetric
+    # model gives symmetric cells, and a wall is sampled through its middle rather than at an offset set by
+    # where its bounding box starts.
+    origin = bounds[0] - (per_axis * pitch - extents) / 2
+    return pitch, shape, origin  # type: ignore[return-value]
 
 
 def winding_grid(mesh: trimesh.Trimesh, pitch: float, origin: np.ndarray,

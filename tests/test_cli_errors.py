@@ -166,8 +166,8 @@ def test_model_thinner_than_one_voxel(capsys, tmp_path):
     code, line = refused(capsys, tmp_path, slab, "--pieces", "3", "--voxels", "10", "--formats", "stl",
                          "--no-render")
     assert code == 2
-    assert line == ("interlock: error: slab.stl: model is thinner than one voxel: 0 of 100 cells filled at pitch "
-                    "6 mm; use more --voxels")
+    assert line == ("interlock: error: slab.stl: model is thinner than one voxel: 1 mm along z, under half the "
+                    "pitch of 6 mm; use more --voxels")
 
 
 def test_too_few_voxels_for_the_pieces(capsys, tmp_path):

@@ -160,11 +160,37 @@ def test_solidify_diagonal_blocks_are_separate_components():
 
 def test_thin_plate_is_refused():
     plate = box([0, 0, 0], [10, 10, 0.1])
-    assert refused(plate, voxels=10) == ("model is thinner than one voxel: 0 of 100 cells filled at pitch 1 mm; "
-                                         "use more --voxels")
-    assert refused(plate, pitch=2.0) == ("model is thinner than one voxel: 0 of 25 cells filled at pitch 2 mm; "
-                                         "use a smaller --pitch (or a larger --size)")
+    assert refused(plate, voxels=10) == ("model is thinner than one voxel: 0.1 mm along z, under half the pitch "
+                                         "of 1 mm; use more --voxels")
+    assert refused(plate, pitch=2.0) == ("model is thinner than one voxel: 0.1 mm along z, under half the pitch "
+                                         "of 2 mm; use a smaller --pitch (or a larger --size)")
     assert voxelize(plate, voxels=100).count == 100 * 100  # a cell of 0.1 mm: one layer, centre inside
+    assert voxelize(plate, voxels=200).count == 200 * 200 * 2  # half a cell thick: still sampled
+
+
+def test_thin_walls_that_miss_every_cell_centre_are_refused():
+    # a closed box with 0.1 mm walls: its bounding box is not thin, but every cell centre lies in the hollow
+    outer = box([0, 0, 0], [10, 10, 10])
+    inner = box([0.1, 0.1, 0.1], [9.9, 9.9, 9.9])
+    inner.invert()
+    shell = trimesh.util.concatenate([outer, inner])
+    assert refused(shell, voxels=10) == ("model is thinner than one voxel: 0 of 1000 cells filled at pitch 1 mm; "
+                                         "use more --voxels")
+
+
+def test_grid_is_centred_on_the_bounding_box():
+    # 1 x 1 x 0.5 at pitch 0.3: 4 x 4 x 2 cells overhang by 0.2, 0.2 and 0.1, split evenly on both sides, so
+    # every centre falls inside (a grid starting at the box corner would leave the last column outside)
+    grid = voxelize(box([0, 0, 0], [1, 1, 0.5]), pitch=0.3)
+    assert grid.origin == pytest.approx([-0.1, -0.1, -0.05])
+    assert grid.shape == (4, 4, 2) and grid.count == 32
+
+
+def test_symmetric_model_gives_symmetric_cells():
+    cylinder = trimesh.creation.cylinder(radius=1.0, height=2.3, sections=64)
+    filled = voxelize(cylinder, voxels=7).filled
+    for axis in range(3):
+        np.testing.assert_array_equal(filled, np.flip(filled, axis))
 
 
 @pytest.mark.parametrize("kwargs, expected", [
