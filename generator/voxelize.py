@@ -41,14 +41,6 @@ def voxelize(mesh: trimesh.Trimesh, voxels: int | None = None, pitch: float | No
     size in mm. The grid is centred on the mesh's bounding box and cropped to the kept solid.
     """
     pitch, shape, origin = grid_shape(mesh.bounds, voxels=voxels, pitch=pitch)
-    hint = "use more --voxels" if voxels is not None else "use a smaller --pitch (or a larger --size)"
-    extents = mesh.bounds[1] - mesh.bounds[0]
-    thinnest = int(np.argmin(extents))
-    if extents[thinnest] < pitch / 2:
-        # The centred grid would put a layer of cells through the middle of the sheet, over twice as thick
-        # as the model there.
-        raise BadInputError(f"model is thinner than one voxel: {extents[thinnest]:.4g} mm along "
-                            f"{'xyz'[thinnest]}, under half the pitch of {pitch:.4g} mm; {hint}")
     winding = winding_grid(mesh, pitch, origin, shape)
     filled = winding >= 1
     del winding
@@ -57,7 +49,7 @@ def voxelize(mesh: trimesh.Trimesh, voxels: int | None = None, pitch: float | No
     count = int(filled.sum())
     if count == 0:
         raise BadInputError(f"model is thinner than one voxel: 0 of {total} cells filled at pitch "
-                            f"{pitch:.4g} mm; {hint}")
+                            f"{pitch:.4g} mm; {_finer_grid_hint(voxels)}")
 
     filled, notes = solidify(filled)
 
@@ -122,12 +114,23 @@ def grid_shape(bounds: np.ndarray, voxels: int | None = None,
         dims = " x ".join(f"{a:.0f}" for a in per_axis)
         raise BadInputError(f"a grid of {dims} = {float(np.prod(per_axis)):.0f} cells is more than the limit of "
                             f"{MAX_CELLS} (2**24); use fewer --voxels or a larger --pitch")
+    thinnest = int(np.argmin(extents))
+    if extents[thinnest] < pitch / 2:
+        # The centred grid would put a layer of cells through the middle of the sheet, over twice as thick
+        # as the model there.
+        raise BadInputError(f"model is thinner than one voxel: {extents[thinnest]:.4g} mm along "
+                            f"{'xyz'[thinnest]}, under half the pitch of {pitch:.4g} mm; {_finer_grid_hint(voxels)}")
     shape = tuple(int(a) for a in per_axis)
     # Centre the grid on the box: the slack of the last cell is split between both sides, so a symmetric
     # model gives symmetric cells, and a wall is sampled through its middle rather than at an offset set by
     # where its bounding box starts.
     origin = bounds[0] - (per_axis * pitch - extents) / 2
     return pitch, shape, origin  # type: ignore[return-value]
+
+
+def _finer_grid_hint(voxels: int | None) -> str:
+    """What to change when the model is too thin for the grid asked for."""
+    return "use more --voxels" if voxels is not None else "use a smaller --pitch (or a larger --size)"
 
 
 def winding_grid(mesh: trimesh.Trimesh, pitch: float, origin: np.ndarray,
