@@ -123,13 +123,16 @@ CORPUS = shared_models("wt_")
 NOT_REACHED_YET = {("wt_genus1_quadknot.obj", 10), ("wt_genus4_fertility.off", 10), ("wt_organic_knight.off", 10)}
 
 #: What a run must end with when no puzzle exists: the reason named in its one-line error. The Arduino lid
-#: has only 2 pairs of voxels touching along x, so at most 3 pieces. No 6-piece knight exists for any key
-#: direction (the exact solver proves it in 30-65 s per direction, beyond its budget inside a run).
+#: has only 2 pairs of voxels touching along x, so at most 3 pieces. No 6-piece knight exists: the exact
+#: solver proves it for the key +z inside the run (about 100 deterministic seconds, 60-65 s here).
 NO_PUZZLE = {
     ("wt_thin_arduino_case_top_thingi65004.stl", 6): "at most 3 are possible",
     ("wt_thin_arduino_case_top_thingi65004.stl", 10): "at most 3 are possible",
-    ("wt_organic_knight.off", 6): "could not cut 6 pieces",
+    ("wt_organic_knight.off", 6): "exhaustive search proves that no 6-piece puzzle",
 }
+#: Runs whose expected end is a proof get more wall-clock time, so that a slower machine still reaches the
+#: end of the proof (its work is fixed in deterministic seconds, not in wall-clock time).
+TIME_LIMIT = {("wt_organic_knight.off", 6): "300"}
 
 
 def _corpus_params():
@@ -147,7 +150,8 @@ def _corpus_params():
 def test_corpus_model_gives_a_verified_puzzle(tmp_path: Path, model: Path, pieces: int, capsys) -> None:
     out = tmp_path / "out"
     code = main(["make", str(model), "--size", "120", "--voxels", "12", "--pieces", str(pieces),
-                 "--formats", "stl", "--no-render", "--out", str(out), "--quiet", "--time-limit", "120"])
+                 "--formats", "stl", "--no-render", "--out", str(out), "--quiet",
+                 "--time-limit", TIME_LIMIT.get((model.name, pieces), "120")])
     err = capsys.readouterr().err
     assert not out.exists() or code == 0
     if code == 2 and "thinner than one voxel" in err:
