@@ -77,7 +77,7 @@ import numpy as np
 from scipy import ndimage
 
 from .errors import BadInputError, UnreachableError
-from .partition_exact import solve_tail
+from .partition_exact import solve_puzzle
 from .puzzle import DIRECTION_NAMES, DisassemblyStep, Puzzle, VoxelGrid
 
 #: (axis, sign) of each direction index, in the order of DIRECTION_NAMES: +x -x +y -y +z -z.
@@ -618,8 +618,8 @@ class _Partitioner:
         remaining = deadline - time.monotonic()
         if remaining <= 0:
             return None
-        result = solve_tail(self.filled, count, [], self.key_direction, budget=EXACT_BUDGET,
-                            time_limit=remaining, seed=self.options.seed)
+        result = solve_puzzle(self.filled, count, self.key_direction, budget=EXACT_BUDGET,
+                              time_limit=remaining, seed=self.options.seed)
         self.stats["exact"] = result.status
         if result.status == "infeasible":
             raise UnreachableError(

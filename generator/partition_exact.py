@@ -1,12 +1,11 @@
-"""Exact search for a recursive interlocking puzzle, or for its last pieces, with a constraint solver
-(OR-Tools CP-SAT).
+"""Exact search for a recursive interlocking puzzle with a constraint solver (OR-Tools CP-SAT).
 
 The growth search of :mod:`generator.partition` is fast on large models but on small or thin ones keeps
 missing the few cuts that work, and it can never tell that there are none. Small models are small enough
 to state the problem exactly and hand it to CP-SAT:
 
-* every free voxel joins exactly one of the pieces still to cut, and every piece is 6-connected (each
-  voxel but one root per piece has a neighbour of its piece one step closer to the root);
+* every voxel joins exactly one piece, and every piece is 6-connected (each voxel but one root per
+  piece has a neighbour of its piece one step closer to the root);
 * piece p slides to infinity along its direction d_p once pieces 1..p-1 have gone (no voxel of a later
   piece lies on a ray from piece p along d_p);
 * every stage with three or more pieces left is interlocking with its key as the only movable part:
@@ -14,11 +13,9 @@ to state the problem exactly and hand it to CP-SAT:
   key (DESIA: then the key alone is the second component). Strong connectivity is written as forward
   and backward reachability from the last piece in at most n - 1 steps.
 
-Pieces already cut may be given as fixed, and the model is then the tail of the puzzle only; with nothing
-fixed it is the whole puzzle (as the partitioner uses it), and an INFEASIBLE answer is then a proof that
-no such puzzle exists for this voxel model with that key direction. The conditions are the definitions
-themselves, not the growth search's sufficient local ones, and the independent checker in
-:mod:`generator.verify` re-checks every answer.
+An INFEASIBLE answer is a proof that no such puzzle exists for this voxel model with that key direction.
+The conditions are the definitions themselves, not the growth search's sufficient local ones, and the
+independent checker in :mod:`generator.verify` re-checks every answer.
 
 Budgets are CP-SAT *deterministic* time, so the same input gives the same puzzle on any machine; the
 wall-clock ``time_limit`` only decides when to give up.
@@ -61,7 +58,6 @@ class _Cells:
         self.count = len(self.coords)
         index = np.full(filled.shape, -1, dtype=np.int64)
         index[tuple(self.coords.T)] = np.arange(self.count)
-        self.index = index
         self.neighbour = np.full((self.count, 6), -1, dtype=np.int64)
         self.next_along = np.full((self.count, 6), -1, dtype=np.int64)
         for direction, (axis, sign) in enumerate(_AXIS_SIGN):
@@ -82,28 +78,17 @@ class _Cells:
             self.neighbour[moved[cells], direction] = adjacent[cells]
 
 
-def solve_tail(filled: np.ndarray, pieces: int, fixed: list[tuple[np.ndarray, int]], key_direction: int,
-               budget: float, time_limit: float, seed: int = 0, min_size: int = 1,
-               max_size: int | None = None) -> ExactResult:
-    """Cut the voxels of ``filled`` not in ``fixed`` into the remaining pieces of a ``pieces``-piece
-    recursive interlocking puzzle whose first pieces are ``fixed`` (each a boolean mask and its direction
-    index, in removal order).
+def solve_puzzle(filled: np.ndarray, pieces: int, key_direction: int, budget: float, time_limit: float,
+                 seed: int = 0) -> ExactResult:
+    """Cut the voxels of ``filled`` into a ``pieces``-piece recursive interlocking puzzle whose key
+    slides along ``key_direction`` (a direction index), or prove that there is none.
 
-    ``budget`` is in CP-SAT deterministic seconds, ``time_limit`` in wall-clock seconds; ``min_size`` is
-    the least and ``max_size`` the most voxels of each new piece (1 and None leave the search complete).
+    ``budget`` is in CP-SAT deterministic seconds, ``time_limit`` in wall-clock seconds.
     """
     cells = _Cells(filled)
-    first_free = len(fixed)
-    if pieces - first_free < 1:
-        raise ValueError("nothing left to cut")
-    piece_of = np.full(cells.count, -1, dtype=np.int64)
-    for number, (mask, _) in enumerate(fixed):
-        piece_of[cells.index[mask]] = number
-    free = np.flatnonzero(piece_of < 0)
-    if free.size < (pieces - first_free) * min_size:
+    if cells.count < pieces:
         return ExactResult("infeasible")
-    model = _TailModel(cells, pieces, piece_of, [d for _, d in fixed], key_direction, min_size,
-                       free.size if max_size is None else max_size)
+    model = _PuzzleModel(cells, pieces, key_direction)
     solver = cp_model.CpSolver()
     solver.parameters.max_deterministic_time = float(budget)
     solver.parameters.max_time_in_seconds = max(0.01, float(time_limit))
@@ -120,14 +105,12 @@ def solve_tail(filled: np.ndarray, pieces: int, fixed: list[tuple[np.ndarray, in
     if status not in (cp_model.OPTIMAL, cp_model.FEASIBLE):
         return ExactResult("unknown")
     labels = np.zeros(filled.shape, dtype=np.int32)
-    assigned = piece_of.copy()
-    for v in free.tolist():
-        assigned[v] = next(p for p, var in model.member[v].items() if solver.BooleanValue(var))
-    labels[tuple(cells.coords.T)] = assigned + 1
-    directions = [d for _, d in fixed]
-    for p in range(first_free, pieces - 1):
-        directions.append(next(e for e in range(6) if solver.BooleanValue(model.direction[p][e])))
-    return ExactResult("found", labels, tuple(directions))
+    assigned = [next(p for p, var in enumerate(model.member[v]) if solver.BooleanValue(var))
+                for v in range(cells.count)]
+    labels[tuple(cells.coords.T)] = np.asarray(assigned) + 1
+    directions = tuple(next(e for e in range(6) if solver.BooleanValue(model.direction[p][e]))
+                       for p in range(pieces - 1))
+    return ExactResult("found", labels, directions)
 
 
 @contextmanager
@@ -171,64 +154,38 @@ def _stopped_by_signals(solver: cp_model.CpSolver) -> Iterator[None]:
             os.close(fd)
 
 
-class _TailModel:
-    """The CP-SAT model of :func:`solve_tail`. Literals of fixed pieces are Python booleans, so the model
-    only holds the free voxels and the pieces still to cut."""
+class _PuzzleModel:
+    """The CP-SAT model of :func:`solve_puzzle`."""
 
-    def __init__(self, cells: _Cells, pieces: int, piece_of: np.ndarray, fixed_directions: list[int],
-                 key_direction: int, min_size: int, max_size: int):
+    def __init__(self, cells: _Cells, pieces: int, key_direction: int):
         self.model = m = cp_model.CpModel()
         self.cells = cells
         self.pieces = pieces
-        self.piece_of = piece_of
-        first = len(fixed_directions)
-        self.first_free = first
-        self.max_size = max(1, min(max_size, len(np.flatnonzero(piece_of < 0))))
-        free = np.flatnonzero(piece_of < 0).tolist()
-        self.free = free
-        # member[v][p]: voxel v is in piece p (only for free voxels; a fixed voxel's piece is known).
-        self.member: dict[int, dict[int, cp_model.IntVar]] = {}
-        for v in free:
-            self.member[v] = {p: m.NewBoolVar(f"x{v}_{p}") for p in range(first, pieces)}
-            m.AddExactlyOne(self.member[v].values())
-        for p in range(first, pieces):
-            m.Add(sum(self.member[v][p] for v in free) >= min_size)
-            m.Add(sum(self.member[v][p] for v in free) <= max_size)
+        voxels = range(cells.count)
+        # member[v][p]: voxel v is in piece p.
+        self.member = [[m.NewBoolVar(f"x{v}_{p}") for p in range(pieces)] for v in voxels]
+        for v in voxels:
+            m.AddExactlyOne(self.member[v])
         # later[v][p]: voxel v is in a piece removed after p (still in place once p has gone).
-        self.later: dict[int, dict[int, object]] = {}
-        for v in free:
-            row: dict[int, object] = {}
-            for p in range(first, pieces - 1):
-                row[p] = m.NewBoolVar("")
-                m.Add(row[p] == sum(self.member[v][q] for q in range(p + 1, pieces)))
-            self.later[v] = row
-        self.direction: dict[int, list] = {}
-        for p in range(first, pieces - 1):
-            self.direction[p] = [m.NewBoolVar(f"d{p}_{e}") for e in range(6)]
-            m.AddExactlyOne(self.direction[p])
-        if first == 0:
-            m.Add(self.direction[0][key_direction] == 1)
+        self.later = []
+        for v in voxels:
+            row = []
+            for p in range(pieces - 1):
+                lit = m.NewBoolVar("")
+                m.Add(lit == sum(self.member[v][q] for q in range(p + 1, pieces)))
+                row.append(lit)
+            self.later.append(row)
+        self.direction = [[m.NewBoolVar(f"d{p}_{e}") for e in range(6)] for p in range(pieces - 1)]
+        for choice in self.direction:
+            m.AddExactlyOne(choice)
+        m.Add(self.direction[0][key_direction] == 1)
         self._slides()
         self._interlocking()
         self._connected()
 
-    # -- literals that may be constants -----------------------------------------------------------------
-    def is_in(self, v: int, p: int):
-        owner = int(self.piece_of[v])
-        if owner >= 0:
-            return owner == p
-        return self.member[v].get(p, False)
-
-    def is_later(self, v: int, p: int):
-        owner = int(self.piece_of[v])
-        if owner >= 0:
-            return owner > p
-        if p < self.first_free:
-            return True
-        return self.later[v][p]
-
     def both(self, a, b):
-        """A literal implying a and b (None when that is impossible)."""
+        """A literal implying a and b, where either may be a Python constant (None when that is
+        impossible)."""
         if a is False or b is False:
             return None
         if a is True:
@@ -242,41 +199,30 @@ class _TailModel:
 
     # -- constraints ------------------------------------------------------------------------------------
     def _slides(self) -> None:
-        """Piece p leaves along d_p: no later voxel lies on a ray from it (only free pieces; fixed pieces
-        were cut so that the whole remainder lies off their rays)."""
+        """Piece p leaves along d_p: no later voxel lies on a ray from it."""
         m, cells = self.model, self.cells
-        for p in range(self.first_free, self.pieces - 1):
+        for p in range(self.pieces - 1):
             for e in range(6):
                 clear: dict[int, object] = {}
 
                 def ray_clear(v: int) -> object:
-                    # Literal implying: no later voxel beyond v along e.
+                    # Literal implying: no later voxel beyond v along e (True at the end of a ray).
                     u = int(cells.next_along[v, e])
                     if u < 0:
                         return True
-                    if v in clear:
-                        return clear[v]
-                    later = self.is_later(u, p)
-                    rest = ray_clear(u)
-                    if later is True or rest is False:
-                        clear[v] = False
-                        return False
-                    lit = m.NewBoolVar("")
-                    if later is not False:
-                        m.AddImplication(lit, later.Not())
-                    if rest is not True:
-                        m.AddImplication(lit, rest)
-                    clear[v] = lit
-                    return lit
+                    if v not in clear:
+                        rest = ray_clear(u)
+                        lit = m.NewBoolVar("")
+                        m.AddImplication(lit, self.later[u][p].Not())
+                        if rest is not True:
+                            m.AddImplication(lit, rest)
+                        clear[v] = lit
+                    return clear[v]
 
-                for v in self.free:
+                for v in range(cells.count):
                     ok = ray_clear(v)
-                    if ok is True:
-                        continue
-                    clause = [self.member[v][p].Not(), self.direction[p][e].Not()]
-                    if ok is not False:
-                        clause.append(ok)
-                    m.AddBoolOr(clause)
+                    if ok is not True:
+                        m.AddBoolOr([self.member[v][p].Not(), self.direction[p][e].Not(), ok])
 
     def _interlocking(self) -> None:
         m, cells, pieces = self.model, self.cells, self.pieces
@@ -288,18 +234,12 @@ class _TailModel:
                 u = int(cells.neighbour[v, 2 * axis])
                 if u < 0:
                     continue
-                for i in self._possible(v):
-                    for j in self._possible(u):
-                        if i == j:
-                            continue
-                        lit = self.both(self.is_in(v, i), self.is_in(u, j))
-                        if lit is not None:
-                            support.setdefault((i, j), []).append(lit)
+                for i in range(pieces):
+                    for j in range(pieces):
+                        if i != j:
+                            support.setdefault((i, j), []).append(self.both(self.member[v][i], self.member[u][j]))
             edges: dict[tuple[int, int], object] = {}
             for pair, lits in support.items():
-                if any(lit is True for lit in lits):
-                    edges[pair] = True
-                    continue
                 edge = m.NewBoolVar("")
                 m.AddBoolOr([edge.Not(), *lits])
                 edges[pair] = edge
@@ -312,8 +252,6 @@ class _TailModel:
                     for outgoing in (True, False):
                         lits = [self.blocks[axis].get((q, j) if outgoing else (j, q), False)
                                 for j in in_place if j != q]
-                        if any(lit is True for lit in lits):
-                            continue
                         m.AddBoolOr([lit for lit in lits if lit is not False])
                 whole = self._strongly_connected(axis, in_place)
                 without_key = self._strongly_connected(axis, in_place[1:])
@@ -321,10 +259,6 @@ class _TailModel:
                 if any(lit is True for lit in options):
                     continue
                 m.AddBoolOr(options)
-
-    def _possible(self, v: int) -> range | tuple[int]:
-        owner = int(self.piece_of[v])
-        return (owner,) if owner >= 0 else range(self.first_free, self.pieces)
 
     def _strongly_connected(self, axis: int, nodes: list[int]):
         """A literal implying that the blocking graph along ``axis`` on ``nodes`` is strongly connected."""
@@ -368,22 +302,21 @@ class _TailModel:
         return result if conditions else True
 
     def _connected(self) -> None:
-        """Every new piece is 6-connected: one root each, and every other voxel has a parent neighbour in
-        its piece with a smaller level."""
-        m, cells = self.model, self.cells
-        free = self.free
-        in_free = set(free)
-        level = {v: m.NewIntVar(0, self.max_size - 1, "") for v in free}
-        roots = {v: {p: m.NewBoolVar("") for p in range(self.first_free, self.pieces)} for v in free}
-        for p in range(self.first_free, self.pieces):
-            m.AddExactlyOne([roots[v][p] for v in free])
-            for v in free:
+        """Every piece is 6-connected: one root each, and every other voxel has a parent neighbour in its
+        piece with a smaller level."""
+        m, cells, pieces = self.model, self.cells, self.pieces
+        voxels = range(cells.count)
+        level = [m.NewIntVar(0, cells.count - 1, "") for _ in voxels]
+        roots = [[m.NewBoolVar("") for _ in range(pieces)] for _ in voxels]
+        for p in range(pieces):
+            m.AddExactlyOne([roots[v][p] for v in voxels])
+            for v in voxels:
                 m.AddImplication(roots[v][p], self.member[v][p])
             # The root is the piece's first voxel, so the solver does not try every voxel of a piece as its
             # root (this made the proofs about three times faster). ``earlier`` is implied by any earlier
             # voxel of the piece, and a root has none.
             earlier = None
-            for v in free:
+            for v in voxels:
                 if earlier is not None:
                     m.AddImplication(roots[v][p], earlier.Not())
                 seen = m.NewBoolVar("")
@@ -391,16 +324,15 @@ class _TailModel:
                 if earlier is not None:
                     m.AddImplication(earlier, seen)
                 earlier = seen
-        for v in free:
+        for v in voxels:
             parents = []
             for e in range(6):
                 u = int(cells.neighbour[v, e])
-                if u < 0 or u not in in_free:
+                if u < 0:
                     continue
                 parent = m.NewBoolVar("")
                 parents.append(parent)
                 m.Add(level[u] + 1 <= level[v]).OnlyEnforceIf(parent)
-                for p in range(self.first_free, self.pieces):
+                for p in range(pieces):
                     m.AddBoolOr([parent.Not(), self.member[v][p].Not(), self.member[u][p]])
-            m.AddExactlyOne(parents + list(roots[v].values()))
-
+            m.AddExactlyOne(parents + roots[v])

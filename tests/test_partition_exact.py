@@ -1,4 +1,4 @@
-"""The exact solver of the last pieces (CP-SAT), on grids built in code; every answer is re-checked by the
+"""The exact solver (CP-SAT), on grids built in code; every answer is re-checked by the
 independent verifier, and its proofs against brute force on grids small enough to enumerate."""
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from generator.partition_exact import solve_tail
+from generator.partition_exact import solve_puzzle
 from generator.puzzle import DIRECTION_NAMES, DisassemblyStep
 from generator.verify import verify_puzzle
 
@@ -32,37 +32,17 @@ def assert_verified(result, filled: np.ndarray, pieces: int) -> None:
 
 def test_finds_a_verified_puzzle_with_the_key_up() -> None:
     filled = np.ones((3, 3, 3), dtype=bool)
-    result = solve_tail(filled, 4, [], UP, budget=20, time_limit=60)
+    result = solve_puzzle(filled, 4, UP, budget=20, time_limit=60)
     assert_verified(result, filled, 4)
     assert result.directions[0] == UP
 
 
 def test_same_input_same_answer() -> None:
     filled = np.ones((3, 3, 4), dtype=bool)
-    first = solve_tail(filled, 4, [], UP, budget=20, time_limit=60, seed=2)
-    again = solve_tail(filled, 4, [], UP, budget=20, time_limit=60, seed=2)
+    first = solve_puzzle(filled, 4, UP, budget=20, time_limit=60, seed=2)
+    again = solve_puzzle(filled, 4, UP, budget=20, time_limit=60, seed=2)
     assert first.labels.tobytes() == again.labels.tobytes()
     assert first.directions == again.directions
-
-
-def test_keeps_fixed_pieces_and_cuts_the_rest() -> None:
-    filled = np.ones((3, 3, 4), dtype=bool)
-    whole = solve_tail(filled, 5, [], UP, budget=30, time_limit=60)
-    assert_verified(whole, filled, 5)
-    fixed = [(whole.labels == 1, whole.directions[0]), (whole.labels == 2, whole.directions[1])]
-    tail = solve_tail(filled, 5, fixed, UP, budget=30, time_limit=60)
-    assert_verified(tail, filled, 5)
-    np.testing.assert_array_equal(tail.labels <= 2, whole.labels <= 2)
-    np.testing.assert_array_equal(tail.labels[whole.labels <= 2], whole.labels[whole.labels <= 2])
-    assert tail.directions[:2] == whole.directions[:2]
-
-
-def test_min_size_is_kept() -> None:
-    filled = np.ones((3, 3, 3), dtype=bool)
-    result = solve_tail(filled, 3, [], UP, budget=20, time_limit=60, min_size=6)
-    assert_verified(result, filled, 3)
-    assert np.bincount(result.labels.ravel())[1:].min() >= 6
-    assert solve_tail(filled, 3, [], UP, budget=20, time_limit=60, min_size=10).status == "infeasible"
 
 
 def brute_force_exists(filled: np.ndarray, pieces: int) -> bool:
@@ -97,14 +77,14 @@ def cross() -> np.ndarray:
 def test_proofs_agree_with_brute_force(filled: np.ndarray) -> None:
     """Three pieces from shapes small enough to enumerate: the solver proves there is no puzzle, and
     trying every labelling with every direction finds none either."""
-    assert solve_tail(filled, 3, [], UP, budget=20, time_limit=60).status == "infeasible"
+    assert solve_puzzle(filled, 3, UP, budget=20, time_limit=60).status == "infeasible"
     assert not brute_force_exists(filled, 3)
 
 
 @pytest.mark.parametrize("shape", [(2, 2, 4), (2, 3, 3), (3, 3, 3)])
 def test_smallest_blocks_with_three_pieces_are_found(shape) -> None:
     filled = np.ones(shape, dtype=bool)
-    assert_verified(solve_tail(filled, 3, [], UP, budget=20, time_limit=60), filled, 3)
+    assert_verified(solve_puzzle(filled, 3, UP, budget=20, time_limit=60), filled, 3)
 
 
 def test_a_signal_stops_the_search_at_once() -> None:
@@ -117,7 +97,7 @@ def test_a_signal_stops_the_search_at_once() -> None:
         # Well after the model is built (about a second), while the solver searches.
         signal.setitimer(signal.ITIMER_REAL, 4.0)
         started = time.monotonic()
-        result = solve_tail(filled, 10, [], UP, budget=120, time_limit=120)
+        result = solve_puzzle(filled, 10, UP, budget=120, time_limit=120)
         elapsed = time.monotonic() - started
     finally:
         signal.setitimer(signal.ITIMER_REAL, 0)
