@@ -14,6 +14,8 @@ to state the problem exactly and hand it to CP-SAT:
   and backward reachability from the last piece in at most n - 1 steps.
 
 An INFEASIBLE answer is a proof that no such puzzle exists for this voxel model with that key direction.
+Proofs for m and m + 1 pieces rule out every larger count: a puzzle of K >= m + 2 pieces holds one of m
+or m + 1 pieces (merge its last pieces into one; tests/test_partition_exact.py gives the argument).
 The conditions are the definitions themselves, not the growth search's sufficient local ones, and the
 independent checker in :mod:`generator.verify` re-checks every answer.
 

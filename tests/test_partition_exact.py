@@ -11,9 +11,14 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
+from generator.load import load_mesh
+from generator.partition import PartitionOptions, partition
 from generator.partition_exact import solve_puzzle
-from generator.puzzle import DIRECTION_NAMES, DisassemblyStep
+from generator.puzzle import DIRECTION_NAMES, DisassemblyStep, VoxelGrid
 from generator.verify import verify_puzzle
+from generator.voxelize import voxelize
+
+from conftest import shared_model
 
 UP = DIRECTION_NAMES.index("+z")
 
@@ -105,3 +110,50 @@ def test_a_signal_stops_the_search_at_once() -> None:
     assert caught == [signal.SIGALRM]
     assert result.status == "unknown"
     assert 4.0 <= elapsed < 15
+
+
+def merged_from(labels: np.ndarray, directions: tuple[int, ...], first: int) -> tuple[np.ndarray, tuple[int, ...]]:
+    """The puzzle with pieces ``first``..K merged into one last piece ``first`` (ids are 1-based)."""
+    return np.where(labels >= first, first, labels), directions[:first - 1]
+
+
+def _exact_puzzle(shape: tuple[int, int, int], pieces: int, seed: int = 0):
+    filled = np.ones(shape, dtype=bool)
+    result = solve_puzzle(filled, pieces, UP, budget=30, time_limit=60, seed=seed)
+    assert result.status == "found"
+    return result.labels, result.directions, filled
+
+
+def _grown_puzzle(n: int, pieces: int):
+    filled = np.ones((n, n, n), dtype=bool)
+    grid = VoxelGrid(filled=filled, pitch=1.0, origin=np.zeros(3), mesh_volume=float(filled.sum()))
+    puzzle = partition(grid, PartitionOptions(pieces=pieces, time_limit=60))
+    directions = tuple(DIRECTION_NAMES.index(step.direction) for step in puzzle.disassembly)
+    return puzzle.labels, directions, filled
+
+
+@pytest.mark.parametrize("make", [lambda: _exact_puzzle((3, 3, 4), 5), lambda: _exact_puzzle((3, 3, 5), 6, seed=3),
+                                  lambda: _grown_puzzle(4, 7), lambda: _grown_puzzle(5, 9)],
+                         ids=["exact-334-5", "exact-335-6", "grown-4-7", "grown-5-9"])
+def test_a_puzzle_of_k_pieces_holds_one_of_m_or_m_plus_one_pieces(make) -> None:
+    """Why a proof for 6 and 7 pieces rules out every larger count. In a K-piece puzzle, stage m has
+    K - m + 1 >= 3 pieces when K >= m + 2, so its blocking graphs are strongly connected (then pieces
+    m..K touch as one solid) or are so without its key (then pieces m+1..K do). Merging that solid into
+    one last piece keeps every earlier stage interlocking (contracting nodes keeps a graph strongly
+    connected) and every slide free: an m- or (m+1)-piece puzzle of the same voxels and key."""
+    labels, directions, filled = make()
+    count = int(labels.max())
+    for m in range(3, count - 1):
+        candidates = [merged_from(labels, directions, m), merged_from(labels, directions, m + 1)]
+        assert any(all(c.ok for c in verify_puzzle(merged, steps_of(steps), filled))
+                   for merged, steps in candidates), (count, m)
+
+
+@pytest.mark.shared
+def test_the_knight_at_12_voxels_has_no_puzzle_of_6_or_more_pieces() -> None:
+    """The corpus run proves that the knight at --size 120 --voxels 12 (58 voxels) has no 6-piece puzzle
+    with the key up; this proves it for 7. By the merging argument above no puzzle of 8 or more pieces
+    exists either, which is why the corpus run at 10 pieces must end with exit 3."""
+    grid = voxelize(load_mesh(shared_model("wt_organic_knight.off"), size=120).mesh, voxels=12)
+    assert grid.count == 58
+    assert solve_puzzle(grid.filled, 7, UP, budget=600, time_limit=1200).status == "infeasible"

@@ -118,17 +118,20 @@ CORPUS = shared_models("wt_")
 
 #: (model, pieces) not reached yet (issue 2 stays open for them). Non-strict, so the day one of them starts
 #: to pass it is reported as XPASS. At 12 voxels the grid (centred on the model) gives quadknot 316 voxels,
-#: where the growth search gets to 6 pieces; fertility 89, where the exact solver finds 6 pieces in about
-#: 30 s but not 10 within its budget; the knight 58, where 10 pieces are neither found nor disproved.
-NOT_REACHED_YET = {("wt_genus1_quadknot.obj", 10), ("wt_genus4_fertility.off", 10), ("wt_organic_knight.off", 10)}
+#: where the growth search gets to 7 pieces; fertility 89, where the exact solver finds 6 pieces in about
+#: 30 s but neither finds nor disproves 10 within its budget.
+NOT_REACHED_YET = {("wt_genus1_quadknot.obj", 10), ("wt_genus4_fertility.off", 10)}
 
 #: What a run must end with when no puzzle exists: the reason named in its one-line error. The Arduino lid
-#: has only 2 pairs of voxels touching along x, so at most 3 pieces. No 6-piece knight exists: the exact
-#: solver proves it for the key +z inside the run (about 100 deterministic seconds, 60-65 s here).
+#: has only 2 pairs of voxels touching along x, so at most 3 pieces. The knight (58 voxels) has no puzzle
+#: of 6 or more pieces with the key up: the exact solver proves 6 inside the run (about 100 deterministic
+#: seconds, 55-65 s here), and test_partition_exact proves 7, which rules out 10 as well (its run cannot
+#: say why within the time limit, only that 10 pieces were not cut).
 NO_PUZZLE = {
     ("wt_thin_arduino_case_top_thingi65004.stl", 6): "at most 3 are possible",
     ("wt_thin_arduino_case_top_thingi65004.stl", 10): "at most 3 are possible",
     ("wt_organic_knight.off", 6): "exhaustive search proves that no 6-piece puzzle",
+    ("wt_organic_knight.off", 10): "could not cut 10 pieces",
 }
 #: Runs whose expected end is a proof get more wall-clock time, so that a slower machine still reaches the
 #: end of the proof (its work is fixed in deterministic seconds, not in wall-clock time).
