@@ -118,8 +118,8 @@ CORPUS = shared_models("wt_")
 
 #: (model, pieces) not reached yet (issue 2 stays open for them). Non-strict, so the day one of them starts
 #: to pass it is reported as XPASS. At 12 voxels the grid (centred on the model) gives quadknot 316 voxels,
-#: where the growth search gets to 7 pieces; fertility 89, where the exact solver finds 6 pieces in about
-#: 30 s but neither finds nor disproves 10 within its budget.
+#: where the growth search gets to 6 pieces in a 120 s run (7 in 600 s); fertility 89, where the exact
+#: solver finds 6 pieces in about 30 s but neither finds nor disproves 10 within its budget.
 NOT_REACHED_YET = {("wt_genus1_quadknot.obj", 10), ("wt_genus4_fertility.off", 10)}
 
 #: What a run must end with when no puzzle exists: the reason named in its one-line error. The Arduino lid
