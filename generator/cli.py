@@ -164,7 +164,7 @@ def _address_space() -> int:
 
 
 #: Imported up front with Ctrl-C held (see :func:`_import_uninterrupted`).
-CORE_MODULES = ("numpy", "scipy.ndimage", "trimesh", "generator.load", "generator.verify")
+CORE_MODULES = ("numpy", "scipy.ndimage", "trimesh", "interlock.core.load", "interlock.core.verify")
 
 
 def _import_uninterrupted(names) -> None:
@@ -185,20 +185,20 @@ def _import_uninterrupted(names) -> None:
 def _preload_stages(formats: tuple[str, ...], render: bool) -> None:
     """Import the modules a run will use before capping memory, so ``--max-memory`` budgets the run's
     data rather than the libraries' code (numpy alone maps ~350 MB of address space)."""
-    names = ["generator.default_model", "generator.load", "generator.voxelize", "generator.partition",
-             "generator.verify", "generator.erosion", "generator.export_stl", "generator.puzzle_file",
-             "generator.report", "manifold3d", "scipy.sparse.csgraph"]
+    names = ["interlock.core.default_model", "interlock.core.load", "interlock.core.voxelize", "interlock.core.partition",
+             "interlock.core.verify", "interlock.solids.erosion", "interlock.export.stl", "interlock.puzzle_file",
+             "interlock.show.report", "manifold3d", "scipy.sparse.csgraph"]
     wanted = set(formats)
     if "step" in wanted:
-        names += ["generator.export_step", "generator.solids"]
+        names += ["interlock.export.step", "interlock.solids.brep"]
     if wanted & {"3mf", "scad"}:
-        names += ["generator.plate", "generator.export_3mf", "generator.export_scad"]
+        names += ["interlock.solids.plate", "interlock.export.threemf", "interlock.export.scad"]
     if "freecad" in wanted:
-        names.append("generator.export_freecad")
+        names.append("interlock.export.freecad")
     if wanted & {"xmpuzzle", "puzzlecad"}:
-        names.append("generator.export_burr")
+        names.append("interlock.export.burr")
     if render:
-        names += ["generator.render", "generator.viewer", "pyvista"]
+        names += ["interlock.show.render", "interlock.show.viewer", "pyvista"]
     _import_uninterrupted(names)
 
 
@@ -241,7 +241,7 @@ def _cmd_make(args: argparse.Namespace) -> int:
         print(json.dumps(result.summary, indent=2, default=str))
     elif not args.quiet:
         try:
-            from .report import summary_table
+            from .show.report import summary_table
         except ImportError:
             summary_table = None
         if summary_table is not None:
@@ -271,8 +271,8 @@ def _volumes_check(record):
     """
     import numpy as np
 
-    from .erosion import eroded_volume
-    from .verify import Check
+    from .solids.erosion import eroded_volume
+    from .core.verify import Check
 
     pitch, clearance = record.puzzle.pitch, record.clearance
     if not 0 < clearance < pitch / 2:
@@ -294,7 +294,7 @@ def _volumes_check(record):
 
 def _cmd_verify(args: argparse.Namespace) -> int:
     from .puzzle_file import read_puzzle_json
-    from .verify import verify_directory
+    from .core.verify import verify_directory
 
     folder = args.folder
     record = read_puzzle_json(_puzzle_file(folder))  # an unreadable file is bad input (exit 2), not a failed check
@@ -334,7 +334,7 @@ def _drawable(folder: Path) -> None:
 
 
 def _cmd_render(args: argparse.Namespace) -> int:
-    from .render import render_directory
+    from .show.render import render_directory
 
     _drawable(args.folder)
     for path in render_directory(args.folder):
@@ -343,7 +343,7 @@ def _cmd_render(args: argparse.Namespace) -> int:
 
 
 def _cmd_view(args: argparse.Namespace) -> int:
-    from .viewer import open_viewer
+    from .show.viewer import open_viewer
 
     folder = args.folder
     if not folder.is_dir():
@@ -358,10 +358,14 @@ def _cmd_view(args: argparse.Namespace) -> int:
 def _cmd_bench(args: argparse.Namespace) -> int:
     if args.out.exists() and not args.out.is_dir():
         raise OutputError(f"{args.out}: exists and is not a folder; choose another --out")
-    try:
-        from .bench import run_bench
-    except ImportError as exc:
-        raise BadInputError(f"the benchmark suite is not available in this build ({exc})") from exc
+    checkout = Path(__file__).resolve().parent.parent
+    if not (checkout / "benchmarks" / "bench.py").is_file():
+        raise BadInputError("the benchmark suite runs from a source checkout (benchmarks/ beside generator/); "
+                            "run 'make bench' there")
+    if str(checkout) not in sys.path:
+        sys.path.insert(0, str(checkout))
+    from benchmarks.bench import run_bench
+
     return run_bench(quick=args.quick, out_dir=args.out)
 
 

@@ -365,11 +365,11 @@ def make_puzzle(options: MakeOptions, bar_factory: Callable[..., object] | None 
     ``bar_factory(total=..., desc=...)`` makes a progress bar with ``update(n)`` / ``close()`` (e.g. tqdm);
     None disables bars.
     """
-    from .default_model import default_model
-    from .load import load_mesh, prepare_mesh
-    from .partition import PartitionOptions, partition
-    from .verify import verify_puzzle
-    from .voxelize import voxelize
+    from .core.default_model import default_model
+    from .core.load import load_mesh, prepare_mesh
+    from .core.partition import PartitionOptions, partition
+    from .core.verify import verify_puzzle
+    from .core.voxelize import voxelize
 
     check_options(options)
     watch = Stopwatch()
@@ -436,8 +436,8 @@ def make_puzzle(options: MakeOptions, bar_factory: Callable[..., object] | None 
 def write_outputs(puzzle: Puzzle, grid: VoxelGrid, loaded, options: MakeOptions, work: Path,
                   watch: Stopwatch, bar_factory=None) -> WrittenPieces:
     """Write pieces, CAD files and puzzle.json into ``work``."""
-    from .erosion import eroded_volume, piece_mesh
-    from .export_stl import write_piece_stls
+    from .solids.erosion import eroded_volume, piece_mesh
+    from .export.stl import write_piece_stls
     from .puzzle_file import puzzle_document, write_puzzle_json
 
     count = puzzle.piece_count
@@ -452,8 +452,8 @@ def write_outputs(puzzle: Puzzle, grid: VoxelGrid, loaded, options: MakeOptions,
             for piece, path in write_piece_stls(meshes, work).items():
                 piece_files[piece]["stl"] = path.relative_to(work).as_posix()
     if "step" in formats:
-        from .export_step import write_assembly_step, write_piece_steps
-        from .solids import piece_solid
+        from .export.step import write_assembly_step, write_piece_steps
+        from .solids.brep import piece_solid
         with watch.stage("solids"):
             solids = _per_piece(piece_solid, cells, puzzle, options.clearance, bar_factory, "solids")
         with watch.stage("export step"):
@@ -462,27 +462,27 @@ def write_outputs(puzzle: Puzzle, grid: VoxelGrid, loaded, options: MakeOptions,
             write_assembly_step(solids, work / "assembly.step", puzzle.key)
     layout = None
     if "3mf" in formats or "scad" in formats:
-        from .plate import layout_plates
+        from .solids.plate import layout_plates
         with watch.stage("export 3mf"):
             layout = layout_plates(meshes, plate=options.plate)
     if "3mf" in formats:
-        from .export_3mf import write_plate_3mf
+        from .export.threemf import write_plate_3mf
         with watch.stage("export 3mf"):
             write_plate_3mf(meshes, layout, work / "plate.3mf")
     if "scad" in formats:
-        from .export_scad import write_scad
+        from .export.scad import write_scad
         with watch.stage("export scad"):
             write_scad(puzzle, options.clearance, work, layout=layout)
     if "freecad" in formats:
-        from .export_freecad import write_freecad_macro
+        from .export.freecad import write_freecad_macro
         with watch.stage("export freecad"):
             macro = write_freecad_macro(puzzle, options.clearance, work)
         if "fcstd" in formats:
-            from .export_freecad import build_fcstd
+            from .export.freecad import build_fcstd
             with watch.stage("export fcstd"):
                 build_fcstd(macro)
     if "xmpuzzle" in formats or "puzzlecad" in formats:
-        from .export_burr import write_puzzlecad_scad, write_xmpuzzle
+        from .export.burr import write_puzzlecad_scad, write_xmpuzzle
         with watch.stage("export burr"):
             if "xmpuzzle" in formats:
                 write_xmpuzzle(puzzle, work / "puzzle.xmpuzzle")
@@ -504,8 +504,8 @@ def write_outputs(puzzle: Puzzle, grid: VoxelGrid, loaded, options: MakeOptions,
 
 def build_summary(puzzle: Puzzle, grid: VoxelGrid, loaded, options: MakeOptions, checks, watch: Stopwatch,
                   volumes: dict[int, float], out_dir: Path) -> dict:
-    """The plain dict behind the summary table, report.md and ``--json`` (keys: see generator.report)."""
-    from .report import grid_summary, pieces_summary
+    """The plain dict behind the summary table, report.md and ``--json`` (keys: see interlock.show.report)."""
+    from .show.report import grid_summary, pieces_summary
 
     mesh = loaded.mesh
     return {
@@ -533,8 +533,8 @@ def write_summary_files(summary: dict, work: Path, options: MakeOptions, puzzle:
     meshes = written.meshes
     if options.render:
         try:
-            from .render import render_all
-            from .viewer import write_viewer
+            from .show.render import render_all
+            from .show.viewer import write_viewer
         except ImportError as exc:  # pragma: no cover - rendering is part of the package
             raise BadInputError(f"rendering is unavailable ({exc}); use --no-render") from exc
         with watch.stage("render"):
@@ -547,7 +547,7 @@ def write_summary_files(summary: dict, work: Path, options: MakeOptions, puzzle:
     summary["timings"] = dict(watch.seconds)
     summary["files"] = sorted(p.relative_to(work).as_posix() for p in work.rglob("*") if p.is_file())
     try:
-        from .report import write_report
+        from .show.report import write_report
     except ImportError:
         write_report = None
     if write_report is not None:

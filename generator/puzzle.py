@@ -32,6 +32,23 @@ def opposite(name: str) -> str:
     return ("-" if name[0] == "+" else "+") + name[1]
 
 
+def piece_stem(piece: int, piece_count: int) -> str:
+    """``piece-07`` for piece 7: two digits, more when there are 100 or more pieces, so names sort in order."""
+    width = max(2, len(str(int(piece_count))))
+    return f"piece-{int(piece):0{width}d}"
+
+
+def piece_label(piece: int, piece_count: int, key: int = 1) -> str:
+    """The display name of a piece in CAD and print files: ``piece-01 (key)`` for the key, ``piece-02`` else."""
+    stem = piece_stem(piece, piece_count)
+    return f"{stem} (key)" if piece == key else stem
+
+
+def piece_filename(piece: int, piece_count: int, ext: str) -> str:
+    """The file name of one piece, e.g. ``piece_filename(3, 12, "stl") == "piece-03.stl"``."""
+    return f"{piece_stem(piece, piece_count)}.{ext.lstrip('.')}"
+
+
 @dataclass(frozen=True)
 class VoxelGrid:
     """A regular grid of cubes. Cell (i, j, k) spans ``origin + pitch * [i, i+1] x [j, j+1] x [k, k+1]``.

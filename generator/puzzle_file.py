@@ -16,7 +16,7 @@ Readers ignore keys they do not know, so later writers may add fields (``"genera
 
 The structure is stated in ``puzzle_schema.json`` (package data); :func:`read_puzzle_json` checks it
 and the cross-field rules a schema cannot express, and turns every problem into one
-:class:`~generator.errors.BadInputError` line naming the file and the JSON path of the bad field.
+:class:`~interlock.errors.BadInputError` line naming the file and the JSON path of the bad field.
 :func:`write_puzzle_json` is byte-deterministic, so two runs with the same seed give identical files.
 """
 
@@ -35,8 +35,8 @@ from typing import Any
 import jsonschema
 import numpy as np
 
-from generator.errors import BadInputError, OutputError
-from generator.puzzle import DIRECTION_NAMES, DisassemblyStep, Puzzle
+from .errors import BadInputError, OutputError
+from .puzzle import DIRECTION_NAMES, DisassemblyStep, Puzzle
 
 FORMAT = "interlock-puzzle"
 VERSION = 1
@@ -126,7 +126,7 @@ def write_puzzle_json(path: Path, document: dict) -> None:
     Keys come in the contract's order (unknown keys after, sorted), voxel lists are sorted and each
     piece's voxels sit on one line, floats are written with ``repr`` (shortest round-trip form), and
     the file ends with a newline. The file is written beside its final name and renamed into place.
-    Raises :class:`~generator.errors.OutputError` when it cannot be written.
+    Raises :class:`~interlock.errors.OutputError` when it cannot be written.
     """
     path = Path(path)
     text = _render(_canonical(document, ()), 0) + "\n"
@@ -249,8 +249,8 @@ def _strict_integer(checker: Any, instance: Any) -> bool:
 
 
 def puzzle_schema() -> dict:
-    """The JSON schema of ``puzzle.json`` version 1 (``generator/puzzle_schema.json``)."""
-    return json.loads(resources.files("generator").joinpath("puzzle_schema.json").read_text("utf-8"))
+    """The JSON schema of ``puzzle.json`` version 1 (``resources/puzzle_schema.json``)."""
+    return json.loads(resources.files("interlock.resources").joinpath("puzzle_schema.json").read_text("utf-8"))
 
 
 @lru_cache(maxsize=1)
@@ -272,7 +272,7 @@ def read_puzzle_json(path: Path) -> PuzzleRecord:
     schema: voxels inside ``grid.shape``, no voxel listed twice or in two pieces, piece ids numbering
     the pieces 1..K, ``key`` and every step naming a piece, ``key`` being the first step's piece, and
     each piece's ``direction`` matching its step (null for a piece with none). Whether the puzzle is a
-    valid interlocking puzzle is :mod:`generator.verify`'s business, not the reader's.
+    valid interlocking puzzle is :mod:`interlock.core.verify`'s business, not the reader's.
     """
     path = Path(path)
     name = str(path)

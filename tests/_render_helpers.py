@@ -1,4 +1,4 @@
-"""Test helpers: a small hand-made puzzle, its piece meshes (built without ``generator.erosion``), its
+"""Test helpers: a small hand-made puzzle, its piece meshes (built without ``interlock.solids.erosion``), its
 output folder (puzzle.json + STLs), and a counter of the piece colours seen in a picture."""
 
 from __future__ import annotations
@@ -10,8 +10,8 @@ import numpy as np
 import trimesh
 from PIL import Image
 
-from generator.palette import piece_colors
-from generator.puzzle import DisassemblyStep, Puzzle
+from interlock.show.palette import piece_colors
+from interlock.puzzle import DisassemblyStep, Puzzle
 
 
 def box_piece_mesh(cells: np.ndarray, pitch: float, inset: float, origin=(0.0, 0.0, 0.0)) -> trimesh.Trimesh:

@@ -7,7 +7,7 @@ import shutil
 import numpy as np
 import pytest
 
-from generator.puzzle import DisassemblyStep, Puzzle
+from interlock.puzzle import DisassemblyStep, Puzzle
 
 
 def three_piece_cube(pitch: float = 10.0, origin=(1.0, 2.0, 3.0)) -> Puzzle:

@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from generator import bench
-from generator.erosion import eroded_volume
+from benchmarks import bench
+from interlock.solids.erosion import eroded_volume
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 

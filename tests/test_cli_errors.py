@@ -1,7 +1,7 @@
 """Bad input through ``interlock`` itself: each failure is one line on stderr with its exit code, and is found
 before any output (or temporary) folder exists.
 
-Every case runs ``generator.cli.main([...])`` in-process and reads stderr and the exit status; meshes are
+Every case runs ``interlock.cli.main([...])`` in-process and reads stderr and the exit status; meshes are
 built in code (the real broken models of ../shared/models are used when present).
 """
 
@@ -19,8 +19,8 @@ import pytest
 import trimesh
 
 from conftest import one_line, run_cli
-from generator.cli import build_parser, main
-from generator.erosion import eroded_volume
+from interlock.cli import build_parser, main
+from interlock.solids.erosion import eroded_volume
 
 from conftest import shared_models
 

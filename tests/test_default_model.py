@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from generator.default_model import DEFAULT_NAME, default_model
-from generator.load import prepare_mesh
-from generator.voxelize import voxelize
+from interlock.core.default_model import DEFAULT_NAME, default_model
+from interlock.core.load import prepare_mesh
+from interlock.core.voxelize import voxelize
 
 
 def test_is_a_volume_of_the_stated_size():

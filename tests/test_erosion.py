@@ -10,7 +10,7 @@ import pytest
 import trimesh
 from scipy import ndimage
 
-from generator.erosion import (
+from interlock.solids.erosion import (
     boundary_faces,
     eroded_boxes,
     eroded_volume,

@@ -12,9 +12,9 @@ import trimesh
 from lxml import etree
 
 from export_fixtures import cup_and_plug, require_program, three_piece_cube
-from generator.erosion import eroded_volume, piece_mesh
-from generator.export_3mf import plate_paths, write_plate_3mf
-from generator.plate import layout_plates
+from interlock.solids.erosion import eroded_volume, piece_mesh
+from interlock.export.threemf import plate_paths, write_plate_3mf
+from interlock.solids.plate import layout_plates
 
 CLEARANCE = 0.1
 NS = {"m": "http://schemas.microsoft.com/3dmanufacturing/core/2015/02"}

@@ -10,7 +10,7 @@ import pytest
 from lxml import etree
 
 from export_fixtures import SAMPLES, three_piece_cube
-from generator.export_burr import (
+from interlock.export.burr import (
     puzzlecad_layers,
     voxel_string,
     write_puzzlecad_scad,

@@ -10,10 +10,10 @@ import zipfile
 import pytest
 
 from export_fixtures import cup_and_plug, require_program, three_piece_cube
-from generator import export_freecad
-from generator.erosion import eroded_volume
-from generator.errors import BadInputError, OutputError
-from generator.export_freecad import MISSING_FREECAD, build_fcstd, macro_source, write_freecad_macro
+from interlock.export import freecad as export_freecad
+from interlock.solids.erosion import eroded_volume
+from interlock.errors import BadInputError, OutputError
+from interlock.export.freecad import MISSING_FREECAD, build_fcstd, macro_source, write_freecad_macro
 
 CLEARANCE = 0.1
 

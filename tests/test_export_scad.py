@@ -12,9 +12,9 @@ import pytest
 import trimesh
 
 from export_fixtures import SAMPLES, require_program, three_piece_cube, two_cubes
-from generator.erosion import eroded_boxes, eroded_volume, piece_mesh
-from generator.errors import BadInputError
-from generator.export_scad import (
+from interlock.solids.erosion import eroded_boxes, eroded_volume, piece_mesh
+from interlock.errors import BadInputError
+from interlock.export.scad import (
     convex_edges,
     coordinate_expr,
     piece_meshes,
@@ -22,7 +22,7 @@ from generator.export_scad import (
     template_path,
     write_scad,
 )
-from generator.plate import layout_plates
+from interlock.solids.plate import layout_plates
 
 CLEARANCE = 0.1
 TERM = r"pitch\*(\d+) ([+-]) clearance\*([01])"

@@ -15,11 +15,12 @@ import pytest
 import trimesh
 from build123d import import_step
 
-from generator.erosion import eroded_volume, piece_mesh
-from generator.export_step import default_piece_colors, piece_label, write_assembly_step, write_piece_steps
-from generator.export_stl import piece_filename, write_piece_stls
-from generator.puzzle import DisassemblyStep, Puzzle
-from generator.solids import puzzle_solids
+from interlock.solids.erosion import eroded_volume, piece_mesh
+from interlock.export.step import default_piece_colors, write_assembly_step, write_piece_steps
+from interlock.export.stl import write_piece_stls
+from interlock.puzzle import piece_filename, piece_label
+from interlock.puzzle import DisassemblyStep, Puzzle
+from interlock.solids.brep import puzzle_solids
 from test_erosion import three_cube_labels
 
 PITCH, CLEARANCE = 10.0, 0.25

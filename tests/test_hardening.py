@@ -2,7 +2,7 @@
 odd path names, and fuzzed mesh and puzzle.json files.
 
 Signals and resource limits act on a whole process, so those cases run ``.venv/bin/interlock`` as a
-subprocess; the rest call ``generator.cli.main([...])`` in-process.
+subprocess; the rest call ``interlock.cli.main([...])`` in-process.
 """
 
 from __future__ import annotations
@@ -24,11 +24,11 @@ from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 from conftest import one_line, run_cli
-from generator.cli import main
-from generator.errors import BadInputError, UnreachableError
-from generator.load import load_mesh
-from generator.pipeline import time_limit
-from generator.puzzle_file import read_puzzle_json
+from interlock.cli import main
+from interlock.errors import BadInputError, UnreachableError
+from interlock.core.load import load_mesh
+from interlock.pipeline import time_limit
+from interlock.puzzle_file import read_puzzle_json
 
 INTERLOCK = Path(sys.executable).parent / "interlock"
 FAST = ["--formats", "stl", "--no-render", "--quiet"]
@@ -114,7 +114,7 @@ def test_out_below_a_file(capsys, tmp_path):
 
 def test_disk_full_while_writing_cleans_up(capsys, tmp_path, monkeypatch):
     """A writer that fails with ENOSPC halfway: exit 4, the earlier output intact, no temporary folder."""
-    import generator.export_stl as export_stl
+    import interlock.export.stl as export_stl
 
     def full_disk(meshes, out_dir):
         (Path(out_dir) / "pieces").mkdir()

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 import trimesh
 
-from generator.errors import BadInputError
-from generator.load import load_mesh, prepare_mesh, winding_number
-from generator.voxelize import voxelize
+from interlock.errors import BadInputError
+from interlock.core.load import load_mesh, prepare_mesh, winding_number
+from interlock.core.voxelize import voxelize
 
 from conftest import SHARED_MODELS, shared_model, shared_models
 

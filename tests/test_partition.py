@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from generator.errors import EXIT_BAD_INPUT, EXIT_UNREACHABLE, BadInputError, UnreachableError
-from generator.partition import PartitionOptions, accessibility, partition, piece_count_bound, ray_counts
-from generator.puzzle import DIRECTION_NAMES, VoxelGrid, direction_vector
-from generator.verify import verify_puzzle
+from interlock.errors import EXIT_BAD_INPUT, EXIT_UNREACHABLE, BadInputError, UnreachableError
+from interlock.core.partition import PartitionOptions, accessibility, partition, piece_count_bound, ray_counts
+from interlock.puzzle import DIRECTION_NAMES, VoxelGrid, direction_vector
+from interlock.core.verify import verify_puzzle
 
 
 def grid(filled: np.ndarray) -> VoxelGrid:

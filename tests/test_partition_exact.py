@@ -11,12 +11,12 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from generator.load import load_mesh
-from generator.partition import PartitionOptions, partition
-from generator.partition_exact import solve_puzzle
-from generator.puzzle import DIRECTION_NAMES, DisassemblyStep, VoxelGrid
-from generator.verify import verify_puzzle
-from generator.voxelize import voxelize
+from interlock.core.load import load_mesh
+from interlock.core.partition import PartitionOptions, partition
+from interlock.core.partition_exact import solve_puzzle
+from interlock.puzzle import DIRECTION_NAMES, DisassemblyStep, VoxelGrid
+from interlock.core.verify import verify_puzzle
+from interlock.core.voxelize import voxelize
 
 from conftest import shared_model
 

@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 import trimesh
 
-from generator.cli import main
-from generator.erosion import eroded_volume
-from generator.pipeline import MakeOptions, make_puzzle, parse_formats
-from generator.puzzle_file import read_puzzle_json
-from generator.verify import verify_puzzle
+from interlock.cli import main
+from interlock.solids.erosion import eroded_volume
+from interlock.pipeline import MakeOptions, make_puzzle, parse_formats
+from interlock.puzzle_file import read_puzzle_json
+from interlock.core.verify import verify_puzzle
 
 from conftest import shared_models
 
@@ -171,10 +171,10 @@ def test_corpus_model_gives_a_verified_puzzle(tmp_path: Path, model: Path, piece
 
 def test_pieces_have_no_enclosed_cavity_so_step_keeps_one_solid_each() -> None:
     """A hollow model: the voxelizer fills the cavity, so every piece's B-rep is one closed shell."""
-    from generator.load import prepare_mesh
-    from generator.partition import PartitionOptions, partition
-    from generator.solids import piece_solid
-    from generator.voxelize import voxelize
+    from interlock.core.load import prepare_mesh
+    from interlock.core.partition import PartitionOptions, partition
+    from interlock.solids.brep import piece_solid
+    from interlock.core.voxelize import voxelize
 
     outer = trimesh.creation.box(extents=(30, 30, 30))
     inner = trimesh.creation.box(extents=(12, 12, 12))

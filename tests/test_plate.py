@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 
 from export_fixtures import SAMPLES, bar_and_block, three_piece_cube
-from generator.erosion import piece_mesh
-from generator.errors import BadInputError
-from generator.plate import contact_area, layout_plates, piece_label
+from interlock.solids.erosion import piece_mesh
+from interlock.errors import BadInputError
+from interlock.puzzle import piece_label
+from interlock.solids.plate import contact_area, layout_plates
 
 CLEARANCE = 0.15
 AXES = [np.array(v) for v in [(0, 0, -1), (0, 0, 1), (-1, 0, 0), (1, 0, 0), (0, -1, 0), (0, 1, 0)]]

@@ -12,9 +12,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from generator.errors import BadInputError
-from generator.puzzle import DisassemblyStep, Puzzle
-from generator.puzzle_file import puzzle_document, puzzle_schema, read_puzzle_json, write_puzzle_json
+from interlock.errors import BadInputError
+from interlock.puzzle import DisassemblyStep, Puzzle
+from interlock.puzzle_file import puzzle_document, puzzle_schema, read_puzzle_json, write_puzzle_json
 
 
 def small_puzzle() -> Puzzle:

@@ -12,11 +12,11 @@ import numpy as np
 import pytest
 import trimesh
 
-from generator.default_model import default_model
-from generator.erosion import eroded_volume
-from generator.load import prepare_mesh
-from generator.partition import PartitionOptions, partition
-from generator.voxelize import voxelize
+from interlock.core.default_model import default_model
+from interlock.solids.erosion import eroded_volume
+from interlock.core.load import prepare_mesh
+from interlock.core.partition import PartitionOptions, partition
+from interlock.core.voxelize import voxelize
 
 REFERENCE = Path(__file__).with_name("reference_volumes.json")
 CLEARANCE = 0.1

@@ -8,8 +8,8 @@ import trimesh
 from PIL import Image, ImageSequence
 
 from _render_helpers import palette_hits, toy_meshes, toy_puzzle, write_puzzle_dir
-from generator import render
-from generator.puzzle import VoxelGrid, direction_vector
+from interlock.show import render
+from interlock.puzzle import VoxelGrid, direction_vector
 
 NAMES = ["assembled.png", "exploded.png", "pieces.png", "disassembly.gif", "disassembly.png", "source.png"]
 
@@ -129,7 +129,7 @@ def test_slides_clear_the_remaining_pieces():
 def test_palette_is_stable_and_distinguishable():
     from itertools import combinations
 
-    from generator.palette import BASE_HEX, hex_to_rgb, oklab_distance, piece_colors, rgb_to_hex
+    from interlock.show.palette import BASE_HEX, hex_to_rgb, oklab_distance, piece_colors, rgb_to_hex
 
     thirty = piece_colors(30)
     assert len(thirty) == 30 and len(set(thirty)) == 30

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from _render_helpers import toy_puzzle
-from generator import report
-from generator.errors import OutputError
-from generator.puzzle import VoxelGrid
+from interlock.show import report
+from interlock.errors import OutputError
+from interlock.puzzle import VoxelGrid
 
 
 def make_summary(tmp_path) -> dict:

@@ -12,9 +12,9 @@ from OCP.BRepAlgoAPI import BRepAlgoAPI_Common
 from OCP.GProp import GProp_GProps
 from OCP.BRepGProp import BRepGProp
 
-from generator.erosion import boundary_faces, eroded_boxes, eroded_volume
-from generator.puzzle import DisassemblyStep, Puzzle
-from generator.solids import piece_solid, puzzle_solids, shape_is_valid
+from interlock.solids.erosion import boundary_faces, eroded_boxes, eroded_volume
+from interlock.puzzle import DisassemblyStep, Puzzle
+from interlock.solids.brep import piece_solid, puzzle_solids, shape_is_valid
 from test_erosion import (
     CUBE_MINUS_ONE,
     EDGE_ONLY,

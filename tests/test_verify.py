@@ -12,9 +12,9 @@ import trimesh
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from generator.puzzle import DIRECTION_NAMES, DIRECTION_VECTORS, DisassemblyStep, Puzzle
-from generator.puzzle_file import puzzle_document, write_puzzle_json
-from generator.verify import Check, blocking_graphs, is_interlocking, verify_directory, verify_puzzle
+from interlock.puzzle import DIRECTION_NAMES, DIRECTION_VECTORS, DisassemblyStep, Puzzle
+from interlock.puzzle_file import puzzle_document, write_puzzle_json
+from interlock.core.verify import Check, blocking_graphs, is_interlocking, verify_directory, verify_puzzle
 
 Step = DisassemblyStep
 

@@ -15,8 +15,8 @@ from lxml import html as lxml_html
 from PIL import Image
 
 from _render_helpers import palette_hits, toy_meshes, toy_puzzle, write_puzzle_dir
-from generator import viewer
-from generator.errors import BadInputError
+from interlock.show import viewer
+from interlock.errors import BadInputError
 
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
                  "--disable-sync", "--no-first-run",

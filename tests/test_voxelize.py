@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import trimesh
 
-from generator.errors import BadInputError
-from generator.load import load_mesh
-from generator.voxelize import MAX_CELLS, grid_shape, solidify, voxelize, winding_grid
+from interlock.errors import BadInputError
+from interlock.core.load import load_mesh
+from interlock.core.voxelize import MAX_CELLS, grid_shape, solidify, voxelize, winding_grid
 
 from conftest import shared_models
 

@@ -1,4 +1,4 @@
-"""Binary STL files of the eroded piece meshes, and the ``piece-NN`` file names every exporter shares."""
+"""Binary STL files of the eroded piece meshes, one per piece under ``pieces/``."""
 
 from __future__ import annotations
 
@@ -7,29 +7,13 @@ from pathlib import Path
 
 import trimesh
 
-from generator.errors import OutputError
+from ..errors import OutputError
+from ..puzzle import piece_filename
 
-__all__ = ["piece_filename", "piece_stem", "write_piece_stls", "PIECES_DIR"]
+__all__ = ["write_piece_stls", "PIECES_DIR"]
 
 #: Sub-folder of the output folder that holds one file per piece.
 PIECES_DIR = "pieces"
-
-
-def piece_stem(piece: int, piece_count: int) -> str:
-    """``piece-07`` for piece 7: two digits, more when there are 100 or more pieces, so names sort in order."""
-    width = max(2, len(str(int(piece_count))))
-    return f"piece-{int(piece):0{width}d}"
-
-
-def piece_label(piece: int, piece_count: int, key: int = 1) -> str:
-    """The display name of a piece in CAD and print files: ``piece-01 (key)`` for the key, ``piece-02`` else."""
-    stem = piece_stem(piece, piece_count)
-    return f"{stem} (key)" if piece == key else stem
-
-
-def piece_filename(piece: int, piece_count: int, ext: str) -> str:
-    """The file name of one piece, e.g. ``piece_filename(3, 12, "stl") == "piece-03.stl"``."""
-    return f"{piece_stem(piece, piece_count)}.{ext.lstrip('.')}"
 
 
 def write_piece_stls(meshes: Mapping[int, trimesh.Trimesh], out_dir: Path) -> dict[int, Path]:

@@ -18,11 +18,9 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
-from . import __version__
-from .errors import OutputError
-from .export_stl import piece_stem
-from .plate import piece_label
-from .puzzle import Puzzle
+from .. import __version__
+from ..errors import OutputError
+from ..puzzle import Puzzle, piece_label, piece_stem
 
 __all__ = [
     "voxel_string",

@@ -34,7 +34,7 @@ def default_model() -> trimesh.Trimesh:
     spring = _WALL + _TUNNEL - radius            # height where the round top begins
     through = _DEPTH + 2.0                       # cut past both faces so no sliver faces remain
     walls = Manifold.cube([_TUNNEL, through, spring - _WALL]).translate([_WALL, -1.0, _WALL])
-    arch = (Manifold.cylinder(through, radius, circular_segments=_SEGMENTS)
+    arch = (Manifold.cylinder(through, radius, radius, _SEGMENTS)
             .rotate([-90.0, 0.0, 0.0])           # axis along +y, from y = 0 to y = through
             .translate([_WALL + radius, -1.0, spring]))
     solid = (block + step) - (walls + arch)

@@ -1,9 +1,9 @@
 """The puzzle as an editable, standalone OpenSCAD file whose clearance can be changed after the fact.
 
-Each piece is written as the union of its eroded boxes (:func:`generator.erosion.eroded_boxes`) with every
+Each piece is written as the union of its eroded boxes (:func:`interlock.solids.erosion.eroded_boxes`) with every
 coordinate spelled ``pitch*N + clearance*S``; OpenSCAD evaluates them, so editing ``clearance`` (or
 ``pitch``) at the top of the file, or passing ``-D clearance=0.2``, re-makes the exact erosion. The file also
-holds the colours, the slide directions (exploded view) and the print-plate layout of :mod:`generator.plate`
+holds the colours, the slide directions (exploded view) and the print-plate layout of :mod:`interlock.solids.plate`
 (rotations are exact; the plate positions are those computed at the export clearance, and the pieces are
 re-seated on z = 0 for any clearance).
 
@@ -13,18 +13,18 @@ The template lives in ``cad_templates/``; :func:`template_path` finds it.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from importlib import resources
 from pathlib import Path
 from typing import Mapping
 
 import numpy as np
 
-from . import __version__
-from .erosion import ParametricBoxes, eroded_boxes, piece_mesh, refined_occupancy
-from .errors import BadInputError, OutputError
-from .export_stl import piece_stem
-from .palette import piece_colors
-from .plate import PlateLayout, layout_plates, piece_label
-from .puzzle import DIRECTION_VECTORS, Puzzle
+from .. import __version__
+from ..solids.erosion import ParametricBoxes, eroded_boxes, piece_mesh, refined_occupancy
+from ..errors import BadInputError, OutputError
+from ..show.palette import piece_colors
+from ..solids.plate import PlateLayout, layout_plates
+from ..puzzle import DIRECTION_VECTORS, Puzzle, piece_label, piece_stem
 
 __all__ = [
     "template_path",
@@ -39,18 +39,14 @@ __all__ = [
 
 
 def template_path(name: str) -> Path:
-    """The path of a CAD template such as ``"puzzle.scad.in"``.
+    """The path of a CAD template such as ``"puzzle.scad.in"``, from the package's ``cad_templates``.
 
-    Looks in the installed package's ``cad_templates`` folder first, then in ``cad_templates/`` at the root of
-    the source checkout. Raises :class:`OutputError` when neither has it.
+    Raises :class:`OutputError` when the installed package lacks it.
     """
-    here = Path(__file__).resolve().parent
-    for folder in (here / "cad_templates", here.parent / "cad_templates"):
-        candidate = folder / name
-        if candidate.is_file():
-            return candidate
-    raise OutputError(f"CAD template {name!r} is missing (looked in {here / 'cad_templates'} and "
-                      f"{here.parent / 'cad_templates'}); reinstall interlock")
+    candidate = Path(str(resources.files("interlock.cad_templates").joinpath(name)))
+    if not candidate.is_file():
+        raise OutputError(f"CAD template {name!r} is missing (looked in {candidate.parent}); reinstall interlock")
+    return candidate
 
 
 def render_template(name: str, values: Mapping[str, str]) -> str:
@@ -103,7 +99,7 @@ class ConvexEdges:
 def convex_edges(cells: np.ndarray) -> ConvexEdges:
     """Every convex edge of the eroded piece, exactly and independent of the clearance.
 
-    On the refined grid (:func:`generator.erosion.refined_occupancy`) a grid line is on a convex edge where
+    On the refined grid (:func:`interlock.solids.erosion.refined_occupancy`) a grid line is on a convex edge where
     exactly one of the four sub-boxes around it is kept; consecutive sub-boxes with the same kept quadrant
     form one run.
     """

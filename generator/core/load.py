@@ -1,6 +1,6 @@
 """Stage 1: read a mesh file, check that it encloses a volume, repair what is safe, scale it.
 
-Everything that cannot be used raises :class:`~generator.errors.BadInputError` with one line that names the
+Everything that cannot be used raises :class:`~interlock.errors.BadInputError` with one line that names the
 file, the problem with the number behind it, and what to try. Repairs that cannot change the intended shape
 (merging split vertices, making the winding consistent, flipping an inside-out mesh, filling holes whose
 patch is under 1% of the surface, uniting overlapping or touching bodies, keeping the largest of separate
@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from .errors import BadInputError
+from ..errors import BadInputError
 
 __all__ = ["LoadedMesh", "SUPPORTED_FORMATS", "load_mesh", "prepare_mesh", "winding_number"]
 

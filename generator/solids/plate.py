@@ -20,8 +20,8 @@ from typing import Mapping
 
 import numpy as np
 
-from .errors import BadInputError
-from .export_stl import piece_label
+from ..errors import BadInputError
+from ..puzzle import piece_label
 
 __all__ = [
     "Placement",

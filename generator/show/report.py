@@ -32,8 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
-from generator.errors import OutputError
-from generator.puzzle import Puzzle, VoxelGrid
+from ..errors import OutputError
+from ..puzzle import Puzzle, VoxelGrid
 
 #: Captions of the pictures ``render_all`` writes; others get their file name.
 IMAGE_CAPTIONS = {

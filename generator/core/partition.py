@@ -21,7 +21,7 @@ For a later piece B = P_{i+1} leaving along d, with the previous piece A = P_i a
 With B and C 6-connected these conditions are enough: any group of pieces that could move in the new
 assembly either already could in the previous one, or contains B without C, and then it is stopped by (a),
 (b) or (c). So every stage stays interlocking with its key as the only movable part; the independent
-checker in :mod:`generator.verify` confirms this for every puzzle that is written.
+checker in :mod:`interlock.core.verify` confirms this for every puzzle that is written.
 
 How a piece is grown (Song 2012, section 4)
 -------------------------------------------
@@ -60,7 +60,7 @@ Before and after the growth search
 * :func:`piece_count_bound` rejects at once a piece count no puzzle can have: every piece but the key
   must be blocked both ways along each axis, so there are at most 1 + (face-adjacent voxel pairs along
   the axis) pieces. This is what stops thin-walled models.
-* Models of at most EXACT_MAX_VOXELS voxels go to the exact solver (:mod:`generator.partition_exact`,
+* Models of at most EXACT_MAX_VOXELS voxels go to the exact solver (:mod:`interlock.core.partition_exact`,
   CP-SAT) after EXACT_AFTER_RESTARTS failed growth searches. It states the definitions themselves (not
   the local conditions above) and either finds a puzzle, proves that none exists (exit 3 with that
   proof), or runs out of its budget, after which the growth search goes on.
@@ -76,9 +76,9 @@ from typing import Callable
 import numpy as np
 from scipy import ndimage
 
-from .errors import BadInputError, UnreachableError
+from ..errors import BadInputError, UnreachableError
 from .partition_exact import solve_puzzle
-from .puzzle import DIRECTION_NAMES, DisassemblyStep, Puzzle, VoxelGrid
+from ..puzzle import DIRECTION_NAMES, DisassemblyStep, Puzzle, VoxelGrid
 
 #: (axis, sign) of each direction index, in the order of DIRECTION_NAMES: +x -x +y -y +z -z.
 _AXIS_SIGN = ((0, 1), (0, -1), (1, 1), (1, -1), (2, 1), (2, -1))
@@ -611,7 +611,7 @@ class _Partitioner:
                 )
 
     def exact(self, deadline: float) -> list[tuple[np.ndarray, int]] | None:
-        """Hand the whole puzzle to the exact solver (:mod:`generator.partition_exact`) for EXACT_BUDGET
+        """Hand the whole puzzle to the exact solver (:mod:`interlock.core.partition_exact`) for EXACT_BUDGET
         deterministic seconds. None when it runs out of budget; raises UnreachableError when it proves
         that no puzzle exists."""
         count = self.options.pieces

@@ -1,6 +1,6 @@
 """Exact search for a recursive interlocking puzzle with a constraint solver (OR-Tools CP-SAT).
 
-The growth search of :mod:`generator.partition` is fast on large models but on small or thin ones keeps
+The growth search of :mod:`interlock.core.partition` is fast on large models but on small or thin ones keeps
 missing the few cuts that work, and it can never tell that there are none. Small models are small enough
 to state the problem exactly and hand it to CP-SAT:
 
@@ -17,7 +17,7 @@ An INFEASIBLE answer is a proof that no such puzzle exists for this voxel model 
 Proofs for m and m + 1 pieces rule out every larger count: a puzzle of K >= m + 2 pieces holds one of m
 or m + 1 pieces (merge its last pieces into one; tests/test_partition_exact.py gives the argument).
 The conditions are the definitions themselves, not the growth search's sufficient local ones, and the
-independent checker in :mod:`generator.verify` re-checks every answer.
+independent checker in :mod:`interlock.core.verify` re-checks every answer.
 
 Budgets are CP-SAT *deterministic* time, so the same input gives the same puzzle on any machine; the
 wall-clock ``time_limit`` only decides when to give up.

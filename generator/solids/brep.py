@@ -1,6 +1,6 @@
 """Exact B-rep solids of the eroded pieces (build123d / OCP), one planar face per flat region.
 
-The shell is built straight from the merged planar polygons of :func:`generator.erosion.piece_polygons`:
+The shell is built straight from the merged planar polygons of :func:`interlock.solids.erosion.piece_polygons`:
 every vertex and every edge is made once and shared by the two faces that meet there, so the shell is
 closed without sewing and without a boolean. This is exact (the same coordinates as the parametric boxes)
 and takes milliseconds per piece, where fusing boxes or voxels would take seconds.
@@ -20,8 +20,8 @@ from OCP.TopoDS import TopoDS_Shell, TopoDS_Solid, TopoDS_Wire
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
-from generator.erosion import PolygonFace, piece_polygons, shoelace
-from generator.puzzle import Puzzle
+from .erosion import PolygonFace, piece_polygons, shoelace
+from ..puzzle import Puzzle
 
 __all__ = ["piece_solid", "puzzle_solids", "shape_is_valid"]
 

@@ -19,8 +19,8 @@ import numpy as np
 import trimesh
 from scipy import ndimage
 
-from .errors import BadInputError
-from .puzzle import VoxelGrid
+from ..errors import BadInputError
+from ..puzzle import VoxelGrid
 
 __all__ = ["MAX_CELLS", "grid_shape", "solidify", "voxelize", "winding_grid"]
 

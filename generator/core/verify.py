@@ -25,9 +25,9 @@ import scipy.sparse
 from scipy import ndimage
 from scipy.sparse.csgraph import connected_components
 
-from generator.errors import BadInputError
-from generator.puzzle import DIRECTION_NAMES, DisassemblyStep
-from generator.puzzle_file import read_puzzle_json
+from ..errors import BadInputError
+from ..puzzle import DIRECTION_NAMES, DisassemblyStep
+from ..puzzle_file import read_puzzle_json
 
 #: The three graph directions; the negative ones are these reversed.
 GRAPH_DIRECTIONS: tuple[str, ...] = ("+x", "+y", "+z")

@@ -21,10 +21,10 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from generator.errors import BadInputError, OutputError
-from generator.palette import piece_colors, rgb_to_hex
-from generator.puzzle import Puzzle, direction_vector
-from generator.render import VIEW_DIRECTION, explode_offsets, slide_distances
+from ..errors import BadInputError, OutputError
+from .palette import piece_colors, rgb_to_hex
+from ..puzzle import Puzzle, direction_vector
+from .render import VIEW_DIRECTION, explode_offsets, slide_distances
 
 _STYLE = """
 html, body { margin: 0; height: 100%; font: 14px/1.35 system-ui, sans-serif; color: #222; overflow: hidden; }
@@ -44,7 +44,7 @@ html, body { margin: 0; height: 100%; font: 14px/1.35 system-ui, sans-serif; col
 
 
 def _asset(name: str) -> str:
-    return resources.files("generator").joinpath("assets", name).read_text(encoding="utf-8")
+    return resources.files("interlock.resources").joinpath("assets", name).read_text(encoding="utf-8")
 
 
 def _b64(array: np.ndarray, dtype: str) -> str:
@@ -158,7 +158,7 @@ def open_viewer(path: Path) -> str:
     if path.is_dir():
         folder, page = path, path / "viewer.html"
         if not page.is_file() and (folder / "puzzle.json").is_file():
-            from generator.render import load_directory
+            from .render import load_directory
 
             meshes, puzzle, _ = load_directory(folder)
             write_viewer(meshes, puzzle, page)

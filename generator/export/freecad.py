@@ -16,14 +16,12 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__
-from .erosion import eroded_boxes
-from .errors import BadInputError, OutputError
-from .export_stl import piece_stem
-from .export_scad import render_template
-from .palette import piece_colors
-from .plate import piece_label
-from .puzzle import Puzzle
+from .. import __version__
+from ..solids.erosion import eroded_boxes
+from ..errors import BadInputError, OutputError
+from .scad import render_template
+from ..show.palette import piece_colors
+from ..puzzle import Puzzle, piece_label, piece_stem
 
 __all__ = ["macro_source", "write_freecad_macro", "build_fcstd", "freecad_command", "MISSING_FREECAD"]
 

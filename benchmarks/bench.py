@@ -15,7 +15,7 @@ that peak memory (``ru_maxrss`` of the child) and failures are per case, and a p
     Partition time against voxel count (K fixed) and against K (grid fixed), with the least-squares
     growth exponent on log-log axes.
 ``cad``
-    Our B-rep solids (:func:`generator.solids.piece_solid`) against two naive baselines that fuse one
+    Our B-rep solids (:func:`interlock.solids.brep.piece_solid`) against two naive baselines that fuse one
     inset box per voxel (one boolean at a time, and one multi-argument fuse). The baselines live here only.
 ``verification``
     Verification cost against partition cost, from every case that produced a puzzle.
@@ -47,8 +47,8 @@ from typing import Callable
 
 import numpy as np
 
-from . import __version__
-from .errors import BadInputError, InterlockError, OutputError, UnreachableError
+from interlock import __version__
+from interlock.errors import BadInputError, InterlockError, OutputError, UnreachableError
 
 __all__ = ["CASE_FIELDS", "Case", "SONG_TABLE1", "SONG_RECORDS", "run_bench", "run_case", "fit_exponent",
            "inset_boxes", "markdown", "summarize", "write_results", "rebuild_report"]
@@ -88,8 +88,8 @@ BUNNY = "wt_organic_bunny_closed.off"
 
 _REPO_ROOT = Path(__file__).resolve().parent.parent
 _SHARED_MODELS = _REPO_ROOT.parent / "shared" / "models"
-_PRELOAD = ["numpy", "scipy.ndimage", "trimesh", "generator.load", "generator.voxelize", "generator.partition",
-            "generator.verify", "generator.erosion", "generator.solids", "generator.bench"]
+_PRELOAD = ["numpy", "scipy.ndimage", "trimesh", "interlock.core.load", "interlock.core.voxelize", "interlock.core.partition",
+            "interlock.core.verify", "interlock.solids.erosion", "interlock.solids.brep"]
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -157,14 +157,14 @@ def _timed(fn: Callable[[], object], repeat: bool = True) -> tuple[object, float
 
 
 def _cube_grid(n: int):
-    from .puzzle import VoxelGrid
+    from interlock.puzzle import VoxelGrid
 
     return VoxelGrid(filled=np.ones((n, n, n), bool), pitch=1.0, origin=np.zeros(3), mesh_volume=float(n**3))
 
 
 def _nearest_voxels(mesh, target: tuple[int, int, int]) -> int:
     """The ``voxels`` (cells along the longest side) whose grid shape is nearest ``target``."""
-    from .voxelize import voxelize
+    from interlock.core.voxelize import voxelize
 
     best = None
     for v in range(max(1, max(target) - 2), max(target) + 3):
@@ -191,8 +191,8 @@ def _base_record(case: Case) -> dict:
 
 def _load_grid(case: Case, rec: dict):
     """Load and voxelize (or build the cube); fills the grid fields of ``rec``. Returns (grid, mesh or None)."""
-    from .load import load_mesh
-    from .voxelize import voxelize
+    from interlock.core.load import load_mesh
+    from interlock.core.voxelize import voxelize
 
     mesh = None
     if case.model == "cube":
@@ -212,7 +212,7 @@ def _load_grid(case: Case, rec: dict):
 
 
 def _partition(grid, pieces: int, seed: int, time_limit: float):
-    from .partition import PartitionOptions, partition
+    from interlock.core.partition import PartitionOptions, partition
 
     return partition(grid, PartitionOptions(pieces=pieces, seed=seed, time_limit=time_limit))
 
@@ -230,13 +230,13 @@ def _piece_cv(labels: np.ndarray) -> float:
 
 def _exports(puzzle, meshes: dict, solids: dict, rec: dict, repeat: bool) -> None:
     """Time every exporter into a scratch folder (deleted afterwards)."""
-    from .export_3mf import write_plate_3mf
-    from .export_burr import write_puzzlecad_scad, write_xmpuzzle
-    from .export_freecad import write_freecad_macro
-    from .export_scad import write_scad
-    from .export_step import write_assembly_step, write_piece_steps
-    from .export_stl import write_piece_stls
-    from .plate import layout_plates
+    from interlock.export.threemf import write_plate_3mf
+    from interlock.export.burr import write_puzzlecad_scad, write_xmpuzzle
+    from interlock.export.freecad import write_freecad_macro
+    from interlock.export.scad import write_scad
+    from interlock.export.step import write_assembly_step, write_piece_steps
+    from interlock.export.stl import write_piece_stls
+    from interlock.solids.plate import layout_plates
 
     errors = {}
     with tempfile.TemporaryDirectory(prefix="interlock-bench-") as tmp:
@@ -271,7 +271,7 @@ def _exports(puzzle, meshes: dict, solids: dict, rec: dict, repeat: bool) -> Non
 
 def _puzzle_job(case: Case) -> dict:
     """A puzzle case: every stage of ``interlock make`` timed on its own."""
-    from .verify import verify_puzzle
+    from interlock.core.verify import verify_puzzle
 
     rec = _base_record(case)
     try:
@@ -316,8 +316,8 @@ def _puzzle_job(case: Case) -> dict:
 
 def _after_partition(case: Case, rec: dict, grid, mesh, puzzle) -> None:
     """Meshes, solids, exports and (optionally) render of a made puzzle, timed into ``rec``."""
-    from .erosion import eroded_volume, piece_mesh
-    from .solids import piece_solid
+    from interlock.solids.erosion import eroded_volume, piece_mesh
+    from interlock.solids.brep import piece_solid
 
     cells = {p: puzzle.piece_voxels(p) for p in range(1, puzzle.piece_count + 1)}
     meshes, rec["times"]["meshes"], rec["runs"]["meshes"] = _timed(
@@ -334,7 +334,7 @@ def _after_partition(case: Case, rec: dict, grid, mesh, puzzle) -> None:
         else:
             _exports(puzzle, meshes, solids, rec, case.repeat)
     if case.render:
-        from .render import render_all
+        from interlock.show.render import render_all
 
         with tempfile.TemporaryDirectory(prefix="interlock-bench-render-") as tmp:
             try:
@@ -347,7 +347,7 @@ def _after_partition(case: Case, rec: dict, grid, mesh, puzzle) -> None:
 def _records_job(case: Case) -> dict:
     """Most pieces on a ``cube``^3 block: K from ``extra['k_start']`` up until an attempt fails, the budget
     (``time_limit`` seconds for the whole search) is spent, or ``extra['k_max']`` is reached."""
-    from .verify import verify_puzzle
+    from interlock.core.verify import verify_puzzle
 
     rec = _base_record(case)
     grid = _cube_grid(int(case.cube))
@@ -418,8 +418,8 @@ def _cad_puzzle(case: Case):
 
 def _cad_ours_job(case: Case) -> dict:
     """Our solids for every piece of the CAD puzzle, timed together and per piece."""
-    from .erosion import eroded_volume
-    from .solids import piece_solid, shape_is_valid
+    from interlock.solids.erosion import eroded_volume
+    from interlock.solids.brep import piece_solid, shape_is_valid
 
     rec = _base_record(case)
     grid, puzzle = _cad_puzzle(case)
@@ -459,8 +459,8 @@ def _cad_baseline_job(case: Case) -> dict:
     ``extra['baseline_sets']`` lists ``[method, cube edge, pieces K, [piece ids]]``: the puzzle is cut with
     the case's seed (the cut is deterministic, so the CAD puzzle itself is the same as in ``cad_ours``).
     """
-    from .erosion import eroded_volume
-    from .solids import piece_solid, shape_is_valid
+    from interlock.solids.erosion import eroded_volume
+    from interlock.solids.brep import piece_solid, shape_is_valid
 
     rec = _base_record(case)
     puzzles: dict[tuple[int, int], object] = {}
@@ -923,7 +923,7 @@ def markdown(results: dict, image: str | None) -> str:
            f"raw figures in `{results['results_file']}`. Suite wall time {_fmt(results['wall_seconds'] / 60)} min.", "",
            f"Machine: {env['cpu']}, {env['cpus']} logical CPUs (shared with other work while this ran), "
            f"{_fmt(env['memory_gb'])} GB RAM; Python {env['python']}, numpy {env['numpy']}, build123d "
-           f"{env['build123d']}, {env['platform']}; `generator/partition.py` sha256 {env.get('partition_sha256')}… "
+           f"{env['build123d']}, {env['platform']}; `generator/core/partition.py` sha256 {env.get('partition_sha256')}… "
            "(the stages are imported once when the suite starts).", "",
            "Method: every case runs in a fresh child process forked from a server that has imported the stages once "
            "(so a crash or a runaway case is isolated, with a per-case timeout). *Peak MB* is that child's "
@@ -1008,7 +1008,7 @@ def markdown(results: dict, image: str | None) -> str:
         out += [f"Not measured: {cad.get('ours_status')}, {cad.get('ours_error', '')}", ""]
     else:
         out += [f"Puzzle: {results['cad_label']}, {cad['pieces']} pieces, {cad['voxels']} voxels. Ours "
-                f"(`generator.solids.piece_solid`, every piece): {_fmt(cad['ours_seconds'])} s "
+                f"(`interlock.solids.brep.piece_solid`, every piece): {_fmt(cad['ours_seconds'])} s "
                 f"({_fmt(cad['ours_per_voxel'] * 1000)} ms per voxel), all valid: {cad['ours_valid']}.", ""]
         if cad.get("methods"):
             out += ["The baselines build one box per voxel (faces on the piece boundary inset by the clearance) and "
@@ -1076,7 +1076,7 @@ def _environment() -> dict:
     except (ValueError, OSError, AttributeError):
         memory = None
     try:  # which partitioner was measured (it changes often)
-        partition_sha = hashlib.sha256((Path(__file__).parent / "partition.py").read_bytes()).hexdigest()[:12]
+        partition_sha = hashlib.sha256((_REPO_ROOT / "generator" / "core" / "partition.py").read_bytes()).hexdigest()[:12]
     except OSError:
         partition_sha = None
     return {"cpu": cpu, "cpus": os.cpu_count(), "memory_gb": memory, "python": platform.python_version(),

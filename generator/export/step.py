@@ -10,8 +10,9 @@ from pathlib import Path
 
 from build123d import Color, Compound, Solid, export_step
 
-from generator.errors import OutputError
-from generator.export_stl import PIECES_DIR, piece_filename, piece_label
+from ..errors import OutputError
+from ..puzzle import piece_filename, piece_label
+from .stl import PIECES_DIR
 
 __all__ = ["default_piece_colors", "piece_label", "write_piece_steps", "write_assembly_step"]
 

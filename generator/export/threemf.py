@@ -1,4 +1,4 @@
-"""Print plates as 3MF files: one named, coloured object per piece, laid out by :mod:`generator.plate`.
+"""Print plates as 3MF files: one named, coloured object per piece, laid out by :mod:`interlock.solids.plate`.
 
 The 3MF package is written directly (core specification, 2015/02 namespace) rather than through a scene
 exporter so that the bytes are deterministic (fixed zip timestamps, fixed attribute order, no UUIDs) and the
@@ -15,9 +15,10 @@ from xml.sax.saxutils import escape, quoteattr
 
 import numpy as np
 
-from .errors import OutputError
-from .palette import piece_colors_uint8
-from .plate import PlateLayout, piece_label
+from ..errors import OutputError
+from ..show.palette import piece_colors_uint8
+from ..puzzle import piece_label
+from ..solids.plate import PlateLayout
 
 __all__ = ["write_plate_3mf", "plate_paths"]
 

@@ -1,0 +1,1 @@
+"""The benchmark suite (`interlock bench` / `make bench`): runs from a source checkout, not installed."""

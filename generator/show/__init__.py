@@ -1,0 +1,1 @@
+"""Showing a puzzle: palette, pictures, the 3D viewer and the report."""
