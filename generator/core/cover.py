@@ -126,3 +126,31 @@ def classify_cells(mesh: trimesh.Trimesh, pitch: float, origin: np.ndarray,
     touched_closed = touched_cells(mesh, pitch, origin, shape, EPS)
     touched_open = touched_cells(mesh, pitch, origin, shape, -EPS) & touched_closed
     return Cover(cover=touched_open | inside, core=inside & ~touched_closed, pitch=float(pitch), origin=origin)
+
+
+def model_manifold(mesh: trimesh.Trimesh):
+    """The mesh as a manifold3d Manifold (float32 vertices, as manifold3d stores them).
+
+    Raises UnreachableError when manifold3d does not accept it as a closed manifold."""
+    import manifold3d
+
+    from ..errors import UnreachableError
+
+    solid = manifold3d.Manifold(manifold3d.Mesh(np.ascontiguousarray(mesh.vertices, dtype=np.float32),
+                                                np.ascontiguousarray(mesh.faces, dtype=np.uint32)))
+    if solid.status() != manifold3d.Error.NoError or solid.is_empty():
+        raise UnreachableError(f"--surface smooth needs a closed manifold model; manifold3d refused it "
+                               f"({solid.status()}); use --surface voxel")
+    return solid
+
+
+def inside_volumes(solid, pitch: float, origin: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """Volume (mm^3) of the Manifold ``solid`` inside each of the (n, 3) cells, by one intersection per cell."""
+    import manifold3d
+
+    origin = np.asarray(origin, dtype=np.float64)
+    out = np.zeros(len(cells))
+    for n, cell in enumerate(np.asarray(cells, dtype=np.int64).reshape(-1, 3)):
+        box = manifold3d.Manifold.cube([pitch] * 3).translate(tuple(float(v) for v in origin + pitch * cell))
+        out[n] = (solid ^ box).volume()
+    return out
