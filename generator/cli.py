@@ -105,6 +105,10 @@ def build_parser() -> argparse.ArgumentParser:
     make.add_argument("--max-memory", type=_positive_float, default=None, metavar="MB",
                       help="stop with exit 3 when the run needs more than MB megabytes of memory on top of "
                            "the libraries it loads (an address-space limit; default none)")
+    make.add_argument("--surface", choices=("voxel", "smooth"), default="voxel",  # smooth surface (issue 15)
+                      help="voxel: pieces are unions of cubes (default); smooth: pieces keep the model's surface")
+    make.add_argument("--min-wall", type=_positive_float, default=0.8, metavar="MM",
+                      help="smooth mode: thinnest wall at a cut, in mm (default 0.8)")
     make.add_argument("--formats", default=None,
                       help="comma list of stl,step,scad,3mf,freecad,fcstd,xmpuzzle,puzzlecad or 'all' "
                            "(default stl,step,scad,3mf,freecad)")
@@ -231,7 +235,8 @@ def _cmd_make(args: argparse.Namespace) -> int:
         pitch=args.pitch, clearance=args.clearance, size=args.size, seed=args.seed, beta=args.beta,
         key_direction=args.key_direction, time_limit=args.time_limit,
         formats=parse_formats(args.formats) if args.formats else DEFAULT_FORMATS,
-        plate=args.plate, render=not args.no_render, force=args.force, max_memory_mb=args.max_memory)
+        plate=args.plate, render=not args.no_render, force=args.force, max_memory_mb=args.max_memory,
+        surface=args.surface, min_wall=args.min_wall)
     if options.max_memory_mb is not None:
         check_options(options)  # refuse bad options before touching the limits
         _preload_stages(options.formats, options.render)

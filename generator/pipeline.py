@@ -27,6 +27,8 @@ ALL_FORMATS = ("stl", "step", "scad", "3mf", "freecad", "fcstd", "xmpuzzle", "pu
 DEFAULT_FORMATS = ("stl", "step", "scad", "3mf", "freecad")
 MAX_VOXELS_ALONG_SIDE = 400
 MAX_PIECES = 2000
+#: Piece surfaces (issue 15): cubes only, or the model's own surface outside.
+SURFACES = ("voxel", "smooth")
 
 
 @dataclass
@@ -49,6 +51,9 @@ class MakeOptions:
     render: bool = True
     force: bool = False
     max_memory_mb: float | None = None
+    # smooth surface (issue 15): "voxel" pieces are unions of cubes; "smooth" pieces carry the model's surface
+    surface: str = "voxel"
+    min_wall: float = 0.8
 
 
 @dataclass
@@ -117,6 +122,11 @@ def check_options(options: MakeOptions) -> None:
         raise BadInputError(f"--seed {options.seed} must be 0 or more")
     if options.max_memory_mb is not None and not (np.isfinite(options.max_memory_mb) and options.max_memory_mb > 0):
         raise BadInputError(f"--max-memory {options.max_memory_mb:g} must be a positive number of megabytes")
+    # smooth surface (issue 15)
+    if options.surface not in SURFACES:
+        raise BadInputError(f"--surface {options.surface!r}: use one of {', '.join(SURFACES)}")
+    if not np.isfinite(options.min_wall) or options.min_wall <= 0:
+        raise BadInputError(f"--min-wall {options.min_wall:g} must be a positive number of millimetres (0.8 is usual)")
     if options.pitch is not None and options.clearance >= options.pitch / 4:
         raise BadInputError(f"--clearance {options.clearance:g} mm is not below a quarter of --pitch "
                             f"{options.pitch:g} mm; use a --pitch above {4 * options.clearance:g} or a "
@@ -384,6 +394,9 @@ def make_puzzle(options: MakeOptions, bar_factory: Callable[..., object] | None 
     check_clearance(options.clearance, pitch, extents, label=loaded.source_file or loaded.name)
     out_dir = Path(options.out) if options.out is not None else default_out_dir(loaded.name)
     check_destination(out_dir, options.force, options.model)
+    if options.surface == "smooth":  # smooth surface (issue 15): its own stages, see pipeline_smooth
+        from .pipeline_smooth import make_smooth
+        return make_smooth(options, loaded, out_dir, watch, bar_factory)
 
     with watch.stage("voxelize"):
         try:
