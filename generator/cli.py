@@ -10,14 +10,18 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import signal
 import sys
+from functools import partial
 from pathlib import Path
 
 from . import __version__
 from .errors import (EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_OUTPUT, EXIT_UNREACHABLE, EXIT_VERIFY_FAILED,
-                     BadInputError, InterlockError, OutputError)
+                     BadInputError, InterlockError, OutputError, param)
+from .export.formats import ALL_FORMATS, DEFAULT_FORMATS, parse_formats, preload_modules
+from .options import MakeOptions, WriteOptions, default_of
 
 #: Exit status of an unexpected error (a bug), after sysexits' EX_SOFTWARE.
 EXIT_INTERNAL = 70
@@ -87,28 +91,37 @@ def build_parser() -> argparse.ArgumentParser:
                           parents=[common])
     make.add_argument("model", nargs="?", type=Path,
                       help="STL, OBJ, PLY, OFF, GLB/GLTF or 3MF file; omit for the built-in demo model")
-    make.add_argument("--pieces", "-k", type=int, default=6, help="number of pieces K (default 6)")
+    make_default = partial(default_of, MakeOptions)
+    write_default = partial(default_of, WriteOptions)
+    make.add_argument("--pieces", "-k", type=int, default=make_default("pieces"),
+                      help=f"number of pieces K (default {make_default('pieces')})")
     grid = make.add_mutually_exclusive_group()
     grid.add_argument("--voxels", "-n", type=int, default=None,
-                      help="cells along the model's longest side (default 10)")
+                      help=f"cells along the model's longest side (default {make_default('voxels')})")
     grid.add_argument("--pitch", type=_positive_float, default=None, help="cell edge in mm, instead of --voxels")
-    make.add_argument("--clearance", "-c", type=_positive_float, default=0.1,
-                      help="gap per face in mm (default 0.1; mating faces end up 2x apart; 0.05-0.15 for FDM)")
-    make.add_argument("--size", type=_positive_float, default=None,
+    make.add_argument("--clearance", "-c", type=_positive_float, default=make_default("clearance"),
+                      help=f"gap per face in mm (default {make_default('clearance'):g}; mating faces end up 2x "
+                           f"apart; 0.05-0.15 for FDM)")
+    make.add_argument("--size", type=_positive_float, default=make_default("size"),
                       help="scale the model so its longest side is SIZE mm (many files carry no units)")
-    make.add_argument("--seed", type=int, default=0, help="random seed; same input and seed give the same puzzle")
-    make.add_argument("--beta", type=_positive_float, default=3.0,
-                      help="growth sharpness: higher takes thin, hard-to-reach voxels first (default 3)")
-    make.add_argument("--key-direction", default="+z", help="direction the key slides out (default +z, up)")
-    make.add_argument("--time-limit", type=_positive_float, default=120.0,
-                      help="seconds the partition search may take before giving up (default 120)")
+    make.add_argument("--seed", type=int, default=make_default("seed"),
+                      help="random seed; same input and seed give the same puzzle")
+    make.add_argument("--beta", type=_positive_float, default=make_default("beta"),
+                      help=f"growth sharpness: higher takes thin, hard-to-reach voxels first (default "
+                           f"{make_default('beta'):g})")
+    make.add_argument("--key-direction", default=make_default("key_direction"),
+                      help=f"direction the key slides out (default {make_default('key_direction')}, up)")
+    make.add_argument("--time-limit", type=_positive_float, default=make_default("time_limit"),
+                      help=f"seconds the partition search may take before giving up (default "
+                           f"{make_default('time_limit'):g})")
     make.add_argument("--max-memory", type=_positive_float, default=None, metavar="MB",
                       help="stop with exit 3 when the run needs more than MB megabytes of memory on top of "
                            "the libraries it loads (an address-space limit; default none)")
     make.add_argument("--formats", default=None,
-                      help="comma list of stl,step,scad,3mf,freecad,fcstd,xmpuzzle,puzzlecad or 'all' "
-                           "(default stl,step,scad,3mf,freecad)")
-    make.add_argument("--plate", type=_plate, default=(220.0, 220.0), help="print plate WxD in mm (default 220x220)")
+                      help=f"comma list of {','.join(ALL_FORMATS)} or 'all' (default {','.join(DEFAULT_FORMATS)})")
+    plate = write_default("plate")
+    make.add_argument("--plate", type=_plate, default=plate,
+                      help=f"print plate WxD in mm (default {plate[0]:g}x{plate[1]:g})")
     make.add_argument("--out", "-o", type=Path, default=None, help="output folder (default outputs/<model name>)")
     make.add_argument("--force", "-f", action="store_true", help="replace an existing output folder")
     make.add_argument("--no-render", action="store_true", help="skip pictures and the 3D viewer")
@@ -185,18 +198,10 @@ def _import_uninterrupted(names) -> None:
 def _preload_stages(formats: tuple[str, ...], render: bool) -> None:
     """Import the modules a run will use before capping memory, so ``--max-memory`` budgets the run's
     data rather than the libraries' code (numpy alone maps ~350 MB of address space)."""
-    names = ["interlock.core.default_model", "interlock.core.load", "interlock.core.voxelize", "interlock.core.partition",
-             "interlock.core.verify", "interlock.solids.erosion", "interlock.export.stl", "interlock.puzzle_file",
-             "interlock.show.report", "manifold3d", "scipy.sparse.csgraph"]
-    wanted = set(formats)
-    if "step" in wanted:
-        names += ["interlock.export.step", "interlock.solids.brep"]
-    if wanted & {"3mf", "scad"}:
-        names += ["interlock.solids.plate", "interlock.export.threemf", "interlock.export.scad"]
-    if "freecad" in wanted:
-        names.append("interlock.export.freecad")
-    if wanted & {"xmpuzzle", "puzzlecad"}:
-        names.append("interlock.export.burr")
+    names = ["interlock.core.default_model", "interlock.core.load", "interlock.core.voxelize",
+             "interlock.core.partition", "interlock.core.verify", "interlock.solids.erosion", "interlock.export.stl",
+             "interlock.puzzle_file", "interlock.show.report", "manifold3d", "scipy.sparse.csgraph"]
+    names += preload_modules(formats)
     if render:
         names += ["interlock.show.render", "interlock.show.viewer", "pyvista"]
     _import_uninterrupted(names)
@@ -223,101 +228,67 @@ def _limit_memory(megabytes: float) -> None:
 
 
 def _cmd_make(args: argparse.Namespace) -> int:
-    from .pipeline import DEFAULT_FORMATS, MakeOptions, check_options, make_puzzle, parse_formats
+    from .options import MakeOptions, WriteOptions, check_make_options, check_write_options
+    from .pipeline import check_destination, compute, default_out_dir, write
 
     options = MakeOptions(
-        model=args.model, out=args.out, pieces=args.pieces,
-        voxels=args.voxels if args.voxels is not None or args.pitch is not None else 10,
+        model=args.model, pieces=args.pieces,
+        voxels=args.voxels if args.voxels is not None or args.pitch is not None else default_of(MakeOptions, "voxels"),
         pitch=args.pitch, clearance=args.clearance, size=args.size, seed=args.seed, beta=args.beta,
-        key_direction=args.key_direction, time_limit=args.time_limit,
-        formats=parse_formats(args.formats) if args.formats else DEFAULT_FORMATS,
-        plate=args.plate, render=not args.no_render, force=args.force, max_memory_mb=args.max_memory)
-    if options.max_memory_mb is not None:
-        check_options(options)  # refuse bad options before touching the limits
-        _preload_stages(options.formats, options.render)
-        _limit_memory(options.max_memory_mb)
-    result = make_puzzle(options, bar_factory=_progress_bar_factory(not args.quiet and not args.json))
+        key_direction=args.key_direction, time_limit=args.time_limit)
+    output = WriteOptions(formats=parse_formats(args.formats) if args.formats else default_of(WriteOptions, "formats"),
+                          plate=args.plate, render=not args.no_render, force=args.force)
+    check_make_options(options)
+    check_write_options(output)
+    if args.max_memory is not None:
+        if not (math.isfinite(args.max_memory) and args.max_memory > 0):
+            raise BadInputError(f"{param('max_memory_mb', format(args.max_memory, 'g'))} must be a positive number "
+                                f"of megabytes")
+        _preload_stages(output.formats, output.render)  # refuse bad options before touching the limits
+        _limit_memory(args.max_memory)
+    bars = _progress_bar_factory(not args.quiet and not args.json)
+    destination: list[Path] = []
+
+    def claim_destination(loaded) -> None:
+        destination.append(Path(args.out) if args.out is not None else default_out_dir(loaded.name))
+        check_destination(destination[0], output.force, args.model)
+
+    computed = compute(options, bar_factory=bars, on_loaded=claim_destination)
+    summary = write(computed, destination[0], output, bar_factory=bars)
     if args.json:
-        print(json.dumps(result.summary, indent=2, default=str))
+        print(json.dumps(summary, indent=2, default=str))
     elif not args.quiet:
-        try:
-            from .show.report import summary_table
-        except ImportError:
-            summary_table = None
-        if summary_table is not None:
-            print(summary_table(result.summary))
-        else:
-            print(f"wrote {result.out_dir} ({result.puzzle.piece_count} pieces)")
+        from .show.report import summary_table
+
+        print(summary_table(summary))
     return 0
 
 
-def _puzzle_file(folder: Path) -> Path:
-    """``folder/puzzle.json`` (or ``folder`` itself when it is a file); a clear error when there is none."""
-    if not folder.exists():
-        raise BadInputError(f"{folder}: no such folder (give a folder written by 'interlock make')")
-    file = folder / "puzzle.json" if folder.is_dir() else folder
-    if not file.is_file():
-        raise BadInputError(f"{folder}: no puzzle.json here (give a folder written by 'interlock make')")
-    if file.stat().st_size == 0:
-        raise BadInputError(f"{file}: file is empty (0 bytes); make the puzzle again")
-    return file
-
-
-def _volumes_check(record):
-    """Each recorded piece volume against the exact eroded volume of the piece's voxels.
-
-    ``verify_directory`` compares each mesh with the recorded volume; this ties the recorded volume to
-    the voxel lists, so a voxel moved from one piece to another by hand no longer passes.
-    """
-    import numpy as np
-
-    from .solids.erosion import eroded_volume
-    from .core.verify import Check
-
-    pitch, clearance = record.puzzle.pitch, record.clearance
-    if not 0 < clearance < pitch / 2:
-        return Check("volumes", False, f"clearance {clearance:g} mm is not between 0 and half the pitch "
-                                       f"{pitch:g} mm, so the pieces have no printable shape")
-    recorded = [p for p in sorted(record.pieces, key=lambda p: p["id"]) if "volume" in p]
-    for piece in recorded:
-        cells = np.asarray(piece["voxels"], dtype=np.int64)
-        expected = eroded_volume(cells, pitch, clearance)
-        if abs(expected - float(piece["volume"])) > 1e-9 * max(abs(expected), 1.0):
-            return Check("volumes", False, f"piece {piece['id']}: its {len(cells)} voxels give {expected:.9g} mm^3 "
-                                           f"at clearance {clearance:g} mm, but puzzle.json records "
-                                           f"{float(piece['volume']):.9g} mm^3 (were its voxels edited?)")
-    if not recorded:
-        return Check("volumes", False, f"none of the {len(record.pieces)} pieces records its volume")
-    return Check("volumes", True, f"the recorded volumes of all {len(recorded)} pieces match their voxels "
-                                  f"at clearance {clearance:g} mm")
-
-
 def _cmd_verify(args: argparse.Namespace) -> int:
-    from .puzzle_file import read_puzzle_json
-    from .core.verify import verify_directory
+    from .api import verify
 
     folder = args.folder
-    record = read_puzzle_json(_puzzle_file(folder))  # an unreadable file is bad input (exit 2), not a failed check
-    checks = verify_directory(folder)
-    checks.append(_volumes_check(record))
-    for check in checks:
+    report = verify(folder)  # an unreadable puzzle.json is bad input (exit 2), not a failed check
+    for check in report.checks:
         print(f"{'ok  ' if check.ok else 'FAIL'} {check.name}: {check.detail}")
-    failed = [c for c in checks if not c.ok]
-    if not failed and checks:
+    if report.ok:
         return 0
+    failed = report.failed
     first = failed[0] if failed else None
     detail = f"; first: {first.name}: {first.detail}" if first else ""
-    print(f"interlock: verify: {len(failed)} of {len(checks)} checks failed for {folder}{detail}", file=sys.stderr)
+    print(f"interlock: verify: {len(failed)} of {len(report.checks)} checks failed for {folder}{detail}",
+          file=sys.stderr)
     return EXIT_VERIFY_FAILED
 
 
 def _drawable(folder: Path) -> None:
     """Check a folder before drawing it: a readable puzzle.json whose every piece has its STL file."""
+    from .api import puzzle_file
     from .puzzle_file import read_puzzle_json
 
     if not folder.is_dir():
         raise BadInputError(f"{folder}: no such folder (give a folder written by 'interlock make')")
-    record = read_puzzle_json(_puzzle_file(folder))
+    record = read_puzzle_json(puzzle_file(folder))
     for piece in sorted(record.pieces, key=lambda p: p["id"]):
         name = piece.get("files", {}).get("stl")
         if name is None:
@@ -438,7 +409,7 @@ def main(argv: list[str] | None = None) -> int:
     except InterlockError as err:
         if debug:
             raise
-        print(f"interlock: error: {_one_line(err, 1000)}", file=sys.stderr)
+        print(f"interlock: error: {_one_line(err.cli_message(), 1000)}", file=sys.stderr)
         return err.exit_code
     except KeyboardInterrupt:
         if debug:

@@ -1,8 +1,9 @@
 """`interlock make` end to end: load -> voxelize -> partition -> verify -> solids -> export -> render.
 
-Each stage is a call into its own module with plain data; this module only sequences them, times them,
-checks options before any heavy work, and writes the output folder atomically (a temporary folder beside
-the destination, renamed at the end), so a failed or interrupted run leaves nothing behind.
+Each stage is a call into its own module with plain data; this module only sequences them and times them.
+:func:`compute` does the work in memory (nothing is written); :func:`write` writes an output folder
+atomically (a temporary folder beside the destination, renamed at the end), so a failed or interrupted run
+leaves nothing behind. The Python API (:mod:`interlock.api`) and the command line both call these two.
 """
 
 from __future__ import annotations
@@ -12,130 +13,16 @@ import shutil
 import tempfile
 import time
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Iterator
+from typing import Any, Callable, Iterator
 
 import numpy as np
 
 from . import __version__
-from .errors import BadInputError, OutputError, UnreachableError
-from .puzzle import DIRECTION_NAMES, Puzzle, VoxelGrid
-
-#: Every output format, and the ones written by default.
-ALL_FORMATS = ("stl", "step", "scad", "3mf", "freecad", "fcstd", "xmpuzzle", "puzzlecad")
-DEFAULT_FORMATS = ("stl", "step", "scad", "3mf", "freecad")
-MAX_VOXELS_ALONG_SIDE = 400
-MAX_PIECES = 2000
-
-
-@dataclass
-class MakeOptions:
-    """What the user asked for; validated by :func:`check_options` before any heavy work."""
-
-    model: Path | None = None          # None: the built-in demo model
-    out: Path | None = None            # default outputs/<model name>/
-    pieces: int = 6
-    voxels: int | None = 10
-    pitch: float | None = None
-    clearance: float = 0.1
-    size: float | None = None
-    seed: int = 0
-    beta: float = 3.0
-    key_direction: str = "+z"
-    time_limit: float = 120.0
-    formats: tuple[str, ...] = DEFAULT_FORMATS
-    plate: tuple[float, float] = (220.0, 220.0)
-    render: bool = True
-    force: bool = False
-    max_memory_mb: float | None = None
-
-
-@dataclass
-class WrittenPieces:
-    """What the export stage hands on: per-piece file map (relative paths), analytic volumes and meshes."""
-
-    files: dict[int, dict[str, str]]
-    volumes: dict[int, float]
-    meshes: dict[int, object]
-
-
-@dataclass
-class MakeResult:
-    """What a run produced: the puzzle, where it was written, and the summary shown to the user."""
-
-    puzzle: Puzzle
-    out_dir: Path
-    summary: dict = field(default_factory=dict)
-
-
-def parse_formats(text: str) -> tuple[str, ...]:
-    """``"stl,step"`` -> ("stl", "step"); ``"all"`` -> every format. Unknown names are a clear error."""
-    names = [n.strip().lower() for n in text.split(",") if n.strip()]
-    if not names:
-        raise BadInputError("--formats is empty; give a comma list such as stl,step,scad,3mf or 'all'")
-    if "all" in names:
-        return ALL_FORMATS
-    unknown = [n for n in names if n not in ALL_FORMATS]
-    if unknown:
-        raise BadInputError(f"--formats: unknown format {unknown[0]!r}; use a comma list of {', '.join(ALL_FORMATS)} "
-                            f"or 'all'")
-    if "fcstd" in names and "freecad" not in names:
-        names.append("freecad")
-    return tuple(n for n in ALL_FORMATS if n in names)
-
-
-def check_options(options: MakeOptions) -> None:
-    """Refuse absurd options before loading anything, naming the limit."""
-    if options.pieces < 3:
-        raise BadInputError(f"--pieces {options.pieces}: an interlocking puzzle needs at least 3 pieces")
-    if options.pieces > MAX_PIECES:
-        raise BadInputError(f"--pieces {options.pieces} is above the limit of {MAX_PIECES}")
-    if options.pitch is not None:
-        if not np.isfinite(options.pitch) or options.pitch <= 0:
-            raise BadInputError(f"--pitch {options.pitch:g} must be a positive number of millimetres")
-    elif options.voxels is None or options.voxels < 1:
-        raise BadInputError(f"--voxels {options.voxels} must be at least 1 (cells along the longest side)")
-    elif options.voxels > MAX_VOXELS_ALONG_SIDE:
-        raise BadInputError(f"--voxels {options.voxels} is above the limit of {MAX_VOXELS_ALONG_SIDE} cells "
-                            f"along the longest side")
-    if not np.isfinite(options.clearance) or options.clearance <= 0:
-        raise BadInputError(f"--clearance {options.clearance:g} must be a positive number of millimetres "
-                            f"(0.05 to 0.15 is usual for FDM)")
-    if options.size is not None and (not np.isfinite(options.size) or options.size <= 0):
-        raise BadInputError(f"--size {options.size:g} must be a positive number of millimetres")
-    if options.beta <= 0 or not np.isfinite(options.beta):
-        raise BadInputError(f"--beta {options.beta:g} must be positive (1 to 6 is sensible)")
-    if options.key_direction not in DIRECTION_NAMES:
-        raise BadInputError(f"--key-direction {options.key_direction!r}: use one of {' '.join(DIRECTION_NAMES)}")
-    if not np.isfinite(options.time_limit) or options.time_limit <= 0:
-        raise BadInputError(f"--time-limit {options.time_limit:g} must be a positive number of seconds")
-    if not (np.isfinite(options.plate).all() and min(options.plate) > 0):
-        raise BadInputError(f"--plate {options.plate[0]:g}x{options.plate[1]:g} must be positive millimetres, "
-                            f"e.g. 220x220")
-    if options.seed < 0:
-        raise BadInputError(f"--seed {options.seed} must be 0 or more")
-    if options.max_memory_mb is not None and not (np.isfinite(options.max_memory_mb) and options.max_memory_mb > 0):
-        raise BadInputError(f"--max-memory {options.max_memory_mb:g} must be a positive number of megabytes")
-    if options.pitch is not None and options.clearance >= options.pitch / 4:
-        raise BadInputError(f"--clearance {options.clearance:g} mm is not below a quarter of --pitch "
-                            f"{options.pitch:g} mm; use a --pitch above {4 * options.clearance:g} or a "
-                            f"--clearance below {options.pitch / 4:g}")
-
-
-def check_clearance(clearance: float, pitch: float, extents: np.ndarray, label: str | None = None) -> None:
-    """The clearance must stay below a quarter of the voxel pitch, or the pieces lose their shape.
-
-    ``label`` (the model's file name) starts the message when given.
-    """
-    if clearance >= pitch / 4:
-        longest = float(np.max(extents))
-        suggestion = longest * (4 * clearance / pitch) * 1.25
-        raise BadInputError(
-            f"{label + ': ' if label else ''}--clearance {clearance:g} mm is not below a quarter of the voxel pitch {pitch:.4g} mm: the model is "
-            f"only {longest:.4g} mm long (units may not be mm); scale it with e.g. --size {suggestion:.0f} "
-            f"or use a smaller --clearance")
-
+from .errors import BadInputError, OutputError, UnreachableError, param
+from .options import MakeOptions, WriteOptions, check_clearance, check_make_options, check_write_options
+from .puzzle import Puzzle, VoxelGrid
 
 def default_out_dir(name: str) -> Path:
     """``outputs/<model name>/`` in the current folder."""
@@ -156,32 +43,32 @@ def check_destination(destination: Path, force: bool, model: Path | None = None)
     except (FileNotFoundError, NotADirectoryError):
         exists = False
     except (OSError, ValueError) as exc:  # e.g. a NUL byte, a name too long, no permission to look
-        raise OutputError(f"{destination}: cannot use this path as --out ({exc}); choose another --out") from exc
+        raise OutputError(f"{destination}: cannot use this path as {param('out')} ({exc}); choose another {param('out')}") from exc
     where = Path(os.path.abspath(destination))
     if exists:
         if not force:
-            raise OutputError(f"{destination}: already exists; use --force to replace it or choose another --out")
+            raise OutputError(f"{destination}: already exists; use {param('force')} to replace it or choose another {param('out')}")
         if not destination.is_dir():
-            raise OutputError(f"{destination}: exists and is not a folder; choose another --out")
+            raise OutputError(f"{destination}: exists and is not a folder; choose another {param('out')}")
         real = destination.resolve()
         cwd = Path.cwd().resolve()
         if real == cwd or real in cwd.parents:
             raise OutputError(f"{destination}: is the current folder or holds it, so it cannot be replaced; "
-                              f"choose another --out")
+                              f"choose another {param('out')}")
         if model is not None and real in Path(model).resolve().parents:
             raise OutputError(f"{destination}: holds the input model {Path(model).name}, so it cannot be "
-                              f"replaced; choose another --out")
+                              f"replaced; choose another {param('out')}")
         if not (destination / "puzzle.json").is_file() and any(destination.iterdir()):
-            raise OutputError(f"{destination}: is not an interlock output folder (no puzzle.json), so --force "
-                              f"will not replace it; choose another --out")
+            raise OutputError(f"{destination}: is not an interlock output folder (no puzzle.json), so {param('force')} "
+                              f"will not replace it; choose another {param('out')}")
     ancestor = where.parent
     while not ancestor.exists() and ancestor != ancestor.parent:
         ancestor = ancestor.parent
     if not ancestor.is_dir():
-        raise OutputError(f"{ancestor}: is not a folder, so {destination} cannot be created; choose another --out")
+        raise OutputError(f"{ancestor}: is not a folder, so {destination} cannot be created; choose another {param('out')}")
     if not os.access(ancestor, os.W_OK | os.X_OK):
         why = "read-only file system" if _read_only(ancestor) else "permission denied"
-        raise OutputError(f"{ancestor}: cannot create {destination} here ({why}); choose another --out")
+        raise OutputError(f"{ancestor}: cannot create {destination} here ({why}); choose another {param('out')}")
 
 
 def _read_only(folder: Path) -> bool:
@@ -230,8 +117,8 @@ def _output_hint(exc: OSError) -> str:
     import errno
 
     if exc.errno in (errno.ENOSPC, errno.EDQUOT):
-        return "free some disk space or choose another --out"
-    return "choose another --out"
+        return f"free some disk space or choose another {param('out')}"
+    return f"choose another {param('out')}"
 
 
 @contextmanager
@@ -243,9 +130,9 @@ def atomic_output(destination: Path, force: bool) -> Iterator[Path]:
     """
     destination = Path(destination)
     if destination.exists() and not force:
-        raise OutputError(f"{destination}: already exists; use --force to replace it or choose another --out")
+        raise OutputError(f"{destination}: already exists; use {param('force')} to replace it or choose another {param('out')}")
     if destination.exists() and not destination.is_dir():
-        raise OutputError(f"{destination}: exists and is not a folder; choose another --out")
+        raise OutputError(f"{destination}: exists and is not a folder; choose another {param('out')}")
     target = Path(os.path.abspath(destination))
     parent = target.parent
     try:
@@ -281,7 +168,7 @@ def atomic_output(destination: Path, force: bool) -> Iterator[Path]:
         cleanup()
         text = str(exc).replace(str(work), str(destination))
         cause = exc.__cause__ or exc.__context__
-        if isinstance(cause, OSError) and "--out" not in text:
+        if isinstance(cause, OSError) and param("out") not in exc.message:
             text += f"; {_output_hint(cause)}"
         raise OutputError(text) from exc
     except OSError as exc:
@@ -333,17 +220,6 @@ def time_limit(seconds: float, expired: Callable[[], BaseException]) -> Iterator
         signal.signal(signal.SIGALRM, previous)
 
 
-def _per_piece(build: Callable, cells: dict, puzzle: Puzzle, clearance: float, bar_factory, desc: str) -> dict:
-    """``build(cells, pitch, clearance, origin)`` for every piece, with a progress bar."""
-    bar = _bar(bar_factory, len(cells), desc)
-    built = {}
-    for piece, piece_cells in cells.items():
-        built[piece] = build(piece_cells, puzzle.pitch, clearance, puzzle.origin)
-        bar.update()
-    bar.close()
-    return built
-
-
 class Stopwatch:
     """Times named stages for the summary."""
 
@@ -359,43 +235,107 @@ class Stopwatch:
             self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - started
 
 
-def make_puzzle(options: MakeOptions, bar_factory: Callable[..., object] | None = None) -> MakeResult:
-    """Run every stage and write the output folder. Raises InterlockError subclasses on failure.
 
-    ``bar_factory(total=..., desc=...)`` makes a progress bar with ``update(n)`` / ``close()`` (e.g. tqdm);
-    None disables bars.
+
+@dataclass
+class Computed:
+    """A puzzle computed in memory: everything :func:`write` needs, and nothing written yet.
+
+    Attributes
+    ----------
+    options : MakeOptions
+        What was asked for.
+    loaded : LoadedMesh
+        The checked, repaired and scaled input mesh (``interlock.core.load``).
+    grid : VoxelGrid
+        The voxelized model.
+    puzzle : Puzzle
+        The verified puzzle.
+    checks : list of Check
+        The independent verification of the puzzle (all passed).
+    volumes : dict
+        Piece id -> exact volume in mm^3 after the clearance erosion.
+    timings : dict
+        Stage name -> seconds.
     """
+
+    options: MakeOptions
+    loaded: Any
+    grid: VoxelGrid
+    puzzle: Puzzle
+    checks: list
+    volumes: dict[int, float]
+    timings: dict[str, float]
+
+
+def _loaded_model(options: MakeOptions):
+    """The input mesh as a LoadedMesh: a file, an in-memory ``trimesh.Trimesh``, or the demo model."""
     from .core.default_model import default_model
     from .core.load import load_mesh, prepare_mesh
+
+    model = options.model
+    if model is None:
+        return prepare_mesh(default_model(), name="demo", size=options.size)
+    if isinstance(model, (str, os.PathLike)):
+        return load_mesh(Path(model), size=options.size)
+    import trimesh
+
+    if isinstance(model, trimesh.Trimesh):
+        name = str(model.metadata.get("name") or "model") if isinstance(model.metadata, dict) else "model"
+        return prepare_mesh(model, name=name, size=options.size)
+    raise BadInputError(f"{param('model')} must be a file path or a trimesh.Trimesh, not {type(model).__name__}")
+
+
+def compute(options: MakeOptions, bar_factory: Callable[..., object] | None = None,
+            on_loaded: Callable[[Any], None] | None = None) -> Computed:
+    """Load, voxelize, partition and verify in memory. Writes nothing.
+
+    Parameters
+    ----------
+    options : MakeOptions
+        What to compute.
+    bar_factory : callable, optional
+        ``bar_factory(total=..., desc=..., unit=...)`` makes a progress bar with ``update(n)``/``close()``.
+    on_loaded : callable, optional
+        Called with the LoadedMesh once it is loaded and checked, before any heavy work (the command line
+        checks its output folder there).
+
+    Returns
+    -------
+    Computed
+
+    Raises
+    ------
+    BadInputError, UnreachableError
+        With one line naming the parameter or the reason.
+    """
     from .core.partition import PartitionOptions, partition
     from .core.verify import verify_puzzle
     from .core.voxelize import voxelize
+    from .solids.erosion import eroded_volume
 
-    check_options(options)
+    check_make_options(options)
     watch = Stopwatch()
     with watch.stage("load"):
-        if options.model is None:
-            loaded = prepare_mesh(default_model(), name="demo", size=options.size)
-        else:
-            loaded = load_mesh(options.model, size=options.size)
+        loaded = _loaded_model(options)
     mesh = loaded.mesh
     extents = np.asarray(mesh.extents, dtype=float)
     pitch = options.pitch if options.pitch is not None else float(extents.max()) / options.voxels
-    check_clearance(options.clearance, pitch, extents, label=loaded.source_file or loaded.name)
-    out_dir = Path(options.out) if options.out is not None else default_out_dir(loaded.name)
-    check_destination(out_dir, options.force, options.model)
+    label = loaded.source_file or loaded.name
+    check_clearance(options.clearance, pitch, extents, label=label)
+    if on_loaded is not None:
+        on_loaded(loaded)
 
     with watch.stage("voxelize"):
         try:
             grid = voxelize(mesh, voxels=None if options.pitch is not None else options.voxels,
                             pitch=options.pitch)
         except BadInputError as err:  # the voxelizer does not know the file name
-            label = loaded.source_file or loaded.name
-            raise BadInputError(f"{label}: {err}") from err
+            raise BadInputError(f"{label}: {err.message}") from err
     if grid.count < 2 * options.pieces:
         raise BadInputError(
-            f"{loaded.source_file or loaded.name}: {grid.count} voxels are too few for {options.pieces} pieces "
-            f"(at least {2 * options.pieces}); use more --voxels or fewer --pieces")
+            f"{label}: {grid.count} voxels are too few for {options.pieces} pieces (at least "
+            f"{2 * options.pieces}); use more {param('voxels')} or fewer {param('pieces')}")
 
     bar = _bar(bar_factory, options.pieces, "partition")
     state = {"n": 0}
@@ -407,9 +347,10 @@ def make_puzzle(options: MakeOptions, bar_factory: Callable[..., object] | None 
     def overrun() -> UnreachableError:
         done = state["n"]
         return UnreachableError(
-            f"could not cut {options.pieces} pieces within --time-limit {options.time_limit:g} s (stopped while "
-            f"cutting piece {done + 1} of {options.pieces} from {grid.count} voxels); use fewer --voxels, "
-            f"fewer --pieces or a longer --time-limit", best_pieces=done + 1 if done else 0)
+            f"could not cut {options.pieces} pieces within {param('time_limit', format(options.time_limit, 'g'))} "
+            f"s (stopped while cutting piece {done + 1} of {options.pieces} from {grid.count} voxels); use fewer "
+            f"{param('voxels')}, fewer {param('pieces')} or a longer {param('time_limit')}",
+            best_pieces=done + 1 if done else 0)
 
     try:
         with watch.stage("partition"), time_limit(options.time_limit * 1.1 + 1.0, overrun):
@@ -424,89 +365,83 @@ def make_puzzle(options: MakeOptions, bar_factory: Callable[..., object] | None 
     failed = [c for c in checks if not c.ok]
     if failed:
         raise UnreachableError(f"the generated puzzle failed verification ({failed[0].name}: {failed[0].detail}); "
-                               f"try another --seed", best_pieces=0)
-
-    with atomic_output(out_dir, options.force) as work:
-        written = write_outputs(puzzle, grid, loaded, options, work, watch, bar_factory)
-        summary = build_summary(puzzle, grid, loaded, options, checks, watch, written.volumes, out_dir)
-        write_summary_files(summary, work, options, puzzle, loaded, grid, watch, written, bar_factory)
-    return MakeResult(puzzle=puzzle, out_dir=out_dir, summary=summary)
-
-
-def write_outputs(puzzle: Puzzle, grid: VoxelGrid, loaded, options: MakeOptions, work: Path,
-                  watch: Stopwatch, bar_factory=None) -> WrittenPieces:
-    """Write pieces, CAD files and puzzle.json into ``work``."""
-    from .solids.erosion import eroded_volume, piece_mesh
-    from .export.stl import write_piece_stls
-    from .puzzle_file import puzzle_document, write_puzzle_json
-
-    count = puzzle.piece_count
-    formats = set(options.formats)
-    piece_files: dict[int, dict[str, str]] = {p: {} for p in range(1, count + 1)}
-    cells = {p: puzzle.piece_voxels(p) for p in range(1, count + 1)}
+                               f"try another {param('seed')}", best_pieces=0)
     with watch.stage("solids"):
-        volumes = {p: eroded_volume(cells[p], puzzle.pitch, options.clearance) for p in cells}
-        meshes = _per_piece(piece_mesh, cells, puzzle, options.clearance, bar_factory, "meshes")
-    if "stl" in formats:
-        with watch.stage("export stl"):
-            for piece, path in write_piece_stls(meshes, work).items():
-                piece_files[piece]["stl"] = path.relative_to(work).as_posix()
-    if "step" in formats:
-        from .export.step import write_assembly_step, write_piece_steps
-        from .solids.brep import piece_solid
+        volumes = {p: eroded_volume(puzzle.piece_voxels(p), puzzle.pitch, options.clearance)
+                   for p in range(1, puzzle.piece_count + 1)}
+    return Computed(options=options, loaded=loaded, grid=grid, puzzle=puzzle, checks=checks, volumes=volumes,
+                    timings=dict(watch.seconds))
+
+
+def write(computed: Computed, destination: Path, options: WriteOptions,
+          bar_factory: Callable[..., object] | None = None) -> dict:
+    """Write the output folder ``destination`` atomically; returns the run summary.
+
+    Parameters
+    ----------
+    computed : Computed
+        From :func:`compute`.
+    destination : Path
+        The output folder; it must not exist unless ``options.force`` (and then only an earlier output).
+    options : WriteOptions
+        Formats, plate, pictures, force.
+    bar_factory : callable, optional
+        Makes progress bars (see :func:`compute`).
+
+    Returns
+    -------
+    dict
+        The summary behind the summary table, report.md and ``--json`` (keys: see interlock.show.report).
+
+    Raises
+    ------
+    BadInputError, OutputError
+        For bad write options, or a folder that cannot or must not be written.
+    """
+    from .export.formats import ExportJob, write_formats
+    from .puzzle_file import puzzle_document, write_puzzle_json
+    from .solids.erosion import piece_mesh
+
+    check_write_options(options)
+    model = computed.options.model
+    check_destination(destination, options.force, Path(model) if isinstance(model, (str, os.PathLike)) else None)
+    watch = Stopwatch()
+    watch.seconds.update(computed.timings)
+    puzzle, loaded, grid = computed.puzzle, computed.loaded, computed.grid
+    clearance = computed.options.clearance
+    with atomic_output(destination, options.force) as work:
         with watch.stage("solids"):
-            solids = _per_piece(piece_solid, cells, puzzle, options.clearance, bar_factory, "solids")
-        with watch.stage("export step"):
-            for piece, path in write_piece_steps(solids, work, puzzle.key).items():
-                piece_files[piece]["step"] = path.relative_to(work).as_posix()
-            write_assembly_step(solids, work / "assembly.step", puzzle.key)
-    layout = None
-    if "3mf" in formats or "scad" in formats:
-        from .solids.plate import layout_plates
-        with watch.stage("export 3mf"):
-            layout = layout_plates(meshes, plate=options.plate)
-    if "3mf" in formats:
-        from .export.threemf import write_plate_3mf
-        with watch.stage("export 3mf"):
-            write_plate_3mf(meshes, layout, work / "plate.3mf")
-    if "scad" in formats:
-        from .export.scad import write_scad
-        with watch.stage("export scad"):
-            write_scad(puzzle, options.clearance, work, layout=layout)
-    if "freecad" in formats:
-        from .export.freecad import write_freecad_macro
-        with watch.stage("export freecad"):
-            macro = write_freecad_macro(puzzle, options.clearance, work)
-        if "fcstd" in formats:
-            from .export.freecad import build_fcstd
-            with watch.stage("export fcstd"):
-                build_fcstd(macro)
-    if "xmpuzzle" in formats or "puzzlecad" in formats:
-        from .export.burr import write_puzzlecad_scad, write_xmpuzzle
-        with watch.stage("export burr"):
-            if "xmpuzzle" in formats:
-                write_xmpuzzle(puzzle, work / "puzzle.xmpuzzle")
-            if "puzzlecad" in formats:
-                write_puzzlecad_scad(puzzle, work / "puzzlecad.scad", clearance=options.clearance)
-    source = {"file": loaded.source_file, "sha256": loaded.sha256}
-    if loaded.source_file is None:
-        source["builtin"] = loaded.name
-    extra = {
-        "generator": {"name": "interlock", "version": __version__, "beta": options.beta,
-                      "voxels": options.voxels if options.pitch is None else None,
-                      "size": options.size},
-        "mesh_volume": float(grid.mesh_volume),
-    }
-    document = puzzle_document(puzzle, options.clearance, source, piece_files, volumes, extra=extra)
-    write_puzzle_json(work / "puzzle.json", document)
-    return WrittenPieces(files=piece_files, volumes=volumes, meshes=meshes)
+            bar = _bar(bar_factory, puzzle.piece_count, "meshes")
+            meshes = {}
+            for piece in range(1, puzzle.piece_count + 1):
+                meshes[piece] = piece_mesh(puzzle.piece_voxels(piece), puzzle.pitch, clearance, puzzle.origin)
+                bar.update()
+            bar.close()
+        job = ExportJob(puzzle=puzzle, clearance=clearance, folder=work, meshes=meshes, plate=options.plate,
+                        stage=watch.stage, bar_factory=bar_factory)
+        for _ in write_formats(job, options.formats):
+            pass
+        source = {"file": loaded.source_file, "sha256": loaded.sha256}
+        if loaded.source_file is None:
+            source["builtin"] = loaded.name
+        opts = computed.options
+        extra = {
+            "generator": {"name": "interlock", "version": __version__, "beta": opts.beta,
+                          "voxels": opts.voxels if opts.pitch is None else None, "size": opts.size},
+            "mesh_volume": float(grid.mesh_volume),
+        }
+        document = puzzle_document(puzzle, clearance, source, job.piece_files, computed.volumes, extra=extra)
+        write_puzzle_json(work / "puzzle.json", document)
+        summary = build_summary(computed, watch, destination)
+        _write_pictures_and_report(summary, work, options, computed, meshes, watch, bar_factory)
+    return summary
 
 
-def build_summary(puzzle: Puzzle, grid: VoxelGrid, loaded, options: MakeOptions, checks, watch: Stopwatch,
-                  volumes: dict[int, float], out_dir: Path) -> dict:
+def build_summary(computed: Computed, watch: Stopwatch, out_dir: Path | None) -> dict:
     """The plain dict behind the summary table, report.md and ``--json`` (keys: see interlock.show.report)."""
     from .show.report import grid_summary, pieces_summary
 
+    loaded, grid, puzzle, options = computed.loaded, computed.grid, computed.puzzle, computed.options
     mesh = loaded.mesh
     return {
         "title": loaded.name,
@@ -517,39 +452,36 @@ def build_summary(puzzle: Puzzle, grid: VoxelGrid, loaded, options: MakeOptions,
         "grid": grid_summary(grid),
         "puzzle": {"pieces": puzzle.piece_count, "seed": options.seed, "clearance": options.clearance,
                    "key": puzzle.key},
-        "pieces": pieces_summary(puzzle, volumes),
-        "verification": [{"name": c.name, "ok": c.ok, "detail": c.detail} for c in checks],
+        "pieces": pieces_summary(puzzle, computed.volumes),
+        "verification": [{"name": c.name, "ok": c.ok, "detail": c.detail} for c in computed.checks],
         "partition": {k: (round(v, 3) if isinstance(v, float) else v) for k, v in puzzle.stats.items()},
         "timings": dict(watch.seconds),
-        "out_dir": str(out_dir),
+        "out_dir": None if out_dir is None else str(out_dir),
         "files": [],
         "images": [],
     }
 
 
-def write_summary_files(summary: dict, work: Path, options: MakeOptions, puzzle: Puzzle, loaded, grid: VoxelGrid,
-                        watch: Stopwatch, written: WrittenPieces, bar_factory=None) -> None:
+def _write_pictures_and_report(summary: dict, work: Path, options: WriteOptions, computed: Computed, meshes: dict,
+                               watch: Stopwatch, bar_factory=None) -> None:
     """Pictures, viewer and report (the report lists every file written, so it comes last)."""
-    meshes = written.meshes
+    puzzle = computed.puzzle
     if options.render:
         try:
             from .show.render import render_all
             from .show.viewer import write_viewer
         except ImportError as exc:  # pragma: no cover - rendering is part of the package
-            raise BadInputError(f"rendering is unavailable ({exc}); use --no-render") from exc
+            raise BadInputError(f"rendering is unavailable ({exc}); use {param('render')}") from exc
         with watch.stage("render"):
             bar = _bar(bar_factory, 6, "render", unit="picture")
-            images = render_all(meshes, puzzle, work, source_mesh=loaded.mesh, grid=grid,
+            images = render_all(meshes, puzzle, work, source_mesh=computed.loaded.mesh, grid=computed.grid,
                                 progress=lambda name, done, total: bar.update())
             bar.close()
             write_viewer(meshes, puzzle, work / "viewer.html")
         summary["images"] = [Path(p).name for p in images]
     summary["timings"] = dict(watch.seconds)
     summary["files"] = sorted(p.relative_to(work).as_posix() for p in work.rglob("*") if p.is_file())
-    try:
-        from .show.report import write_report
-    except ImportError:
-        write_report = None
-    if write_report is not None:
-        write_report(summary, work)
-        summary["files"] = sorted(set(summary["files"]) | {"report.md"})
+    from .show.report import write_report
+
+    write_report(summary, work)
+    summary["files"] = sorted(set(summary["files"]) | {"report.md"})

@@ -10,16 +10,47 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-#: The six axis directions a piece may slide along, as names and unit integer vectors.
-DIRECTION_NAMES: tuple[str, ...] = ("+x", "-x", "+y", "-y", "+z", "-z")
-DIRECTION_VECTORS: dict[str, tuple[int, int, int]] = {
-    "+x": (1, 0, 0),
-    "-x": (-1, 0, 0),
-    "+y": (0, 1, 0),
-    "-y": (0, -1, 0),
-    "+z": (0, 0, 1),
-    "-z": (0, 0, -1),
-}
+#: The most cells a grid may have (voxelizer and puzzle.json reader alike).
+MAX_CELLS = 2**24
+
+
+@dataclass(frozen=True)
+class Direction:
+    """One of the six axis directions a piece may slide along.
+
+    Attributes
+    ----------
+    name : str
+        ``"+x"``, ``"-x"``, ``"+y"``, ``"-y"``, ``"+z"`` or ``"-z"`` (the name puzzle.json uses).
+    axis : int
+        0, 1 or 2 for x, y, z.
+    sign : int
+        +1 or -1.
+    """
+
+    name: str
+    axis: int
+    sign: int
+
+    @property
+    def vector(self) -> tuple[int, int, int]:
+        """The unit integer vector, e.g. ``(0, 0, 1)`` for ``+z``."""
+        v = [0, 0, 0]
+        v[self.axis] = self.sign
+        return (v[0], v[1], v[2])
+
+
+#: The six directions in their canonical order (+x, -x, +y, -y, +z, -z): the one axis table of the package.
+DIRECTIONS: tuple[Direction, ...] = tuple(Direction(f"{'+' if sign > 0 else '-'}{'xyz'[axis]}", axis, sign)
+                                          for axis in range(3) for sign in (1, -1))
+DIRECTION_NAMES: tuple[str, ...] = tuple(d.name for d in DIRECTIONS)
+DIRECTION_VECTORS: dict[str, tuple[int, int, int]] = {d.name: d.vector for d in DIRECTIONS}
+_BY_NAME = {d.name: d for d in DIRECTIONS}
+
+
+def direction(name: str) -> Direction:
+    """The :class:`Direction` called ``name`` (``KeyError`` for anything else)."""
+    return _BY_NAME[name]
 
 
 def direction_vector(name: str) -> np.ndarray:
@@ -29,7 +60,8 @@ def direction_vector(name: str) -> np.ndarray:
 
 def opposite(name: str) -> str:
     """``"+x"`` -> ``"-x"`` and so on."""
-    return ("-" if name[0] == "+" else "+") + name[1]
+    d = _BY_NAME[name]
+    return DIRECTIONS[DIRECTIONS.index(d) ^ 1].name
 
 
 def piece_stem(piece: int, piece_count: int) -> str:

@@ -36,13 +36,10 @@ import jsonschema
 import numpy as np
 
 from .errors import BadInputError, OutputError
-from .puzzle import DIRECTION_NAMES, DisassemblyStep, Puzzle
+from .puzzle import DIRECTION_NAMES, MAX_CELLS, DisassemblyStep, Puzzle
 
 FORMAT = "interlock-puzzle"
 VERSION = 1
-#: Largest grid a puzzle file may describe (cells); a guard against absurd ``grid.shape`` values.
-MAX_CELLS = 1 << 26
-
 _TOP_ORDER = ("format", "version", "units", "grid", "clearance", "seed", "source", "key", "pieces",
               "disassembly")
 _GRID_ORDER = ("shape", "pitch", "origin")

@@ -60,7 +60,8 @@ def test_missing_freecad_is_a_clear_error(tmp_path, monkeypatch):
     monkeypatch.setattr(export_freecad, "freecad_command", lambda: None)
     with pytest.raises(BadInputError) as err:
         build_fcstd(macro)
-    assert str(err.value) == MISSING_FREECAD
+    assert err.value.message == MISSING_FREECAD
+    assert err.value.cli_message().endswith("drop fcstd from --formats")
 
 
 def test_clearance_out_of_range_is_rejected(tmp_path):

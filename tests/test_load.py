@@ -316,11 +316,11 @@ def test_size_scales_longest_side(tmp_path):
 
 @pytest.mark.parametrize("size", [0, -5, float("nan"), float("inf")])
 def test_bad_size(tmp_path, size):
-    assert bad(unit_box(), size=size) == f"--size must be a positive number of millimetres, got {size}"
+    assert bad(unit_box(), size=size) == f"size must be a positive number of millimetres, got {size}"
 
 
 def test_bad_size_checked_before_reading(tmp_path):
-    assert bad(tmp_path / "nope.stl", size=-1) == "--size must be a positive number of millimetres, got -1"
+    assert bad(tmp_path / "nope.stl", size=-1) == "size must be a positive number of millimetres, got -1"
 
 
 # ------------------------------------------------------------------------------------------- real models

@@ -11,7 +11,8 @@ import trimesh
 
 from interlock.cli import main
 from interlock.solids.erosion import eroded_volume
-from interlock.pipeline import MakeOptions, make_puzzle, parse_formats
+import interlock
+from interlock.export.formats import parse_formats
 from interlock.puzzle_file import read_puzzle_json
 from interlock.core.verify import verify_puzzle
 
@@ -87,7 +88,8 @@ def test_clearance_too_large_for_the_pitch_names_the_size(tmp_path: Path, capsys
 
 
 def test_default_model_makes_all_default_formats(tmp_path: Path) -> None:
-    result = make_puzzle(MakeOptions(out=tmp_path / "demo", render=False))
+    result = interlock.make()
+    result.write(tmp_path / "demo", render=False)
     names = {p.name for p in (tmp_path / "demo").iterdir()}
     assert {"puzzle.json", "assembly.step", "puzzle.scad", "plate.3mf", "puzzle_freecad.py", "pieces",
             "report.md"} <= names

@@ -16,17 +16,13 @@ from interlock.errors import BadInputError
 from interlock.puzzle import DisassemblyStep, Puzzle
 from interlock.puzzle_file import puzzle_document, puzzle_schema, read_puzzle_json, write_puzzle_json
 
+from conftest import three_piece
+
 
 def small_puzzle() -> Puzzle:
-    """Three pieces on a 3x3x4 grid: a bar key (1), a single voxel (2) and a base (3)."""
-    labels = np.zeros((3, 3, 4), dtype=np.int32)
-    labels[:, :, 0:3] = 3
-    labels[1, 1, 1:3] = 0
-    labels[1, 1, 1] = 2
-    labels[1, 1, 2] = labels[2, 1, 2] = 1
-    labels[2, :, 3] = 3
-    steps = (DisassemblyStep(1, "+x"), DisassemblyStep(2, "+z"))
-    return Puzzle(labels, 2.5, np.array([0.1, -3.0, 1.0 / 3.0]), steps, seed=42)
+    """Three pieces on a 3x3x4 grid: a bar key (1), a single voxel (2) and a base (3) (conftest.three_piece)."""
+    labels, steps = three_piece()
+    return Puzzle(labels, 2.5, np.array([0.1, -3.0, 1.0 / 3.0]), tuple(steps), seed=42)
 
 
 SOURCE = {"file": "bunny.off", "sha256": "ab" * 32}

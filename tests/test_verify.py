@@ -16,37 +16,13 @@ from interlock.puzzle import DIRECTION_NAMES, DIRECTION_VECTORS, DisassemblyStep
 from interlock.puzzle_file import puzzle_document, write_puzzle_json
 from interlock.core.verify import Check, blocking_graphs, is_interlocking, verify_directory, verify_puzzle
 
+from conftest import three_piece
+
 Step = DisassemblyStep
 
 
 # --------------------------------------------------------------------------------------------------
 # hand-built assemblies
-
-
-def three_piece() -> tuple[np.ndarray, list[DisassemblyStep]]:
-    """A 3-piece recursive interlocking puzzle on a 3x3x4 grid (x, y, z).
-
-    Piece 3 (the base) is a 3x3 floor at z=0 with walls around the centre column (1, 1) at z=1 and
-    z=2, except that the wall cell (2, 1, 2) is left open as a slot towards +x. On top it has a bar
-    (2, 0..2, 3) standing on the wall cells (2, 0, 2) and (2, 2, 2), which caps the slot.
-    Piece 2 is the single voxel (1, 1, 1) in the bottom of the well.
-    Piece 1 (the key) is the bar (1, 1, 2)-(2, 1, 2) lying in the slot, above piece 2.
-
-    Why only the key can move (the only subsets of 3 pieces, up to complement, are {1}, {2}, {3}):
-      {1}:    +x is free (nothing beyond x=2 in that row): it moves. -x wall (0, 1, 2), +-y walls,
-              -z piece 2 and the wall (2, 1, 1), +z the cap (2, 1, 3) block every other direction.
-      {2}:    floor below, walls on four sides, piece 1 above: it cannot move.
-      {1, 2} (= {3} moving the other way): -z floor, +-x and +-y walls at z=1 (around piece 2),
-              +z the cap above (2, 1, 2): they cannot move together.
-    Once the key is out, piece 2 leaves the well along +z: (1, 1, 2) and (1, 1, 3) are empty.
-    """
-    labels = np.zeros((3, 3, 4), dtype=np.int32)
-    labels[:, :, 0:3] = 3
-    labels[1, 1, 1:3] = 0
-    labels[1, 1, 1] = 2
-    labels[1, 1, 2] = labels[2, 1, 2] = 1
-    labels[2, :, 3] = 3
-    return labels, [Step(1, "+x"), Step(2, "+z")]
 
 
 def four_piece() -> tuple[np.ndarray, list[DisassemblyStep]]:

@@ -161,9 +161,9 @@ def test_solidify_diagonal_blocks_are_separate_components():
 def test_thin_plate_is_refused():
     plate = box([0, 0, 0], [10, 10, 0.1])
     assert refused(plate, voxels=10) == ("model is thinner than one voxel: 0.1 mm along z, under half the pitch "
-                                         "of 1 mm; use more --voxels")
+                                         "of 1 mm; use more voxels")
     assert refused(plate, pitch=2.0) == ("model is thinner than one voxel: 0.1 mm along z, under half the pitch "
-                                         "of 2 mm; use a smaller --pitch (or a larger --size)")
+                                         "of 2 mm; use a smaller pitch (or a larger size)")
     assert voxelize(plate, voxels=100).count == 100 * 100  # a cell of 0.1 mm: one layer, centre inside
     assert voxelize(plate, voxels=200).count == 200 * 200 * 2  # half a cell thick: still sampled
 
@@ -175,7 +175,7 @@ def test_thin_walls_that_miss_every_cell_centre_are_refused():
     inner.invert()
     shell = trimesh.util.concatenate([outer, inner])
     assert refused(shell, voxels=10) == ("model is thinner than one voxel: 0 of 1000 cells filled at pitch 1 mm; "
-                                         "use more --voxels")
+                                         "use more voxels")
 
 
 def test_grid_is_centred_on_the_bounding_box():
@@ -194,14 +194,14 @@ def test_symmetric_model_gives_symmetric_cells():
 
 
 @pytest.mark.parametrize("kwargs, expected", [
-    ({"voxels": 0}, "--voxels must be a whole number of at least 1, got 0"),
-    ({"voxels": -3}, "--voxels must be a whole number of at least 1, got -3"),
-    ({"voxels": 2.5}, "--voxels must be a whole number of at least 1, got 2.5"),
-    ({"pitch": 0.0}, "--pitch must be a positive number of mm, got 0.0"),
-    ({"pitch": -1.0}, "--pitch must be a positive number of mm, got -1.0"),
-    ({"pitch": float("nan")}, "--pitch must be a positive number of mm, got nan"),
-    ({}, "give exactly one of --voxels or --pitch"),
-    ({"voxels": 10, "pitch": 1.0}, "give exactly one of --voxels or --pitch"),
+    ({"voxels": 0}, "voxels must be a whole number of at least 1, got 0"),
+    ({"voxels": -3}, "voxels must be a whole number of at least 1, got -3"),
+    ({"voxels": 2.5}, "voxels must be a whole number of at least 1, got 2.5"),
+    ({"pitch": 0.0}, "pitch must be a positive number of mm, got 0.0"),
+    ({"pitch": -1.0}, "pitch must be a positive number of mm, got -1.0"),
+    ({"pitch": float("nan")}, "pitch must be a positive number of mm, got nan"),
+    ({}, "give exactly one of voxels or pitch"),
+    ({"voxels": 10, "pitch": 1.0}, "give exactly one of voxels or pitch"),
 ])
 def test_bad_options(kwargs, expected):
     assert refused(box([0, 0, 0], [1, 1, 1]), **kwargs) == expected
@@ -210,7 +210,7 @@ def test_bad_options(kwargs, expected):
 def test_absurd_grid_refused_before_work():
     message = refused(box([0, 0, 0], [1, 1, 1]), voxels=300)
     assert message == ("a grid of 300 x 300 x 300 = 27000000 cells is more than the limit of 16777216 (2**24); "
-                       "use fewer --voxels or a larger --pitch")
+                       "use fewer voxels or a larger pitch")
     # the limit itself is allowed: 256^3 = 2**24
     assert grid_shape(np.array([[0, 0, 0], [1, 1, 1.0]]), voxels=256)[1] == (256, 256, 256)
     assert 256**3 == MAX_CELLS

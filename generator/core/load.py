@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from ..errors import BadInputError
+from ..errors import BadInputError, param
 
 __all__ = ["LoadedMesh", "SUPPORTED_FORMATS", "load_mesh", "prepare_mesh", "winding_number"]
 
@@ -477,9 +477,9 @@ def _check_size(size: float | None) -> None:
     try:
         value = float(size)
     except (TypeError, ValueError):
-        raise BadInputError(f"--size must be a number of millimetres, got {size!r}") from None
+        raise BadInputError(f"{param('size')} must be a number of millimetres, got {size!r}") from None
     if not np.isfinite(value) or value <= 0:
-        raise BadInputError(f"--size must be a positive number of millimetres, got {size}")
+        raise BadInputError(f"{param('size')} must be a positive number of millimetres, got {size}")
 
 
 def _plural(count: int, noun: str, plural: str | None = None) -> str:

@@ -76,12 +76,12 @@ from typing import Callable
 import numpy as np
 from scipy import ndimage
 
-from ..errors import BadInputError, UnreachableError
+from ..errors import BadInputError, UnreachableError, param
 from .partition_exact import solve_puzzle
-from ..puzzle import DIRECTION_NAMES, DisassemblyStep, Puzzle, VoxelGrid
+from ..puzzle import DIRECTION_NAMES, DIRECTIONS, DisassemblyStep, Puzzle, VoxelGrid
 
 #: (axis, sign) of each direction index, in the order of DIRECTION_NAMES: +x -x +y -y +z -z.
-_AXIS_SIGN = ((0, 1), (0, -1), (1, 1), (1, -1), (2, 1), (2, -1))
+_AXIS_SIGN = tuple((d.axis, d.sign) for d in DIRECTIONS)
 _FACE_STRUCTURE = ndimage.generate_binary_structure(3, 1)
 
 #: How many seeds and expansions one piece tries before the search backs up.
@@ -604,9 +604,9 @@ class _Partitioner:
                 exact = False
             if time.monotonic() > deadline:
                 raise UnreachableError(
-                    f"could not cut {options.pieces} pieces within --time-limit {options.time_limit:g} s "
-                    f"(best: {self.best} pieces from {self.total} voxels); use more --voxels, fewer --pieces "
-                    f"or a longer --time-limit",
+                    f"could not cut {options.pieces} pieces within {param('time_limit', format(options.time_limit, 'g'))} s "
+                    f"(best: {self.best} pieces from {self.total} voxels); use more {param('voxels')}, fewer {param('pieces')} "
+                    f"or a longer {param('time_limit')}",
                     best_pieces=self.best,
                 )
 
@@ -625,7 +625,7 @@ class _Partitioner:
             raise UnreachableError(
                 f"could not cut {count} pieces (best: {self.best} pieces from {self.total} voxels): an "
                 f"exhaustive search proves that no {count}-piece puzzle with the key sliding "
-                f"{self.options.key_direction} exists at this resolution; use more --voxels or fewer --pieces",
+                f"{self.options.key_direction} exists at this resolution; use more {param('voxels')} or fewer {param('pieces')}",
                 best_pieces=self.best)
         if result.status != "found":
             return None
@@ -895,23 +895,23 @@ def partition(grid: VoxelGrid, options: PartitionOptions, progress: ProgressCall
     if options.key_direction not in DIRECTION_NAMES:
         raise BadInputError(f"unknown key direction {options.key_direction!r}; use one of {' '.join(DIRECTION_NAMES)}")
     if options.pieces < 3:
-        raise BadInputError(f"--pieces {options.pieces}: an interlocking puzzle needs at least 3 pieces")
+        raise BadInputError(f"{param('pieces', options.pieces)}: an interlocking puzzle needs at least 3 pieces")
     total = grid.count
     if total < 2 * options.pieces:
         raise BadInputError(
-            f"--pieces {options.pieces} needs at least {2 * options.pieces} voxels, the model has {total}; "
-            f"use more --voxels or fewer --pieces")
+            f"{param('pieces', options.pieces)} needs at least {2 * options.pieces} voxels, the model has {total}; "
+            f"use more {param('voxels')} or fewer {param('pieces')}")
     most, axis, pairs = piece_count_bound(grid.filled)
     if pairs == 0:
         # All in one layer (the grid is one connected solid): every group of pieces slides along this axis.
         raise UnreachableError(
             f"could not cut {options.pieces} pieces (best: 0 pieces): the model is one voxel thin along "
-            f"{axis}, where nothing can stop a piece sliding; use more --voxels", best_pieces=0)
+            f"{axis}, where nothing can stop a piece sliding; use more {param('voxels')}", best_pieces=0)
     if options.pieces > most:
         raise UnreachableError(
             f"could not cut {options.pieces} pieces (best: 0 pieces): at most {most} are possible at this "
             f"resolution: every piece but the key must be blocked along {axis}, and only {pairs} pairs of voxels "
-            f"touch along {axis}; use more --voxels or at most {most} --pieces",
+            f"touch along {axis}; use more {param('voxels')} or at most {most} {param('pieces')}",
             best_pieces=0)
     started = time.monotonic()
     search = _Partitioner(grid, options, progress)

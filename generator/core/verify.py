@@ -26,11 +26,11 @@ from scipy import ndimage
 from scipy.sparse.csgraph import connected_components
 
 from ..errors import BadInputError
-from ..puzzle import DIRECTION_NAMES, DisassemblyStep
+from ..puzzle import DIRECTION_NAMES, DIRECTIONS, DisassemblyStep
 from ..puzzle_file import read_puzzle_json
 
 #: The three graph directions; the negative ones are these reversed.
-GRAPH_DIRECTIONS: tuple[str, ...] = ("+x", "+y", "+z")
+GRAPH_DIRECTIONS: tuple[str, ...] = tuple(d.name for d in DIRECTIONS if d.sign > 0)
 _AXIS = {"x": 0, "y": 1, "z": 2}
 _SIX = ndimage.generate_binary_structure(3, 1)
 
@@ -503,3 +503,29 @@ def verify_directory(path: Path) -> list[Check]:
         return checks
     checks += [_mesh_check(file.parent, piece, origin, puzzle.pitch) for piece in pieces]
     return checks
+
+
+def volumes_check(record) -> Check:
+    """Each recorded piece volume against the exact eroded volume of the piece's voxels.
+
+    ``verify_directory`` compares each mesh with the recorded volume; this ties the recorded volume to
+    the voxel lists, so a voxel moved from one piece to another by hand no longer passes.
+    """
+    from ..solids.erosion import eroded_volume
+
+    pitch, clearance = record.puzzle.pitch, record.clearance
+    if not 0 < clearance < pitch / 2:
+        return Check("volumes", False, f"clearance {clearance:g} mm is not between 0 and half the pitch "
+                                       f"{pitch:g} mm, so the pieces have no printable shape")
+    recorded = [p for p in sorted(record.pieces, key=lambda p: p["id"]) if "volume" in p]
+    for piece in recorded:
+        cells = np.asarray(piece["voxels"], dtype=np.int64)
+        expected = eroded_volume(cells, pitch, clearance)
+        if abs(expected - float(piece["volume"])) > 1e-9 * max(abs(expected), 1.0):
+            return Check("volumes", False, f"piece {piece['id']}: its {len(cells)} voxels give {expected:.9g} mm^3 "
+                                           f"at clearance {clearance:g} mm, but puzzle.json records "
+                                           f"{float(piece['volume']):.9g} mm^3 (were its voxels edited?)")
+    if not recorded:
+        return Check("volumes", False, f"none of the {len(record.pieces)} pieces records its volume")
+    return Check("volumes", True, f"the recorded volumes of all {len(recorded)} pieces match their voxels "
+                                  f"at clearance {clearance:g} mm")

@@ -19,13 +19,10 @@ import numpy as np
 import trimesh
 from scipy import ndimage
 
-from ..errors import BadInputError
-from ..puzzle import VoxelGrid
+from ..errors import BadInputError, param
+from ..puzzle import MAX_CELLS, VoxelGrid
 
 __all__ = ["MAX_CELLS", "grid_shape", "solidify", "voxelize", "winding_grid"]
-
-#: Largest bounding grid (nx * ny * nz) we agree to build.
-MAX_CELLS = 2**24
 
 #: Triangle x column pairs handled at once; bounds the memory of the scanline step.
 _CHUNK_PAIRS = 1 << 20
@@ -94,7 +91,7 @@ def grid_shape(bounds: np.ndarray, voxels: int | None = None,
                pitch: float | None = None) -> tuple[float, tuple[int, int, int], np.ndarray]:
     """(pitch, shape, origin) of the grid covering ``bounds``; refuses bad options before any heavy work."""
     if (voxels is None) == (pitch is None):
-        raise BadInputError("give exactly one of --voxels or --pitch")
+        raise BadInputError(f"give exactly one of {param('voxels')} or {param('pitch')}")
     bounds = np.asarray(bounds, dtype=np.float64)
     extents = bounds[1] - bounds[0]
     longest = float(extents.max())
@@ -102,18 +99,18 @@ def grid_shape(bounds: np.ndarray, voxels: int | None = None,
         raise BadInputError("the model has no extent to voxelize (its bounding box is a point)")
     if voxels is not None:
         if isinstance(voxels, bool) or int(voxels) != voxels or voxels < 1:
-            raise BadInputError(f"--voxels must be a whole number of at least 1, got {voxels}")
+            raise BadInputError(f"{param('voxels')} must be a whole number of at least 1, got {voxels}")
         pitch = longest / int(voxels)
     else:
         if not (isinstance(pitch, (int, float, np.floating)) and math.isfinite(pitch) and pitch > 0):
-            raise BadInputError(f"--pitch must be a positive number of mm, got {pitch}")
+            raise BadInputError(f"{param('pitch')} must be a positive number of mm, got {pitch}")
         pitch = float(pitch)
     # cells per axis; the 1e-6 keeps an extent of exactly N cells from rounding up to N + 1
     per_axis = np.maximum(1.0, np.ceil(extents / pitch - 1e-6))
     if float(np.prod(per_axis)) > MAX_CELLS:
         dims = " x ".join(f"{a:.0f}" for a in per_axis)
         raise BadInputError(f"a grid of {dims} = {float(np.prod(per_axis)):.0f} cells is more than the limit of "
-                            f"{MAX_CELLS} (2**24); use fewer --voxels or a larger --pitch")
+                            f"{MAX_CELLS} (2**24); use fewer {param('voxels')} or a larger {param('pitch')}")
     thinnest = int(np.argmin(extents))
     if extents[thinnest] < pitch / 2:
         # The centred grid would put a layer of cells through the middle of the sheet, over twice as thick
@@ -130,7 +127,7 @@ def grid_shape(bounds: np.ndarray, voxels: int | None = None,
 
 def _finer_grid_hint(voxels: int | None) -> str:
     """What to change when the model is too thin for the grid asked for."""
-    return "use more --voxels" if voxels is not None else "use a smaller --pitch (or a larger --size)"
+    return f"use more {param('voxels')}" if voxels is not None else f"use a smaller {param('pitch')} (or a larger {param('size')})"
 
 
 def winding_grid(mesh: trimesh.Trimesh, pitch: float, origin: np.ndarray,

@@ -18,14 +18,14 @@ import numpy as np
 
 from .. import __version__
 from ..solids.erosion import eroded_boxes
-from ..errors import BadInputError, OutputError
+from ..errors import BadInputError, OutputError, param
 from .scad import render_template
 from ..show.palette import piece_colors
 from ..puzzle import Puzzle, piece_label, piece_stem
 
 __all__ = ["macro_source", "write_freecad_macro", "build_fcstd", "freecad_command", "MISSING_FREECAD"]
 
-MISSING_FREECAD = "FreeCAD is not installed (freecadcmd not found); install it or drop fcstd from --formats"
+MISSING_FREECAD = f"FreeCAD is not installed (freecadcmd not found); install it or drop fcstd from {param('formats')}"
 #: Environment variable through which the macro learns where to save the document.
 OUTPUT_ENV = "INTERLOCK_FCSTD"
 

@@ -1,0 +1,256 @@
+"""The registry of output formats: one entry per ``--formats`` name drives writing, preloading and help.
+
+Each :class:`Format` names the modules it imports (the command line imports them before ``--max-memory``
+caps the memory, so the cap budgets data, not code) and a writer that takes one :class:`ExportJob`. The job
+holds what every writer shares and builds the costly shared inputs (B-rep solids, the plate layout) once,
+on first use.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from contextlib import AbstractContextManager, nullcontext
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from ..errors import BadInputError, param
+
+if TYPE_CHECKING:
+    from ..puzzle import Puzzle
+
+__all__ = ["ALL_FORMATS", "DEFAULT_FORMATS", "ExportJob", "FORMATS", "Format", "formats_help", "parse_formats",
+           "preload_modules", "write_formats"]
+
+
+@dataclass
+class ExportJob:
+    """What the writers of one output folder share.
+
+    Attributes
+    ----------
+    puzzle : Puzzle
+        The verified puzzle.
+    clearance : float
+        Gap per face in mm.
+    folder : Path
+        The (temporary) output folder being written.
+    meshes : dict
+        Piece id -> eroded ``trimesh.Trimesh`` in assembled position.
+    plate : (float, float)
+        Print plate size in mm.
+    piece_files : dict
+        Piece id -> {format: path relative to ``folder``}; writers add the files they write per piece.
+    stage : callable
+        ``stage(name)`` returns a context manager that times a stage (for the summary).
+    bar_factory : callable or None
+        Makes progress bars (tqdm-like), or None.
+    """
+
+    puzzle: "Puzzle"
+    clearance: float
+    folder: Path
+    meshes: dict[int, Any]
+    plate: tuple[float, float] = (220.0, 220.0)
+    piece_files: dict[int, dict[str, str]] = field(default_factory=dict)
+    stage: Callable[[str], AbstractContextManager] = lambda name: nullcontext()
+    bar_factory: Callable[..., Any] | None = None
+
+    def __post_init__(self) -> None:
+        for piece in range(1, self.puzzle.piece_count + 1):
+            self.piece_files.setdefault(piece, {})
+
+    def record(self, kind: str, paths: dict[int, Path]) -> None:
+        """Note the per-piece files of one kind (``"stl"``, ``"step"``) for puzzle.json."""
+        for piece, path in paths.items():
+            self.piece_files[piece][kind] = Path(path).relative_to(self.folder).as_posix()
+
+    @cached_property
+    def solids(self) -> dict[int, Any]:
+        """The B-rep solid of every piece (built once, on first use)."""
+        from ..solids.brep import piece_solid
+
+        with self.stage("solids"):
+            return _per_piece(piece_solid, self.puzzle, self.clearance, self.bar_factory, "solids")
+
+    @cached_property
+    def layout(self) -> Any:
+        """The print-plate layout of the piece meshes (built once, on first use)."""
+        from ..solids.plate import layout_plates
+
+        with self.stage("export 3mf"):
+            return layout_plates(self.meshes, plate=self.plate)
+
+
+def _per_piece(build: Callable, puzzle: "Puzzle", clearance: float, bar_factory, desc: str) -> dict:
+    """``build(cells, pitch, clearance, origin)`` for every piece, with a progress bar."""
+    bar = bar_factory(total=puzzle.piece_count, desc=desc, unit="piece") if bar_factory else None
+    built = {}
+    for piece in range(1, puzzle.piece_count + 1):
+        built[piece] = build(puzzle.piece_voxels(piece), puzzle.pitch, clearance, puzzle.origin)
+        if bar is not None:
+            bar.update()
+    if bar is not None:
+        bar.close()
+    return built
+
+
+def _write_stl(job: ExportJob) -> None:
+    from .stl import write_piece_stls
+
+    job.record("stl", write_piece_stls(job.meshes, job.folder))
+
+
+def _write_step(job: ExportJob) -> None:
+    from .step import write_assembly_step, write_piece_steps
+
+    job.record("step", write_piece_steps(job.solids, job.folder, job.puzzle.key))
+    write_assembly_step(job.solids, job.folder / "assembly.step", job.puzzle.key)
+
+
+def _write_3mf(job: ExportJob) -> None:
+    from .threemf import write_plate_3mf
+
+    write_plate_3mf(job.meshes, job.layout, job.folder / "plate.3mf")
+
+
+def _write_scad(job: ExportJob) -> None:
+    from .scad import write_scad
+
+    write_scad(job.puzzle, job.clearance, job.folder, layout=job.layout)
+
+
+def _write_freecad(job: ExportJob) -> None:
+    from .freecad import write_freecad_macro
+
+    write_freecad_macro(job.puzzle, job.clearance, job.folder)
+
+
+def _write_fcstd(job: ExportJob) -> None:
+    from .freecad import build_fcstd
+
+    build_fcstd(job.folder / "puzzle_freecad.py")
+
+
+def _write_xmpuzzle(job: ExportJob) -> None:
+    from .burr import write_xmpuzzle
+
+    write_xmpuzzle(job.puzzle, job.folder / "puzzle.xmpuzzle")
+
+
+def _write_puzzlecad(job: ExportJob) -> None:
+    from .burr import write_puzzlecad_scad
+
+    write_puzzlecad_scad(job.puzzle, job.folder / "puzzlecad.scad", clearance=job.clearance)
+
+
+@dataclass(frozen=True)
+class Format:
+    """One output format.
+
+    Attributes
+    ----------
+    name : str
+        The ``--formats`` name.
+    description : str
+        What it writes, for ``--help``.
+    write : callable
+        ``write(job)`` writes the format into ``job.folder``.
+    stage : str
+        The summary's timing stage.
+    default : bool
+        Written when ``--formats`` is not given.
+    modules : tuple of str
+        Modules it imports (preloaded before a memory cap).
+    needs : tuple of str
+        Formats it needs written first (``fcstd`` runs the ``freecad`` macro).
+    uses : tuple of str
+        Shared inputs of :class:`ExportJob` it reads (``"solids"``, ``"layout"``), built before its stage is
+        timed so each stage's time is its own.
+    """
+
+    name: str
+    description: str
+    write: Callable[[ExportJob], None]
+    stage: str
+    default: bool = False
+    modules: tuple[str, ...] = ()
+    needs: tuple[str, ...] = ()
+    uses: tuple[str, ...] = ()
+
+
+#: Every format, in the order they are written.
+FORMATS: dict[str, Format] = {f.name: f for f in (
+    Format("stl", "pieces/piece-NN.stl, one watertight mesh per piece", _write_stl, "export stl", True,
+           ("interlock.export.stl",)),
+    Format("step", "pieces/piece-NN.step and assembly.step, B-rep solids", _write_step, "export step", True,
+           ("interlock.export.step", "interlock.solids.brep"), uses=("solids",)),
+    Format("scad", "puzzle.scad, parametric OpenSCAD", _write_scad, "export scad", True,
+           ("interlock.solids.plate", "interlock.export.scad"), uses=("layout",)),
+    Format("3mf", "plate.3mf, the pieces laid out for the slicer", _write_3mf, "export 3mf", True,
+           ("interlock.solids.plate", "interlock.export.threemf"), uses=("layout",)),
+    Format("freecad", "puzzle_freecad.py, a FreeCAD macro", _write_freecad, "export freecad", True,
+           ("interlock.export.freecad",)),
+    Format("fcstd", "puzzle.FCStd, built by running the macro in FreeCAD", _write_fcstd, "export fcstd", False,
+           ("interlock.export.freecad",), needs=("freecad",)),
+    Format("xmpuzzle", "puzzle.xmpuzzle for BurrTools", _write_xmpuzzle, "export burr", False,
+           ("interlock.export.burr",)),
+    Format("puzzlecad", "puzzlecad.scad for the puzzlecad library", _write_puzzlecad, "export burr", False,
+           ("interlock.export.burr",)),
+)}
+ALL_FORMATS: tuple[str, ...] = tuple(FORMATS)
+DEFAULT_FORMATS: tuple[str, ...] = tuple(name for name, f in FORMATS.items() if f.default)
+
+
+def parse_formats(text: str) -> tuple[str, ...]:
+    """``"stl,step"`` -> ("stl", "step"); ``"all"`` -> every format. Unknown names are a clear error.
+
+    Raises
+    ------
+    BadInputError
+        For an empty list or an unknown name.
+    """
+    names = [n.strip().lower() for n in text.split(",") if n.strip()]
+    if not names:
+        raise BadInputError(f"{param('formats')} is empty; give a comma list such as stl,step,scad,3mf or 'all'")
+    if "all" in names:
+        return ALL_FORMATS
+    unknown = [n for n in names if n not in FORMATS]
+    if unknown:
+        raise BadInputError(f"{param('formats')}: unknown format {unknown[0]!r}; use a comma list of "
+                            f"{', '.join(ALL_FORMATS)} or 'all'")
+    return with_needed(names)
+
+
+def with_needed(names) -> tuple[str, ...]:
+    """The formats ``names`` and those they need, in writing order."""
+    wanted = set(names)
+    for name in list(wanted):
+        wanted.update(FORMATS[name].needs)
+    return tuple(n for n in ALL_FORMATS if n in wanted)
+
+
+def formats_help() -> str:
+    """One line per format for ``--help``."""
+    return "; ".join(f"{f.name}: {f.description}{' (default)' if f.default else ''}" for f in FORMATS.values())
+
+
+def preload_modules(formats) -> list[str]:
+    """The modules that writing ``formats`` imports."""
+    names: list[str] = []
+    for name in with_needed(formats):
+        names += [m for m in FORMATS[name].modules if m not in names]
+    return names
+
+
+def write_formats(job: ExportJob, formats) -> Iterator[str]:
+    """Write every format of ``formats`` into ``job.folder``; yields each name once written."""
+    for name in with_needed(formats):
+        entry = FORMATS[name]
+        for shared in entry.uses:
+            getattr(job, shared)  # built (and timed) once, outside this format's stage
+        with job.stage(entry.stage):
+            entry.write(job)
+        yield name
+
