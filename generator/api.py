@@ -16,13 +16,16 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import TYPE_CHECKING, Any, Callable
 
 import trimesh
 
 from .errors import BadInputError
 from .options import MakeOptions, WriteOptions, default_of
 from .puzzle import Puzzle
+
+if TYPE_CHECKING:
+    from .show.report import Summary
 
 __all__ = ["Report", "Result", "load", "make", "verify"]
 
@@ -41,13 +44,14 @@ class Result:
         Labels per cell, pitch, origin and the disassembly order.
     checks : list of Check
         The independent verification (every check passed, or :func:`make` would have raised).
-    summary : dict
-        The run summary (input, grid, pieces, verification, timings); :meth:`write` adds the files written.
+    summary : Summary
+        The run summary (:class:`interlock.show.report.Summary`: input, grid, pieces, verification, timings);
+        :meth:`write` adds the folder and the files written.
     """
 
     puzzle: Puzzle
     checks: list
-    summary: dict
+    summary: "Summary"
     _computed: Any = field(repr=False)
 
     def write(self, folder: str | Path, formats: Sequence[str] | str = default_of(WriteOptions, "formats"),

@@ -15,7 +15,7 @@ import time
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import TYPE_CHECKING, Any, Callable, Iterator
 
 import numpy as np
 
@@ -23,6 +23,9 @@ from . import __version__
 from .errors import BadInputError, OutputError, UnreachableError, param
 from .options import MakeOptions, WriteOptions, check_clearance, check_make_options, check_write_options
 from .puzzle import Puzzle, VoxelGrid
+
+if TYPE_CHECKING:
+    from .show.report import Summary
 
 def default_out_dir(name: str) -> Path:
     """``outputs/<model name>/`` in the current folder."""
@@ -374,7 +377,7 @@ def compute(options: MakeOptions, bar_factory: Callable[..., object] | None = No
 
 
 def write(computed: Computed, destination: Path, options: WriteOptions,
-          bar_factory: Callable[..., object] | None = None) -> dict:
+          bar_factory: Callable[..., object] | None = None) -> Summary:
     """Write the output folder ``destination`` atomically; returns the run summary.
 
     Parameters
@@ -390,8 +393,8 @@ def write(computed: Computed, destination: Path, options: WriteOptions,
 
     Returns
     -------
-    dict
-        The summary behind the summary table, report.md and ``--json`` (keys: see interlock.show.report).
+    Summary
+        The run summary (:class:`interlock.show.report.Summary`), with the files written.
 
     Raises
     ------
@@ -437,8 +440,8 @@ def write(computed: Computed, destination: Path, options: WriteOptions,
     return summary
 
 
-def build_summary(computed: Computed, watch: Stopwatch, out_dir: Path | None) -> dict:
-    """The plain dict behind the summary table, report.md and ``--json`` (keys: see interlock.show.report)."""
+def build_summary(computed: Computed, watch: Stopwatch, out_dir: Path | None) -> Summary:
+    """The run summary behind the summary table, report.md and ``--json``."""
     from .show.report import grid_summary, pieces_summary
 
     loaded, grid, puzzle, options = computed.loaded, computed.grid, computed.puzzle, computed.options
@@ -462,7 +465,7 @@ def build_summary(computed: Computed, watch: Stopwatch, out_dir: Path | None) ->
     }
 
 
-def _write_pictures_and_report(summary: dict, work: Path, options: WriteOptions, computed: Computed, meshes: dict,
+def _write_pictures_and_report(summary: Summary, work: Path, options: WriteOptions, computed: Computed, meshes: dict,
                                watch: Stopwatch, bar_factory=None) -> None:
     """Pictures, viewer and report (the report lists every file written, so it comes last)."""
     puzzle = computed.puzzle

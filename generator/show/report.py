@@ -1,27 +1,8 @@
 """``report.md`` and the table printed at the end of ``interlock make``.
 
-Both read one plain ``summary`` dict that the pipeline fills in as it goes. Every key is optional;
-a missing section is left out of the report. Lengths are mm, volumes mm^3, times seconds::
-
-    {
-      "title": "bunny",                                # heading; default: the input file's stem
-      "input": {"file": "bunny.stl", "sha256": "...", "bytes": 123456,
-                "triangles": 5000, "volume": 81234.5,  # of the (repaired) input mesh
-                "repairs": ["merged 12 duplicate vertices", ...]},
-      "grid": {"shape": [nx, ny, nz], "pitch": 2.5, "voxels": 1000,
-               "mesh_volume": 81234.5,                 # fill ratio = voxels * pitch^3 / mesh_volume
-               "notes": ["kept the largest component", ...]},
-      "puzzle": {"pieces": 10, "seed": 0, "clearance": 0.2, "key": 1},
-      "pieces": [{"id": 1, "voxels": 100, "volume": 1480.2,
-                  "direction": "+z",                   # None for the last piece
-                  "neighbours": [2, 3]}, ...],         # ids it touches face to face
-      "verification": [{"name": "interlocking", "ok": True, "detail": "only piece 1 moves"}, ...],
-      "timings": {"load": 0.4, "voxelize": 1.2, ...},  # in stage order
-      "files": ["puzzle.json", "pieces/piece-01.stl", ...],  # relative to the output folder
-      "images": ["assembled.png", ...],                # embedded in this order
-    }
-
-:func:`pieces_summary` and :func:`grid_summary` build the ``pieces`` and ``grid`` entries from the
+Both read one :class:`Summary` (a typed dict: plain JSON for ``--json``) that the pipeline fills in as it
+goes. Every key is optional; a missing section is left out of the report. Lengths are mm, volumes mm^3, times
+seconds. :func:`pieces_summary` and :func:`grid_summary` build the ``pieces`` and ``grid`` entries from the
 shared types. The report holds no timestamp; only the timings change from run to run.
 """
 
@@ -29,11 +10,72 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import TypedDict
 
 import numpy as np
 
 from ..errors import OutputError
 from ..puzzle import Puzzle, VoxelGrid
+
+
+class InputSummary(TypedDict, total=False):
+    """The input mesh after checks and repairs."""
+
+    file: str                  # the file name, or "(built-in demo model)"
+    sha256: str | None
+    triangles: int
+    volume: float              # of the (repaired, scaled) mesh
+    extents_mm: list[float]
+    scale: float               # applied by ``size``
+    repairs: list[str]         # e.g. "merged 12 duplicate vertices"
+
+
+class GridSummary(TypedDict, total=False):
+    """The voxel grid; fill ratio = voxels * pitch^3 / mesh_volume."""
+
+    shape: list[int]
+    pitch: float
+    voxels: int
+    mesh_volume: float
+    notes: list[str]           # e.g. "kept the largest component"
+
+
+class PuzzleSummary(TypedDict, total=False):
+    pieces: int
+    seed: int
+    clearance: float
+    key: int
+
+
+class PieceSummary(TypedDict, total=False):
+    id: int
+    voxels: int
+    volume: float              # exact, after the clearance erosion
+    direction: str | None      # None for the last piece
+    neighbours: list[int]      # ids it touches face to face
+
+
+class CheckSummary(TypedDict):
+    name: str
+    ok: bool
+    detail: str
+
+
+class Summary(TypedDict, total=False):
+    """The run summary behind the summary table, ``report.md`` and ``--json``."""
+
+    title: str                 # heading; default: the input file's stem
+    input: InputSummary
+    grid: GridSummary
+    puzzle: PuzzleSummary
+    pieces: list[PieceSummary]
+    verification: list[CheckSummary]
+    partition: dict            # the partitioner's own statistics
+    timings: dict[str, float]  # stage -> seconds, in stage order
+    out_dir: str | None        # None until written
+    files: list[str]           # relative to the output folder
+    images: list[str]          # embedded in this order
+
 
 #: Captions of the pictures ``render_all`` writes; others get their file name.
 IMAGE_CAPTIONS = {
@@ -63,7 +105,7 @@ def neighbours(labels: np.ndarray) -> dict[int, list[int]]:
     return {p: sorted(n) for p, n in sorted(out.items())}
 
 
-def pieces_summary(puzzle: Puzzle, volumes: Mapping[int, float] | None = None) -> list[dict]:
+def pieces_summary(puzzle: Puzzle, volumes: Mapping[int, float] | None = None) -> list[PieceSummary]:
     """The ``pieces`` entries of a summary. ``volumes`` (e.g. the eroded meshes' volumes) default to
     the voxel volume."""
     counts = np.bincount(np.asarray(puzzle.labels).ravel(), minlength=puzzle.piece_count + 1)
@@ -76,7 +118,7 @@ def pieces_summary(puzzle: Puzzle, volumes: Mapping[int, float] | None = None) -
     return rows
 
 
-def grid_summary(grid: VoxelGrid) -> dict:
+def grid_summary(grid: VoxelGrid) -> GridSummary:
     """The ``grid`` entry of a summary."""
     return {"shape": list(grid.shape), "pitch": float(grid.pitch), "voxels": grid.count,
             "mesh_volume": float(grid.mesh_volume), "notes": list(grid.notes)}
