@@ -1,7 +1,8 @@
 """`interlock make --surface smooth`: load -> cover -> smooth partition -> verify -> smooth solids -> export.
 
-The smooth counterpart of :func:`interlock.pipeline.make_puzzle` (which calls :func:`make_smooth` after
-loading the model and checking the options and the destination). Each stage is a call into its own module:
+The smooth counterpart of :func:`interlock.pipeline.compute` and :func:`interlock.pipeline.write`, which
+hand over to :func:`compute_smooth` (after loading the model and checking the options) and :func:`write_smooth`
+(after checking the destination) when ``surface == "smooth"``. Each stage is a call into its own module:
 :mod:`interlock.core.cover` (cover / core cells), :mod:`interlock.core.smooth_partition` (the cells, under the
 soundness rule), :mod:`interlock.solids.smooth` (the printed pieces), :mod:`interlock.solids.mesh_brep` (STEP
 solids). The output folder is written atomically as in voxel mode and holds, besides a voxel run's files,
@@ -14,17 +15,21 @@ the summary says so.
 from __future__ import annotations
 
 import dataclasses
+from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
 import trimesh
 
 from . import __version__
-from .errors import BadInputError, OutputError, UnreachableError
+from .errors import BadInputError, OutputError, UnreachableError, param
+from .export.formats import ExportJob
 from .puzzle import Puzzle, VoxelGrid
 
-__all__ = ["SMOOTH_FORMATS", "SOURCE_STL", "check_min_wall", "make_smooth", "write_source_stl"]
+__all__ = ["SMOOTH_FORMATS", "SOURCE_STL", "SmoothComputed", "check_min_wall", "compute_smooth", "write_smooth",
+           "write_source_stl"]
 
 #: Formats a smooth run writes (others asked for are skipped and named in the summary).
 SMOOTH_FORMATS = ("stl", "step", "3mf")
@@ -35,9 +40,9 @@ SOURCE_STL = "source.stl"
 def check_min_wall(min_wall: float, pitch: float, clearance: float) -> None:
     """A core cell keeps pitch - 2 * clearance of material behind any cut: ``min_wall`` must fit in it."""
     if min_wall > pitch - 2 * clearance:
-        raise BadInputError(f"--min-wall {min_wall:g} mm is more than a cell keeps between two cuts "
-                            f"({pitch - 2 * clearance:.4g} mm at pitch {pitch:.4g} mm and clearance {clearance:g}); "
-                            f"use a smaller --min-wall or fewer --voxels")
+        raise BadInputError(f"{param('min_wall', format(min_wall, 'g'))} mm is more than a cell keeps between two "
+                            f"cuts ({pitch - 2 * clearance:.4g} mm at pitch {pitch:.4g} mm and clearance "
+                            f"{clearance:g}); use a smaller {param('min_wall')} or fewer {param('voxels')}")
 
 
 def write_source_stl(mesh: trimesh.Trimesh, path: Path) -> Path:
@@ -61,18 +66,55 @@ def _crop(cover, pitch: float):
                  pitch=pitch, origin=cover.origin + lo * pitch)
 
 
-def make_smooth(options, loaded, out_dir: Path, watch, bar_factory: Callable | None = None):
-    """Run the smooth stages for ``options`` (a MakeOptions) on ``loaded`` and write ``out_dir``.
+@dataclass
+class SmoothComputed:
+    """What a smooth run computed beyond a voxel run: ``meshes`` the printed pieces (trimesh, assembled
+    position), ``core_labels`` the core cells each piece owns, ``info`` the summary's ``smooth`` section."""
 
-    Returns a :class:`interlock.pipeline.MakeResult`. Raises BadInputError (bad --min-wall for the pitch),
-    UnreachableError (no core, no puzzle, a piece that cannot keep the wall, failed verification).
+    meshes: dict[int, trimesh.Trimesh]
+    core_labels: np.ndarray
+    info: dict = field(default_factory=dict)
+
+
+class SmoothExportJob(ExportJob):
+    """An export job whose B-rep solids are built from the smooth piece meshes (:mod:`interlock.solids.mesh_brep`)."""
+
+    decimated: int = 0
+
+    @cached_property
+    def solids(self) -> dict[int, Any]:
+        from .pipeline import _bar
+        from .solids.mesh_brep import mesh_solid
+
+        built = {}
+        with self.stage("solids"):
+            bar = _bar(self.bar_factory, len(self.meshes), "STEP solids")
+            for piece in sorted(self.meshes):
+                try:
+                    solid = mesh_solid(self.meshes[piece], scale=self.puzzle.pitch)
+                except ValueError as err:
+                    raise UnreachableError(f"piece {piece}: {err}; leave step out of {param('formats')}",
+                                           best_pieces=0) from err
+                built[piece] = solid.solid
+                self.decimated += solid.input_triangles - solid.triangles
+                bar.update()
+            bar.close()
+        return built
+
+
+def compute_smooth(options, loaded, watch, bar_factory: Callable | None = None):
+    """The smooth stages for ``options`` (a MakeOptions) on ``loaded``; returns a pipeline ``Computed`` with
+    ``smooth`` set. Writes nothing.
+
+    Raises BadInputError (``min_wall`` too big for the pitch), UnreachableError (no core, no puzzle, a piece
+    that cannot keep the wall, failed verification).
     """
     from .core.cover import classify_cells, inside_volumes, model_manifold
     from .core.partition import PartitionOptions
     from .core.smooth_partition import checks as smooth_checks
     from .core.smooth_partition import smooth_partition
     from .core.voxelize import grid_shape
-    from .pipeline import MakeResult, _bar, atomic_output, time_limit
+    from .pipeline import Computed, _bar, time_limit
     from .solids.smooth import build_smooth_pieces
 
     mesh = loaded.mesh
@@ -81,14 +123,15 @@ def make_smooth(options, loaded, out_dir: Path, watch, bar_factory: Callable | N
         pitch, shape, origin = grid_shape(mesh.bounds, voxels=None if options.pitch is not None else options.voxels,
                                           pitch=options.pitch)
     except BadInputError as err:
-        raise BadInputError(f"{label}: {err}") from err
+        raise BadInputError(f"{label}: {err.message}") from err
     check_min_wall(options.min_wall, pitch, options.clearance)
 
     with watch.stage("cover"):
         solid = model_manifold(mesh)
         cover = classify_cells(mesh, pitch, origin, shape)
         if not cover.cover.any():
-            raise UnreachableError(f"{label}: no cell meets the model at pitch {pitch:.4g} mm; use more --voxels")
+            raise UnreachableError(f"{label}: no cell meets the model at pitch {pitch:.4g} mm; use more "
+                                   f"{param('voxels')}")
         cover = _crop(cover, pitch)
 
     def cell_volume(cells: np.ndarray) -> np.ndarray:
@@ -103,9 +146,10 @@ def make_smooth(options, loaded, out_dir: Path, watch, bar_factory: Callable | N
         state["n"] = done
 
     def overrun() -> UnreachableError:
-        return UnreachableError(f"could not cut {options.pieces} pieces within --time-limit {options.time_limit:g} s "
-                                f"(smooth mode); use fewer --voxels, fewer --pieces or a longer --time-limit",
-                                best_pieces=state["n"] + 1 if state["n"] else 0)
+        return UnreachableError(
+            f"could not cut {options.pieces} pieces within {param('time_limit', format(options.time_limit, 'g'))} s "
+            f"(smooth surface); use fewer {param('voxels')}, fewer {param('pieces')} or a longer "
+            f"{param('time_limit')}", best_pieces=state["n"] + 1 if state["n"] else 0)
 
     try:
         with watch.stage("partition"), time_limit(options.time_limit * 1.1 + 1.0, overrun):
@@ -115,7 +159,7 @@ def make_smooth(options, loaded, out_dir: Path, watch, bar_factory: Callable | N
                     time_limit=options.time_limit), cell_volume=cell_volume, model_volume=model_volume,
                     progress=on_progress)
             except UnreachableError as err:
-                raise UnreachableError(f"{label}: {err}", best_pieces=err.best_pieces) from err
+                raise UnreachableError(f"{label}: {err.message}", best_pieces=err.best_pieces) from err
     finally:
         bar.close()
 
@@ -132,86 +176,66 @@ def make_smooth(options, loaded, out_dir: Path, watch, bar_factory: Callable | N
     failed = [c for c in checks if not c.ok]
     if failed:
         raise UnreachableError(f"the generated smooth puzzle failed verification ({failed[0].name}: "
-                               f"{failed[0].detail}); try another --seed", best_pieces=0)
+                               f"{failed[0].detail}); try another {param('seed')}", best_pieces=0)
 
     lost = result.lost_volume + pieces.wall_volume + pieces.fragment_volume
     grid = VoxelGrid(filled=pieces.labels > 0, pitch=pitch, origin=cover.origin, mesh_volume=model_volume)
-    smooth_info = {
+    info = {
         "cover_cells": int(cover.cover.sum()), "core_cells": int(cover.core.sum()),
         "core_cells_cut": int((result.core_labels > 0).sum()),
         "dropped_cells": int(len(result.dropped)), "thin_wall_cells": int(len(pieces.wall_dropped)),
         "lost_volume": lost, "lost_share": lost / model_volume if model_volume > 0 else 0.0,
         "lost_cells_volume": result.lost_volume, "lost_thin_wall_volume": pieces.wall_volume,
-        "lost_fragment_volume": pieces.fragment_volume, "min_wall": options.min_wall,
+        "lost_fragment_volume": pieces.fragment_volume, "min_wall": float(options.min_wall),
         "triangles": int(sum(len(m.faces) for m in pieces.meshes.values())),
         "partition_seed": int(result.seed),
-        "skipped_formats": [f for f in options.formats if f not in SMOOTH_FORMATS and f != "fcstd"],
     }
-    with atomic_output(out_dir, options.force) as work:
-        written = _write(puzzle, pieces, loaded, options, work, watch, lost, smooth_info, bar_factory)
-        from .pipeline import build_summary, write_summary_files
-        summary = build_summary(puzzle, grid, loaded, options, checks, watch, written.volumes, out_dir)
-        summary["smooth"] = smooth_info
-        write_summary_files(summary, work, options, puzzle, loaded, grid, watch, written, bar_factory)
-    return MakeResult(puzzle=puzzle, out_dir=out_dir, summary=summary)
+    return Computed(options=options, loaded=loaded, grid=grid, puzzle=puzzle, checks=checks, volumes=pieces.volumes,
+                    timings=dict(watch.seconds),
+                    smooth=SmoothComputed(meshes=pieces.meshes, core_labels=result.core_labels, info=info))
 
 
-def _write(puzzle: Puzzle, pieces, loaded, options, work: Path, watch, lost: float, smooth_info: dict,
-           bar_factory=None):
-    """source.stl, piece STL / STEP files, the 3MF plate and puzzle.json."""
-    from .export.stl import write_piece_stls
-    from .pipeline import WrittenPieces, _bar
+def write_smooth(computed, destination: Path, options, bar_factory: Callable | None = None):
+    """Write a smooth run's output folder atomically (``destination`` already checked); returns the Summary.
+
+    Only :data:`SMOOTH_FORMATS` of ``options.formats`` are written; the others are named in the summary's
+    ``smooth.skipped_formats``.
+    """
+    from .export.formats import write_formats
+    from .pipeline import Stopwatch, _write_pictures_and_report, atomic_output, build_summary
     from .puzzle_file import puzzle_document, write_puzzle_json
+    from .solids.mesh_brep import STEP_TRIANGLE_BUDGET
 
-    formats = set(options.formats)
-    count = puzzle.piece_count
-    files: dict[int, dict[str, str]] = {p: {} for p in range(1, count + 1)}
-    meshes = pieces.meshes
-    with watch.stage("export stl"):
-        write_source_stl(loaded.mesh, work / SOURCE_STL)
-        if "stl" in formats:
-            for piece, path in write_piece_stls(meshes, work).items():
-                files[piece]["stl"] = path.relative_to(work).as_posix()
-    if "step" in formats:
-        from .export.step import write_assembly_step, write_piece_steps
-        from .solids.mesh_brep import STEP_TRIANGLE_BUDGET, mesh_solid
-
-        with watch.stage("solids"):
-            bar = _bar(bar_factory, count, "STEP solids")
-            solids = {}
-            decimated = 0
-            for piece in sorted(meshes):
-                try:
-                    built = mesh_solid(meshes[piece], scale=puzzle.pitch)
-                except ValueError as err:
-                    raise UnreachableError(f"piece {piece}: {err}; use --formats without step", best_pieces=0) from err
-                solids[piece] = built.solid
-                decimated += built.input_triangles - built.triangles
-                bar.update()
-            bar.close()
-        smooth_info["step_triangle_budget"] = STEP_TRIANGLE_BUDGET
-        smooth_info["step_triangles_decimated"] = int(decimated)
-        with watch.stage("export step"):
-            for piece, path in write_piece_steps(solids, work, puzzle.key).items():
-                files[piece]["step"] = path.relative_to(work).as_posix()
-            write_assembly_step(solids, work / "assembly.step", puzzle.key)
-    if "3mf" in formats:
-        from .export.threemf import write_plate_3mf
-        from .solids.plate import layout_plates
-
-        with watch.stage("export 3mf"):
-            write_plate_3mf(meshes, layout_plates(meshes, plate=options.plate), work / "plate.3mf")
-    source = {"file": loaded.source_file, "sha256": loaded.sha256}
-    if loaded.source_file is None:
-        source["builtin"] = loaded.name
-    extra = {
-        "generator": {"name": "interlock", "version": __version__, "beta": options.beta,
-                      "voxels": options.voxels if options.pitch is None else None, "size": options.size},
-        "mesh_volume": float(loaded.mesh.volume),
-        "surface": "smooth",
-        "min_wall": float(options.min_wall),
-        "lost_volume": float(lost),
-    }
-    document = puzzle_document(puzzle, options.clearance, source, files, pieces.volumes, extra=extra)
-    write_puzzle_json(work / "puzzle.json", document)
-    return WrittenPieces(files=files, volumes=pieces.volumes, meshes=meshes)
+    watch = Stopwatch()
+    watch.seconds.update(computed.timings)
+    puzzle, loaded, smooth = computed.puzzle, computed.loaded, computed.smooth
+    formats = [f for f in options.formats if f in SMOOTH_FORMATS]
+    info = smooth.info
+    info["skipped_formats"] = [f for f in options.formats if f not in SMOOTH_FORMATS]
+    with atomic_output(destination, options.force) as work:
+        with watch.stage("export stl"):
+            write_source_stl(loaded.mesh, work / SOURCE_STL)
+        job = SmoothExportJob(puzzle=puzzle, clearance=computed.options.clearance, folder=work, meshes=smooth.meshes,
+                              plate=options.plate, stage=watch.stage, bar_factory=bar_factory)
+        for _ in write_formats(job, formats):
+            pass
+        if "step" in formats:
+            info["step_triangle_budget"] = STEP_TRIANGLE_BUDGET
+            info["step_triangles_decimated"] = int(job.decimated)
+        source = {"file": loaded.source_file, "sha256": loaded.sha256}
+        if loaded.source_file is None:
+            source["builtin"] = loaded.name
+        opts = computed.options
+        extra = {
+            "generator": {"name": "interlock", "version": __version__, "beta": opts.beta,
+                          "voxels": opts.voxels if opts.pitch is None else None, "size": opts.size},
+            "mesh_volume": float(loaded.mesh.volume),
+            "surface": "smooth",
+            "min_wall": float(opts.min_wall),
+            "lost_volume": float(info["lost_volume"]),
+        }
+        document = puzzle_document(puzzle, opts.clearance, source, job.piece_files, computed.volumes, extra=extra)
+        write_puzzle_json(work / "puzzle.json", document)
+        summary = build_summary(computed, watch, destination)
+        _write_pictures_and_report(summary, work, options, computed, smooth.meshes, watch, bar_factory)
+    return summary

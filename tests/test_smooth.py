@@ -17,7 +17,7 @@ from interlock.core.partition import PartitionOptions
 from interlock.core.smooth_partition import assign_shell, checks, smooth_partition
 from interlock.core.verify import verify_puzzle
 from interlock.core.voxelize import grid_shape
-from interlock.pipeline import MakeOptions, make_puzzle
+import interlock
 from interlock.puzzle import DIRECTION_VECTORS
 from interlock.solids.mesh_brep import mesh_solid
 from interlock.solids.smooth import build_smooth_pieces
@@ -238,10 +238,12 @@ def model_files(tmp_path: Path) -> dict[str, Path]:
     return out
 
 
-def _make(model: Path, out: Path, **kw):
-    options = MakeOptions(model=model, out=out, voxels=kw.pop("voxels", 9), pieces=kw.pop("pieces", 5),
-                          surface="smooth", render=False, formats=kw.pop("formats", ("stl",)), force=True, **kw)
-    return make_puzzle(options)
+def _make(model: Path, out: Path, formats=("stl",), **kw):
+    kw.setdefault("voxels", 9)
+    kw.setdefault("pieces", 5)
+    result = interlock.make(model, surface="smooth", **kw)
+    result.write(out, formats=formats, render=False, force=True)
+    return result
 
 
 def test_pipeline_is_deterministic_and_writes_smooth_outputs(model_files, tmp_path):
@@ -265,8 +267,7 @@ def test_pipeline_is_deterministic_and_writes_smooth_outputs(model_files, tmp_pa
 
 
 def test_voxel_output_has_no_surface_key(model_files, tmp_path):
-    make_puzzle(MakeOptions(model=model_files["sphere"], out=tmp_path / "v", voxels=8, pieces=4, render=False,
-                            formats=("stl",)))
+    interlock.make(model_files["sphere"], voxels=8, pieces=4).write(tmp_path / "v", formats=("stl",), render=False)
     assert "surface" not in json.loads((tmp_path / "v" / "puzzle.json").read_text())
 
 
@@ -292,8 +293,8 @@ def test_cli_smooth_end_to_end_and_exit_codes(model_files, tmp_path, capsys):
 @pytest.mark.parametrize("voxels,pieces", [(12, 10), (20, 24)])
 def test_bunny_smooth_puzzles_verify(voxels, pieces, tmp_path):
     model = shared_model("wt_organic_bunny_closed.off")
-    result = make_puzzle(MakeOptions(model=model, out=tmp_path / "b", size=120.0, voxels=voxels, pieces=pieces,
-                                     surface="smooth", render=False, formats=("stl",)))
+    result = interlock.make(model, size=120.0, voxels=voxels, pieces=pieces, surface="smooth")
+    result.write(tmp_path / "b", formats=("stl",), render=False)
     assert result.puzzle.piece_count == pieces
     assert all(c["ok"] for c in result.summary["verification"])
     doc = json.loads((tmp_path / "b" / "puzzle.json").read_text())

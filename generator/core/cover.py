@@ -134,13 +134,13 @@ def model_manifold(mesh: trimesh.Trimesh):
     Raises UnreachableError when manifold3d does not accept it as a closed manifold."""
     import manifold3d
 
-    from ..errors import UnreachableError
+    from ..errors import UnreachableError, param
 
     solid = manifold3d.Manifold(manifold3d.Mesh(np.ascontiguousarray(mesh.vertices, dtype=np.float32),
                                                 np.ascontiguousarray(mesh.faces, dtype=np.uint32)))
     if solid.status() != manifold3d.Error.NoError or solid.is_empty():
-        raise UnreachableError(f"--surface smooth needs a closed manifold model; manifold3d refused it "
-                               f"({solid.status()}); use --surface voxel")
+        raise UnreachableError(f"{param('surface', 'smooth')} needs a closed manifold model; manifold3d refused "
+                               f"it ({solid.status()}); use {param('surface', 'voxel')}")
     return solid
 
 

@@ -49,7 +49,7 @@ from typing import Callable
 import numpy as np
 from scipy import ndimage
 
-from ..errors import UnreachableError
+from ..errors import UnreachableError, param
 from ..puzzle import DIRECTION_NAMES, DIRECTION_VECTORS, Puzzle, VoxelGrid
 from .cover import Cover
 from .partition import PartitionOptions, partition
@@ -165,9 +165,9 @@ def smooth_partition(cover: Cover, options: PartitionOptions,
     if parts == 0 or int(np.bincount(labelled.ravel())[1:].max()) < 2 * options.pieces:
         biggest = 0 if parts == 0 else int(np.bincount(labelled.ravel())[1:].max())
         raise UnreachableError(
-            f"model too thin for --surface smooth at pitch {cover.pitch:.4g} mm: only {biggest} connected cells lie "
-            f"wholly inside it, {options.pieces} pieces need at least {2 * options.pieces}; use more --voxels, "
-            f"fewer --pieces or --surface voxel", best_pieces=0)
+            f"model too thin for {param('surface', 'smooth')} at pitch {cover.pitch:.4g} mm: only {biggest} connected cells lie "
+            f"wholly inside it, {options.pieces} pieces need at least {2 * options.pieces}; use more {param('voxels')}, "
+            f"fewer {param('pieces')} or {param('surface', 'voxel')}", best_pieces=0)
     sizes = np.bincount(labelled.ravel())[1:]
     core_main = labelled == int(np.argmax(sizes)) + 1
     grid = VoxelGrid(filled=core_main, pitch=cover.pitch, origin=cover.origin)
@@ -183,7 +183,7 @@ def smooth_partition(cover: Cover, options: PartitionOptions,
             if best is not None:
                 break
             raise UnreachableError(f"smooth mode, core of {int(core_main.sum())} cells wholly inside the model: "
-                                   f"{err}", best_pieces=err.best_pieces) from err
+                                   f"{err.message}", best_pieces=err.best_pieces) from err
         labels, dropped = assign_shell(core_puzzle.labels, cover.cover, core_puzzle)
         lost = float(cell_volume(dropped).sum()) if cell_volume is not None and len(dropped) else (
             0.0 if cell_volume is not None else float("nan"))

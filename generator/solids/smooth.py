@@ -36,7 +36,7 @@ import numpy as np
 import trimesh
 from scipy import ndimage
 
-from ..errors import UnreachableError
+from ..errors import UnreachableError, param
 from ..puzzle import piece_stem
 
 __all__ = ["MIN_WALL_PASSES", "SmoothPieces", "build_smooth_pieces", "piece_body", "thin_cut_cells",
@@ -216,7 +216,7 @@ def build_smooth_pieces(solid: manifold3d.Manifold, labels: np.ndarray, core: np
                 progress()
             if bodies[p].is_empty() or bodies[p].volume() <= 0:
                 raise UnreachableError(f"{piece_stem(p, count)} keeps no material inside the model at this pitch; "
-                                       f"use another --seed, more --voxels or --surface voxel", best_pieces=0)
+                                       f"use another {param('seed')}, more {param('voxels')} or {param('surface', 'voxel')}", best_pieces=0)
         thin = {p: thin_cut_cells(bodies[p], labels, core, p, pitch, origin, clearance, min_wall) for p in sorted(todo)}
         bad = sorted({cell for p in thin for cell, _ in thin[p]})
         if not bad:
@@ -226,9 +226,10 @@ def build_smooth_pieces(solid: manifold3d.Manifold, labels: np.ndarray, core: np
             cell, f = thin[p][0]
             where = origin + pitch * (np.asarray(cell) + 0.5)
             raise UnreachableError(
-                f"{piece_stem(p, count)} cannot keep --min-wall {min_wall:g} mm: the model's surface runs closer "
+                f"{piece_stem(p, count)} cannot keep {param('min_wall', format(min_wall, 'g'))} mm: the model's surface runs closer "
                 f"than that behind its cut at cell {list(cell)} (near {', '.join(f'{v:.1f}' for v in where)} mm, "
-                f"face {'+-'[f % 2]}{'xyz'[f // 2]}); use a smaller --min-wall, another --voxels or --surface voxel",
+                f"face {'+-'[f % 2]}{'xyz'[f // 2]}); use a smaller {param('min_wall')}, another {param('voxels')} or "
+                f"{param('surface', 'voxel')}",
                 best_pieces=0)
         mask = np.zeros(labels.shape, dtype=bool)
         for cell in bad:
