@@ -215,6 +215,9 @@ def report_markdown(summary: Mapping, out_dir: Path = Path(".")) -> str:
         if grid.get("notes"):
             rows.append(("notes", "; ".join(grid["notes"])))
         lines += ["## Voxel grid", ""] + _md_table(["", "value"], rows, "ll") + [""]
+    smooth = summary.get("smooth") or {}
+    if smooth:
+        lines += ["## Smooth surface", "", smooth_line(smooth) + ".", ""]
     pieces = summary.get("pieces") or []
     if pieces:
         lines += ["## Pieces", "", "Numbered in removal order: piece 1 is the key, the last piece stays.", ""]
@@ -259,6 +262,22 @@ def write_report(summary: Mapping, out_dir: Path) -> Path:
     return path
 
 
+def smooth_line(smooth: Mapping) -> str:
+    """One line on a smooth-surface run: cells, volume lost, triangles and STEP decimation."""
+    text = (f"smooth surface: {smooth.get('cover_cells')} cells meet the model, {smooth.get('core_cells')} lie wholly "
+            f"inside; lost {float(smooth.get('lost_volume', 0.0)):.1f} mm^3 "
+            f"({100 * float(smooth.get('lost_share', 0.0)):.2f} % of the model: {smooth.get('dropped_cells', 0)} cells "
+            f"no piece could take, {smooth.get('thin_wall_cells', 0)} thinner than the {float(smooth.get('min_wall', 0)):g} "
+            f"mm wall, fragments {float(smooth.get('lost_fragment_volume', 0.0)):.2f} mm^3); "
+            f"{smooth.get('triangles')} triangles")
+    if "step_triangle_budget" in smooth:
+        text += (f"; STEP budget {smooth['step_triangle_budget']} triangles a piece, "
+                 f"{smooth.get('step_triangles_decimated', 0)} decimated")
+    if smooth.get("skipped_formats"):
+        text += f"; not written in smooth mode: {', '.join(smooth['skipped_formats'])}"
+    return text
+
+
 def summary_table(summary: Mapping) -> str:
     """The plain-text summary printed at the end of ``interlock make``: one fixed-width row per
     piece, then the verification result and the total time."""
@@ -284,6 +303,8 @@ def summary_table(summary: Mapping) -> str:
         ratio = fill_ratio(grid)
         lines.append(f"grid: {'x'.join(str(n) for n in grid['shape'])} cells of {float(grid['pitch']):.4g} mm, "
                      f"{grid.get('voxels')} voxels" + (f", fill {ratio:.3f} of the mesh volume" if ratio else ""))
+    if summary.get("smooth"):
+        lines.append(smooth_line(summary["smooth"]))
     timings = summary.get("timings") or {}
     if timings:
         stages = ", ".join(f"{name} {float(t):.2f}" for name, t in timings.items())

@@ -6,7 +6,9 @@ Printed piece P' = (S ∩ union of P's cell boxes) minus the union, over the cel
 touch P (26-neighbourhood), of their boxes grown by ``clearance`` on all sides. Faces shared with another piece
 are then eroded by exactly ``clearance`` (gap 2·clearance); the model's own surface is kept as it is. The boxes
 are merged into runs along z (a run of cells of one owner is one box; grown, a run of cells is the grown box of
-the run), so each piece costs one batch union, one batch difference and one intersection with S in manifold3d.
+the run). S ∩ (P's cells) is computed once per piece; a rebuild after dropped cells subtracts their boxes from
+it and the grown boxes of the neighbours again ((S ∩ A) − B == S ∩ (A − B)), so S itself, the big mesh, is
+intersected once per piece.
 
 Connected bodies. P' is split with ``decompose()``; the body holding the centre of the piece's first core cell
 is kept (the core cells of a piece are 6-connected and print whole, so they lie in one body), any other body
@@ -39,7 +41,7 @@ from scipy import ndimage
 from ..errors import UnreachableError, param
 from ..puzzle import piece_stem
 
-__all__ = ["MIN_WALL_PASSES", "SmoothPieces", "build_smooth_pieces", "piece_body", "thin_cut_cells",
+__all__ = ["MIN_WALL_PASSES", "SmoothPieces", "build_smooth_pieces", "clip_cells", "piece_body", "thin_cut_cells",
            "to_trimesh"]
 
 #: Rounds of dropping thin-walled shell cells before giving up.
@@ -84,22 +86,30 @@ def _boxes(runs: np.ndarray, pitch: float, origin: np.ndarray, grow: float) -> l
     return out
 
 
+def clip_cells(solid: manifold3d.Manifold, cells: np.ndarray, pitch: float, origin: np.ndarray) -> manifold3d.Manifold:
+    """S ∩ the union of the boxes of the boolean mask ``cells``."""
+    boxes = _boxes(_runs(cells), pitch, np.asarray(origin, dtype=float), 0.0)
+    if not boxes:
+        return manifold3d.Manifold()
+    return solid ^ manifold3d.Manifold.batch_boolean(boxes, manifold3d.OpType.Add)
+
+
 def piece_body(solid: manifold3d.Manifold, labels: np.ndarray, piece: int, pitch: float, origin: np.ndarray,
-               clearance: float, anchor: np.ndarray | None = None) -> tuple[manifold3d.Manifold, float]:
+               clearance: float, anchor: np.ndarray | None = None,
+               clipped: manifold3d.Manifold | None = None) -> tuple[manifold3d.Manifold, float]:
     """P' of ``piece`` (module docstring) as one connected Manifold, and the volume of the fragments dropped.
 
-    ``anchor`` is a point (mm) whose body is kept; None keeps the largest body. Returns an empty Manifold when
-    the piece owns no material.
+    ``anchor`` is a point (mm) whose body is kept; None keeps the largest body. ``clipped`` is S ∩ the piece's
+    cells when already known (:func:`clip_cells`). Returns an empty Manifold when the piece owns no material.
     """
     origin = np.asarray(origin, dtype=float)
     own = labels == piece
+    if clipped is None:
+        clipped = clip_cells(solid, own, pitch, origin)
     near = ndimage.binary_dilation(own, structure=_BLOCK)
     others = near & (labels > 0) & ~own
-    cells = manifold3d.Manifold.batch_boolean(_boxes(_runs(own), pitch, origin, 0.0), manifold3d.OpType.Add)
     cut = _boxes(_runs(others), pitch, origin, clearance)
-    if cut:
-        cells = manifold3d.Manifold.batch_boolean([cells, *cut], manifold3d.OpType.Subtract)
-    body = solid ^ cells
+    body = manifold3d.Manifold.batch_boolean([clipped, *cut], manifold3d.OpType.Subtract) if cut else clipped
     parts = body.decompose()
     if len(parts) <= 1:
         return body, 0.0
@@ -209,9 +219,10 @@ def build_smooth_pieces(solid: manifold3d.Manifold, labels: np.ndarray, core: np
     fragments: dict[int, float] = {}
     todo = set(range(1, count + 1))
     dropped: list[tuple[int, int, int]] = []
+    clipped = {p: clip_cells(solid, labels == p, pitch, origin) for p in range(1, count + 1)}
     for round_ in range(MIN_WALL_PASSES + 1):
         for p in sorted(todo):
-            bodies[p], fragments[p] = piece_body(solid, labels, p, pitch, origin, clearance, anchors[p])
+            bodies[p], fragments[p] = piece_body(solid, labels, p, pitch, origin, clearance, anchors[p], clipped[p])
             if progress is not None:
                 progress()
             if bodies[p].is_empty() or bodies[p].volume() <= 0:
@@ -239,6 +250,9 @@ def build_smooth_pieces(solid: manifold3d.Manifold, labels: np.ndarray, core: np
         dropped.extend(bad)
         touched = ndimage.binary_dilation(mask, structure=_BLOCK)
         todo = {int(p) for p in np.unique(labels[touched]) if p > 0}
+        for p in sorted({int(v) for v in np.unique(labels[mask])}):  # S ∩ cells minus the dropped cells' boxes
+            gone = _boxes(_runs(mask & (labels == p)), pitch, origin, 0.0)
+            clipped[p] = manifold3d.Manifold.batch_boolean([clipped[p], *gone], manifold3d.OpType.Subtract)
         labels[mask] = 0
     dropped_arr = np.array(sorted(dropped), dtype=np.int64).reshape(-1, 3)
     wall_volume = float(cell_volume(dropped_arr).sum()) if cell_volume is not None and len(dropped_arr) else 0.0
