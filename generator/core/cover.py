@@ -61,39 +61,63 @@ class Cover:
         return tuple(int(s) for s in self.cover.shape)  # type: ignore[return-value]
 
 
-def _separated(v: np.ndarray, half: float) -> np.ndarray:
-    """Per row of ``v`` (n, 3, 3: a triangle relative to a box centre), whether an axis separates it from the
-    cube [-half, half]^3."""
-    sep = np.zeros(len(v), dtype=bool)
-    # box normals
-    for a in range(3):
-        sep |= (v[:, :, a].min(axis=1) > half) | (v[:, :, a].max(axis=1) < -half)
+def _separated(v: np.ndarray, halves: tuple[float, ...]) -> list[np.ndarray]:
+    """Per row of ``v`` (n, 3, 3: a triangle relative to a box centre) and per half size h in ``halves``,
+    whether an axis separates the triangle from the cube [-h, h]^3 (one pass over the 13 axes for all h)."""
+    seps = [np.zeros(len(v), dtype=bool) for _ in halves]
+
+    def test(p: np.ndarray, norm1: np.ndarray | float) -> None:
+        # element-wise over the 3 corners: much faster than a reduction along a length-3 axis
+        lo = np.minimum(np.minimum(p[:, 0], p[:, 1]), p[:, 2])
+        hi = np.maximum(np.maximum(p[:, 0], p[:, 1]), p[:, 2])
+        for sep, half in zip(seps, halves):
+            r = half * norm1
+            sep |= (lo > r) | (hi < -r)
+
+    for a in range(3):  # box normals
+        test(v[:, :, a], 1.0)
     e = np.stack([v[:, 1] - v[:, 0], v[:, 2] - v[:, 1], v[:, 0] - v[:, 2]], axis=1)  # (n, 3 edges, 3)
     axes = [np.cross(e[:, 0], e[:, 1])]  # triangle normal
-    unit = np.eye(3)
     for i in range(3):
-        for j in range(3):
-            axes.append(np.cross(e[:, i], unit[j][None, :]))
+        # edge x unit axis j, written out: (0, -e_z, e_y), (e_z, 0, -e_x), (-e_y, e_x, 0)
+        ex, ey, ez = e[:, i, 0], e[:, i, 1], e[:, i, 2]
+        zero = np.zeros_like(ex)
+        axes += [np.stack([zero, ez, -ey], axis=1), np.stack([-ez, zero, ex], axis=1),
+                 np.stack([ey, -ex, zero], axis=1)]
     for ax in axes:
-        p = np.einsum("nkc,nc->nk", v, ax)
-        r = half * np.abs(ax).sum(axis=1)
-        sep |= (p.min(axis=1) > r) | (p.max(axis=1) < -r)
-    return sep
+        test(np.einsum("nkc,nc->nk", v, ax), np.abs(ax).sum(axis=1))
+    return seps
 
 
 def touched_cells(mesh: trimesh.Trimesh, pitch: float, origin: np.ndarray, shape: tuple[int, int, int],
-                  grow: float) -> np.ndarray:
-    """Boolean array of ``shape``: cells whose box grown by ``grow`` cells (negative shrinks) meets a triangle."""
+                  grow: float | tuple[float, ...]) -> np.ndarray | tuple[np.ndarray, ...]:
+    """Boolean array of ``shape``: cells whose box grown by ``grow`` cells (negative shrinks) meets a triangle.
+
+    ``grow`` may be a tuple of amounts: then one array per amount is returned, from one pass."""
+    grows = tuple(grow) if isinstance(grow, tuple) else (float(grow),)
+    widest = max(grows)
     tri = (np.asarray(mesh.triangles, dtype=np.float64) - np.asarray(origin, dtype=np.float64)) / pitch
     dims = np.array(shape, dtype=np.int64)
-    lo = np.clip(np.floor(tri.min(axis=1) - grow), 0, dims - 1).astype(np.int64)
-    hi = np.clip(np.floor(tri.max(axis=1) + grow), 0, dims - 1).astype(np.int64)
-    inside_grid = (tri.max(axis=1) >= -grow).all(axis=1) & (tri.min(axis=1) <= dims + grow).all(axis=1)
-    keep = np.flatnonzero(inside_grid)
+    tmin = np.minimum(np.minimum(tri[:, 0], tri[:, 1]), tri[:, 2])
+    tmax = np.maximum(np.maximum(tri[:, 0], tri[:, 1]), tri[:, 2])
+    lo = np.clip(np.floor(tmin - widest), 0, dims - 1).astype(np.int64)
+    hi = np.clip(np.floor(tmax + widest), 0, dims - 1).astype(np.int64)
+    inside_grid = (tmax >= -widest).all(axis=1) & (tmin <= dims + widest).all(axis=1)
+    outs = [np.zeros(int(dims.prod()), dtype=bool) for _ in grows]
+    # A triangle whose bounding box lies inside the smallest box of one cell meets every box of that cell:
+    # no separating-axis test needed (most triangles of a fine mesh).
+    base = np.floor(tmin)
+    margin = max(0.0, -min(grows))
+    single = (inside_grid & ((tmin - base) >= margin).all(axis=1)
+              & (tmax <= base + 1 - margin).all(axis=1)
+              & (base >= 0).all(axis=1) & (base < dims).all(axis=1))
+    flat_single = np.ravel_multi_index(base[single].astype(np.int64).T, dims)
+    for out in outs:
+        out[flat_single] = True
+    keep = np.flatnonzero(inside_grid & ~single)
     n = (hi - lo + 1)[keep]
     counts = n.prod(axis=1)
-    out = np.zeros(int(dims.prod()), dtype=bool)
-    half = 0.5 + grow
+    halves = tuple(0.5 + g for g in grows)
     ends = np.cumsum(counts)
     start = 0
     while start < len(keep):
@@ -106,11 +130,12 @@ def touched_cells(mesh: trimesh.Trimesh, pitch: float, origin: np.ndarray, shape
         cell = lo[keep[t]] + np.stack([local // (nn[:, 1] * nn[:, 2]), (local // nn[:, 2]) % nn[:, 1],
                                        local % nn[:, 2]], axis=1)
         v = tri[keep[t]] - (cell + 0.5)[:, None, :]
-        hit = ~_separated(v, half)
-        flat = np.ravel_multi_index(cell[hit].T, dims)
-        out[flat] = True
+        flat = np.ravel_multi_index(cell.T, dims)
+        for out, sep in zip(outs, _separated(v, halves)):
+            out[flat[~sep]] = True
         start = stop
-    return out.reshape(shape)
+    arrays = tuple(out.reshape(shape) for out in outs)
+    return arrays if isinstance(grow, tuple) else arrays[0]
 
 
 def classify_cells(mesh: trimesh.Trimesh, pitch: float, origin: np.ndarray,
@@ -123,8 +148,8 @@ def classify_cells(mesh: trimesh.Trimesh, pitch: float, origin: np.ndarray,
     """
     origin = np.asarray(origin, dtype=np.float64)
     inside = winding_grid(mesh, pitch, origin, shape) >= 1
-    touched_closed = touched_cells(mesh, pitch, origin, shape, EPS)
-    touched_open = touched_cells(mesh, pitch, origin, shape, -EPS) & touched_closed
+    touched_closed, touched_open = touched_cells(mesh, pitch, origin, shape, (EPS, -EPS))
+    touched_open &= touched_closed
     return Cover(cover=touched_open | inside, core=inside & ~touched_closed, pitch=float(pitch), origin=origin)
 
 
