@@ -38,9 +38,10 @@ SOURCE_STL = "source.stl"
 
 
 def check_min_wall(min_wall: float, pitch: float, clearance: float) -> None:
-    """A core cell keeps pitch - 2 * clearance of material behind any cut: ``min_wall`` must fit in it."""
+    """A core cell keeps pitch - 2 * clearance of material behind any cut: ``min_wall`` must fit in it, or no
+    piece can keep the wall at this pitch (UnreachableError, exit 3)."""
     if min_wall > pitch - 2 * clearance:
-        raise BadInputError(f"{param('min_wall', format(min_wall, 'g'))} mm is more than a cell keeps between two "
+        raise UnreachableError(f"{param('min_wall', format(min_wall, 'g'))} mm is more than a cell keeps between two "
                             f"cuts ({pitch - 2 * clearance:.4g} mm at pitch {pitch:.4g} mm and clearance "
                             f"{clearance:g}); use a smaller {param('min_wall')} or fewer {param('voxels')}")
 
@@ -106,7 +107,7 @@ def compute_smooth(options, loaded, watch, bar_factory: Callable | None = None):
     """The smooth stages for ``options`` (a MakeOptions) on ``loaded``; returns a pipeline ``Computed`` with
     ``smooth`` set. Writes nothing.
 
-    Raises BadInputError (``min_wall`` too big for the pitch), UnreachableError (no core, no puzzle, a piece
+    Raises UnreachableError (``min_wall`` more than a cell keeps at this pitch, no core, no puzzle, a piece
     that cannot keep the wall, failed verification).
     """
     from .core.cover import classify_cells, inside_volumes, model_manifold

@@ -282,7 +282,7 @@ def test_cli_smooth_end_to_end_and_exit_codes(model_files, tmp_path, capsys):
     assert code == 2
     code, _, err = run_cli(capsys, "make", model_files["sphere"], "--surface", "smooth", "--min-wall", "9",
                            "--voxels", "9", "--out", tmp_path / "x")
-    assert code == 2 and "--min-wall" in one_line(err)
+    assert code == 3 and "--min-wall" in one_line(err)
     code, _, err = run_cli(capsys, "make", model_files["plate"], "--surface", "smooth", "--voxels", "10",
                            "--pieces", "6", "--out", tmp_path / "x")
     assert code == 3 and "too thin for --surface smooth" in one_line(err)
