@@ -15,10 +15,11 @@ the summary says so.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 import trimesh
@@ -26,7 +27,7 @@ import trimesh
 from . import __version__
 from .errors import BadInputError, OutputError, UnreachableError, param
 from .export.formats import ExportJob
-from .puzzle import Puzzle, VoxelGrid
+from .puzzle import VoxelGrid
 
 __all__ = ["SMOOTH_FORMATS", "SOURCE_STL", "SmoothComputed", "check_min_wall", "compute_smooth", "write_smooth",
            "write_source_stl"]

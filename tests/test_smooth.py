@@ -11,18 +11,17 @@ import manifold3d
 import numpy as np
 import pytest
 import trimesh
+from conftest import one_line, run_cli, shared_model
 
+import interlock
 from interlock.core.cover import classify_cells, inside_volumes, model_manifold, touched_cells
 from interlock.core.partition import PartitionOptions
 from interlock.core.smooth_partition import assign_shell, checks, smooth_partition
 from interlock.core.verify import verify_puzzle
 from interlock.core.voxelize import grid_shape
-import interlock
 from interlock.puzzle import DIRECTION_VECTORS
 from interlock.solids.mesh_brep import mesh_solid
 from interlock.solids.smooth import build_smooth_pieces
-
-from conftest import one_line, run_cli, shared_model
 
 
 def _trimesh(solid: manifold3d.Manifold) -> trimesh.Trimesh:

@@ -43,8 +43,8 @@ on the core labels (interlocking) and on all owned cells (disassembly / mobility
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 from scipy import ndimage
