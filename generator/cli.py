@@ -299,7 +299,8 @@ def _cmd_verify(args: argparse.Namespace) -> int:
     folder = args.folder
     record = read_puzzle_json(_puzzle_file(folder))  # an unreadable file is bad input (exit 2), not a failed check
     checks = verify_directory(folder)
-    checks.append(_volumes_check(record))
+    if record.raw.get("surface") != "smooth":  # smooth pieces are cut by the model: verify_directory checks them
+        checks.append(_volumes_check(record))
     for check in checks:
         print(f"{'ok  ' if check.ok else 'FAIL'} {check.name}: {check.detail}")
     failed = [c for c in checks if not c.ok]

@@ -352,9 +352,24 @@ def _interlocking_check(labels: np.ndarray, ids: np.ndarray, steps: Sequence[Dis
                         structural: str | None) -> Check:
     if structural is not None:
         return Check("interlocking", False, f"not checked: {structural}")
+    return stages_interlocking_check(_contact_pairs(labels), ids, steps)
+
+
+def stages_interlocking_check(pairs: Sequence[np.ndarray], ids: np.ndarray, steps: Sequence[DisassemblyStep],
+                              name: str = "interlocking") -> Check:
+    """The DESIA test at every stage of ``steps``, on blocking contacts given as edge lists.
+
+    ``pairs[axis]`` is an ``(e, 2)`` integer array of rows ``(a, b)``: piece ``b`` blocks piece ``a``
+    moving along +axis (axis 0, 1, 2 = x, y, z); ``ids`` are the sorted piece ids and ``steps`` a
+    structurally valid step list (see :func:`verify_puzzle`). Every stage with 3 or more pieces left must
+    be interlocking with the piece removed next as its only movable part, free along its own direction.
+    Returns one Check called ``name``. :mod:`interlock.core.verify_geometry` calls this with contacts
+    measured on the printed meshes.
+    """
+    ids = np.asarray(ids, dtype=np.int64)
     k = len(ids)
-    pairs = _contact_pairs(labels)
-    size = int(labels.max()) + 1
+    pairs = [np.asarray(p, dtype=np.int64).reshape(-1, 2) for p in pairs]
+    size = int(max(ids.max(initial=0), max((int(p.max(initial=0)) for p in pairs), default=0))) + 1
     removed = {int(s.piece) for s in steps}
     stays = [int(p) for p in ids if int(p) not in removed]
     anchor = stays[0] if len(stays) == 1 else None
@@ -375,16 +390,16 @@ def _interlocking_check(labels: np.ndarray, ids: np.ndarray, steps: Sequence[Dis
         present = present[present != key]
     if failures:
         more = f" ({len(failures)} of {checked} stages fail)" if len(failures) > 1 else ""
-        return Check("interlocking", False, failures[0] + more)
+        return Check(name, False, failures[0] + more)
     if checked == 1:
-        return Check("interlocking", True, f"the one stage with 3 or more pieces left ({k} pieces) is "
-                                           f"interlocking, with the piece removed next as its only movable part")
+        return Check(name, True, f"the one stage with 3 or more pieces left ({k} pieces) is "
+                                 f"interlocking, with the piece removed next as its only movable part")
     if checked == 0:
-        return Check("interlocking", True, f"no stage has 3 or more pieces ({k} pieces): nothing interlocks "
-                                           f"and nothing needs to")
-    return Check("interlocking", True, f"all {checked} stages with 3 or more pieces left ({k} down to "
-                                       f"{k - checked + 1}) are interlocking, each with the piece removed "
-                                       f"next as its only movable part")
+        return Check(name, True, f"no stage has 3 or more pieces ({k} pieces): nothing interlocks "
+                                 f"and nothing needs to")
+    return Check(name, True, f"all {checked} stages with 3 or more pieces left ({k} down to "
+                             f"{k - checked + 1}) are interlocking, each with the piece removed "
+                             f"next as its only movable part")
 
 
 def verify_puzzle(labels: np.ndarray, disassembly: Sequence[DisassemblyStep],
@@ -484,6 +499,9 @@ def verify_directory(path: Path) -> list[Check]:
     (``files.stl``): present, loadable, watertight, a valid volume, of the volume recorded in the file
     (to 1e-6 relative, or the float32 rounding of STL coordinates when that is larger), and inside the
     bounding box of the piece's voxels. One Check per item; bad data gives failed checks, not errors.
+    When ``puzzle.json`` says ``"surface": "smooth"`` the geometric checks of
+    :func:`interlock.core.verify_geometry.verify_smooth` follow (the model, the pieces inside it and inside
+    their cells, coverage, gaps, sweeps and interlocking of the printed meshes).
     """
     path = Path(path)
     file = path / "puzzle.json" if path.is_dir() else path
@@ -502,4 +520,9 @@ def verify_directory(path: Path) -> list[Check]:
         checks.append(Check("meshes", False, f"none of the {len(pieces)} pieces lists a mesh (files.stl)"))
         return checks
     checks += [_mesh_check(file.parent, piece, origin, puzzle.pitch) for piece in pieces]
+    if record.raw.get("surface") == "smooth":
+        # Smooth pieces carry the model's surface: check the printed geometry itself.
+        from .verify_geometry import verify_smooth
+
+        checks += verify_smooth(record, file.parent)
     return checks

@@ -1,0 +1,538 @@
+"""Geometric checks of a smooth puzzle folder: the printed piece meshes themselves, not their cells.
+
+A smooth puzzle (``puzzle.json`` has ``"surface": "smooth"``) keeps the model's own surface on the outside
+of its pieces, so the voxel-mesh comparisons of :mod:`interlock.core.verify` no longer describe what is
+printed. This module checks the printed meshes against the model and against each other, from the
+definitions alone (it shares no code with the generator that made them), so a mirrored, moved, grown or
+substituted piece fails with the check that it breaks named.
+
+Definitions (the contract of smooth puzzles; grid frame as everywhere: cell (i, j, k) spans
+``origin + pitch * [i, i+1] x [j, j+1] x [k, k+1]``):
+
+- ``S`` is the model, ``source.stl`` in the folder (puzzle coordinates, a closed manifold).
+- ``cells(P)`` is the union of the boxes of the cells piece ``P`` owns (its ``voxels``); ``grown(Q)``
+  the union of the boxes of the cells of another piece ``Q``, each grown by ``clearance`` on all sides.
+- The region of ``P`` is ``R(P) = cells(P) - union of grown(Q) over Q != P`` and the printed piece is
+  ``P' = S ∩ R(P)``, minus any fragment of it not connected to its main body (volume lost).
+
+Checks (each one :class:`~interlock.core.verify.Check`; volumes in mm^3, lengths in mm):
+
+``model``
+    ``source.stl`` loads as a closed, oriented 2-manifold of positive volume.
+``solids``
+    every piece STL loads as a closed, oriented 2-manifold (manifold3d accepts it) of one body
+    (``decompose`` gives one part).
+``inside model``
+    ``vol(P - S) <= tol(P)`` for every piece.
+``inside cells``
+    ``vol(P - R(P)) <= tol(P)``: the voxel labels really describe the piece, and its faces towards other
+    pieces are eroded by at least ``clearance``. A mirrored, rotated, moved or substituted piece sticks out
+    of its region (or of the model) and fails here.
+``cover``
+    ``vol(S - union of all owned cells) <= tol(S)``: the owned cells cover the model.
+``coverage``
+    for every piece, the parts of ``S ∩ R(P)`` (``decompose``) that the piece meets are filled by it:
+    ``vol(part - P) <= tol(P)``; the parts it does not meet are the lost fragments. Reported with the
+    balance ``vol(S) = sum vol(P') + gaps + lost`` (gaps = ``vol(S) - sum vol(S ∩ R(P))``), and compared with
+    ``lost_volume`` when ``puzzle.json`` records one.
+``gaps``
+    every pair of pieces whose bounding boxes come within ``2 * clearance`` is at least
+    ``2 * clearance - gap_tol`` apart (manifold3d ``min_gap``). Under the definitions the gap is exactly
+    ``2 * clearance`` across a face shared by two pieces; it can only be smaller (down to
+    ``sqrt(2) * clearance``) where ``S`` has a concave edge lying exactly on grid planes between two
+    pieces' cells whose other neighbours are unowned, which a real scanned or smooth model does not have.
+``slides``
+    each disassembly step moves its piece to infinity without collision. The swept volume of ``P`` along
+    ``d`` is exact: ``sweep(P) = P ∪ {x + t d: x on a triangle of P facing +d, t >= 0}`` (a point of the
+    sweep outside ``P`` lies on a segment from ``P`` along ``d`` that leaves ``P`` through a triangle facing
+    ``+d``). The triangles facing ``+d`` are grouped into edge-connected patches; a patch whose projection
+    along ``d`` is one-to-one (its projected triangles' areas add up to the area of their union, to 1e-6
+    relative: manifold3d's 2-D unions round to 1e-8 mm) is swept as
+    one closed solid (the patch, its copy on a plane beyond every remaining piece, and vertical walls on its
+    boundary edges), any other patch triangle by triangle. A step collides when any of these solids (or
+    ``P`` itself) meets a piece still in place with volume above ``block_tol``.
+``interlocking (geometry)``
+    the directional blocking graphs of the printed pieces: an edge ``A -> B`` in ``G(d)`` when ``A``
+    translated by ``delta`` along ``d`` meets ``B`` with volume above ``block_tol``, tested for the pairs
+    whose bounding boxes meet after that shift; ``delta = max(pitch / 4, 4 * clearance)`` (at most
+    ``pitch / 2``), well above the ``2 * clearance`` gap, so an edge means real material in the way within a
+    quarter cell. The same strongly-connected-components test as the voxel check
+    (:func:`interlock.core.verify.stages_interlocking_check`) then runs at every stage. A missing edge only
+    makes a group look movable, so a pass is sound: every group of pieces except the key (and its
+    complement) collides when nudged by ``delta`` along any of the six directions.
+
+Tolerances. STL stores float32 coordinates: a vertex the generator computed exactly is off by at most
+``|x| * 2^-24`` per coordinate, ``|x| * 2^-24 * sqrt(3)`` in all. Where the piece's surface should lie on
+the model's surface or on a cell plane, that leaves slivers of thickness at most that, so the volume of
+``P - S`` or ``P - R(P)`` of an exact piece is at most ``area(P) * extent * 2^-24 * sqrt(3)``, ``extent``
+being the largest coordinate magnitude. ``tol(P) = area(P) * extent * 2^-22 + 1e-9 * pitch^3`` (2.3 times
+that bound); ``gap_tol = extent * 2^-21`` (both meshes rounded, 2.3 times the bound); ``block_tol = 1e-6 *
+pitch^3``, far above the noise of an intersection of disjoint meshes (0) and far below the overlap of a
+real collision (at least ``(delta - 2 * clearance)`` times a contact area).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import manifold3d
+import numpy as np
+import scipy.sparse
+from scipy import ndimage
+from scipy.sparse.csgraph import connected_components
+
+from ..puzzle import DIRECTION_VECTORS, DisassemblyStep
+from ..puzzle_file import PuzzleRecord
+from .verify import Check, stages_interlocking_check
+
+__all__ = [
+    "SOURCE_STL",
+    "is_smooth",
+    "load_solid",
+    "cells_solid",
+    "piece_region",
+    "sweep_solids",
+    "verify_smooth",
+    "GEOMETRY_CHECKS",
+]
+
+#: The model file of a smooth puzzle folder (S in puzzle coordinates).
+SOURCE_STL = "source.stl"
+#: Names of the geometric checks, in the order :func:`verify_smooth` returns them.
+GEOMETRY_CHECKS: tuple[str, ...] = ("model", "solids", "inside model", "inside cells", "cover", "coverage",
+                                    "gaps", "slides", "interlocking (geometry)")
+_NO_ERROR = manifold3d.Error.NoError
+_BLOCK_FRACTION = 0.25
+_BLOCK_VOLUME = 1e-6
+
+
+def is_smooth(record: PuzzleRecord) -> bool:
+    """Whether a ``puzzle.json`` describes a smooth puzzle (``"surface": "smooth"``)."""
+    return record.raw.get("surface") == "smooth"
+
+
+# --------------------------------------------------------------------------------------------------
+# meshes
+
+
+def load_solid(path: Path) -> tuple[manifold3d.Manifold | None, float, str]:
+    """A mesh file as a manifold3d solid: ``(solid, surface area, problem)``.
+
+    ``solid`` is None and ``problem`` one line when the file is missing, unreadable, empty, not a closed
+    oriented 2-manifold or of non-positive volume; ``problem`` is ``""`` otherwise. Never raises.
+    """
+    path = Path(path)
+    if not path.is_file():
+        return None, 0.0, "file not found"
+    try:
+        import trimesh
+
+        mesh = trimesh.load(str(path), force="mesh")
+    except Exception as err:  # noqa: BLE001 - any loader failure is a failed check, never a crash
+        return None, 0.0, f"cannot be loaded ({type(err).__name__}: {' '.join(str(err).split())[:80]})"
+    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+        return None, 0.0, "holds no triangles"
+    if not mesh.is_watertight:
+        return None, 0.0, f"not closed ({len(mesh.faces)} triangles, some edges not shared by two)"
+    if not mesh.is_winding_consistent:
+        return None, 0.0, "inconsistent triangle winding"
+    solid = manifold3d.Manifold(manifold3d.Mesh(vert_properties=np.asarray(mesh.vertices, dtype=np.float32),
+                                                tri_verts=np.asarray(mesh.faces, dtype=np.uint32)))
+    if solid.status() != _NO_ERROR:
+        return None, 0.0, f"not a 2-manifold ({solid.status().name})"
+    if not solid.volume() > 0:
+        return None, 0.0, f"volume {solid.volume():.6g} is not positive (inside out?)"
+    return solid, float(solid.surface_area()), ""
+
+
+def _runs(cells: np.ndarray) -> np.ndarray:
+    """Cells merged into runs along x: rows ``(i0, j, k, i1)`` with cells ``i0..i1-1`` all present."""
+    cells = np.unique(np.asarray(cells, dtype=np.int64).reshape(-1, 3), axis=0)
+    order = np.lexsort((cells[:, 0], cells[:, 2], cells[:, 1]))
+    c = cells[order]
+    new = np.ones(len(c), dtype=bool)
+    new[1:] = (c[1:, 1] != c[:-1, 1]) | (c[1:, 2] != c[:-1, 2]) | (c[1:, 0] != c[:-1, 0] + 1)
+    starts = np.flatnonzero(new)
+    stops = np.append(starts[1:], len(c))
+    return np.column_stack([c[starts], c[stops - 1, 0] + 1])
+
+
+def cells_solid(cells: np.ndarray, pitch: float, origin: Sequence[float], grow: float = 0.0) -> manifold3d.Manifold:
+    """The union of the boxes of ``cells`` ((n, 3) indices), each grown by ``grow`` mm on all sides."""
+    o = np.asarray(origin, dtype=np.float64)
+    boxes = []
+    for i0, j, k, i1 in _runs(cells):
+        lo = o + pitch * np.array([i0, j, k], dtype=np.float64) - grow
+        size = pitch * np.array([i1 - i0, 1, 1], dtype=np.float64) + 2 * grow
+        boxes.append(manifold3d.Manifold.cube(size.tolist()).translate(lo.tolist()))
+    if not boxes:
+        return manifold3d.Manifold()
+    return manifold3d.Manifold.batch_boolean(boxes, manifold3d.OpType.Add)
+
+
+def piece_region(labels: np.ndarray, piece: int, pitch: float, origin: Sequence[float],
+                 clearance: float) -> manifold3d.Manifold:
+    """``R(P)``: the piece's cells minus every other piece's cells grown by ``clearance``.
+
+    Only the other pieces' cells among the 26 neighbours of the piece's cells can reach it (``clearance``
+    is below half the pitch).
+    """
+    labels = np.asarray(labels)
+    mine = labels == piece
+    near = ndimage.binary_dilation(mine, structure=np.ones((3, 3, 3), dtype=bool)) & (labels > 0) & ~mine
+    own = cells_solid(np.argwhere(mine), pitch, origin)
+    if not near.any():
+        return own
+    return own - cells_solid(np.argwhere(near), pitch, origin, grow=clearance)
+
+
+# --------------------------------------------------------------------------------------------------
+# sweeps
+
+
+def _frame(direction: str) -> np.ndarray:
+    """A rotation (signed permutation, det +1) taking ``direction`` to +z."""
+    d = np.array(DIRECTION_VECTORS[direction], dtype=np.float64)
+    axis = int(np.flatnonzero(d)[0])
+    rows = {2: [[1, 0, 0], [0, 1, 0], [0, 0, 1]], 0: [[0, 1, 0], [0, 0, 1], [1, 0, 0]],
+            1: [[0, 0, 1], [1, 0, 0], [0, 1, 0]]}[axis]
+    m = np.array(rows, dtype=np.float64)
+    if d[axis] < 0:
+        m = np.diag([1.0, -1.0, -1.0]) @ m  # turn half a turn about the new x axis
+    return m
+
+
+def _affine(m: np.ndarray) -> list[list[float]]:
+    return np.column_stack([m, np.zeros(3)]).tolist()
+
+
+def _extruded(verts: np.ndarray, tris: np.ndarray, height: float) -> manifold3d.Manifold:
+    """The solid between a surface patch facing +z (one-to-one over the xy plane) and the plane z = height."""
+    used, local = np.unique(tris, return_inverse=True)
+    t = local.reshape(-1, 3)
+    n = len(used)
+    bottom = verts[used]
+    top = bottom.copy()
+    top[:, 2] = height
+    # boundary edges: directed edges whose reverse is not in the patch
+    e = np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]])
+    codes = e[:, 0] * n + e[:, 1]
+    reverse = e[:, 1] * n + e[:, 0]
+    boundary = e[~np.isin(codes, reverse)]
+    a, b = boundary[:, 0], boundary[:, 1]
+    walls = np.concatenate([np.column_stack([a, b, b + n]), np.column_stack([a, b + n, a + n])])
+    faces = np.concatenate([t[:, ::-1], t + n, walls])
+    mesh = manifold3d.Mesh(vert_properties=np.concatenate([bottom, top]).astype(np.float32),
+                           tri_verts=faces.astype(np.uint32))
+    return manifold3d.Manifold(mesh)
+
+
+def sweep_solids(solid: manifold3d.Manifold, direction: str, reach: float) -> list[manifold3d.Manifold]:
+    """Closed solids whose union with ``solid`` is its sweep along ``direction`` up to ``reach``.
+
+    ``reach`` is the coordinate along ``direction`` (signed: for ``-x`` it is ``-x``) beyond which nothing
+    matters; the solids end on that plane. See the module docstring for why the union is the exact sweep.
+    """
+    m = _frame(direction)
+    mesh = solid.to_mesh()
+    verts = np.asarray(mesh.vert_properties, dtype=np.float64)[:, :3] @ m.T
+    tris = np.asarray(mesh.tri_verts, dtype=np.int64)
+    p0, p1, p2 = verts[tris[:, 0]], verts[tris[:, 1]], verts[tris[:, 2]]
+    nz = (p1[:, 0] - p0[:, 0]) * (p2[:, 1] - p0[:, 1]) - (p1[:, 1] - p0[:, 1]) * (p2[:, 0] - p0[:, 0])
+    forward = np.flatnonzero(nz > 0)
+    if len(forward) == 0:
+        return []
+    height = max(float(reach), float(verts[:, 2].max())) + 1.0
+    ft = tris[forward]
+    # edge-connected patches of forward triangles
+    e = np.concatenate([ft[:, [0, 1]], ft[:, [1, 2]], ft[:, [2, 0]]])
+    owner = np.tile(np.arange(len(ft)), 3)
+    key = np.minimum(e[:, 0], e[:, 1]) * len(verts) + np.maximum(e[:, 0], e[:, 1])
+    order = np.argsort(key, kind="stable")
+    same = np.flatnonzero(key[order][1:] == key[order][:-1])
+    graph = scipy.sparse.coo_matrix((np.ones(len(same)), (owner[order][same], owner[order][same + 1])),
+                                    shape=(len(ft), len(ft)))
+    count, patch = connected_components(graph, directed=False)
+    out = []
+    back = _affine(m.T)
+    for p in range(count):
+        members = ft[patch == p]
+        area_sum = 0.5 * float(nz[forward][patch == p].sum())
+        polys = [verts[tri][:, :2] for tri in members]
+        union = manifold3d.CrossSection(polys).area() if len(members) > 1 else area_sum
+        pieces = [members] if abs(union - area_sum) <= 1e-6 * area_sum else \
+            [members[n:n + 1] for n in range(len(members))]
+        for group in pieces:
+            ext = _extruded(verts, group, height)
+            if ext.status() != _NO_ERROR:
+                ext = manifold3d.Manifold.batch_boolean(
+                    [_extruded(verts, group[n:n + 1], height) for n in range(len(group))], manifold3d.OpType.Add)
+            out.append(ext.transform(back))
+    return out
+
+
+# --------------------------------------------------------------------------------------------------
+# the checks
+
+
+@dataclass
+class _Piece:
+    id: int
+    solid: manifold3d.Manifold
+    area: float
+    lo: np.ndarray
+    hi: np.ndarray
+
+
+def _bounds(solid: manifold3d.Manifold) -> tuple[np.ndarray, np.ndarray]:
+    box = np.asarray(solid.bounding_box(), dtype=np.float64)
+    return box[:3], box[3:]
+
+
+def _overlap(lo_a, hi_a, lo_b, hi_b, margin: float = 0.0) -> bool:
+    return bool(np.all(lo_a - margin < hi_b) and np.all(lo_b - margin < hi_a))
+
+
+def _first(problems: list[str], total: int, what: str) -> str:
+    more = f" ({len(problems)} of {total} {what})" if len(problems) > 1 else ""
+    return problems[0] + more
+
+
+def verify_smooth(record: PuzzleRecord, folder: Path) -> list[Check]:
+    """The geometric checks of a smooth puzzle folder (see the module docstring), in
+    :data:`GEOMETRY_CHECKS` order. ``folder`` holds ``puzzle.json``, ``source.stl`` and the piece files
+    listed in ``files.stl``. Bad data gives failed checks (``not checked: ...`` for the checks it makes
+    impossible), never an exception.
+    """
+    folder = Path(folder)
+    puzzle = record.puzzle
+    pitch, clearance = float(puzzle.pitch), float(record.clearance)
+    origin = np.asarray(puzzle.origin, dtype=np.float64)
+    labels = np.asarray(puzzle.labels)
+    started = time.perf_counter()
+    checks: dict[str, Check] = {}
+
+    def skip(names: Sequence[str], why: str) -> list[Check]:
+        for name in names:
+            checks.setdefault(name, Check(name, False, f"not checked: {why}"))
+        return [checks[n] for n in GEOMETRY_CHECKS]
+
+    if not 0 < clearance < pitch / 2:
+        checks["model"] = Check("model", False, f"clearance {clearance:g} mm is not between 0 and half the "
+                                                f"pitch {pitch:g} mm")
+        return skip(GEOMETRY_CHECKS, "the clearance is out of range")
+
+    model, model_area, problem = load_solid(folder / SOURCE_STL)
+    if model is None:
+        checks["model"] = Check("model", False, f"{SOURCE_STL}: {problem}")
+    else:
+        checks["model"] = Check("model", True, f"{SOURCE_STL}: closed manifold, {model.num_tri()} triangles, "
+                                               f"volume {model.volume():.6g} mm^3")
+
+    pieces: dict[int, _Piece] = {}
+    problems = []
+    bodies = 0
+    for entry in sorted(record.pieces, key=lambda p: p["id"]):
+        pid = int(entry["id"])
+        name = entry.get("files", {}).get("stl")
+        if name is None or Path(name).is_absolute() or ".." in Path(name).parts:
+            problems.append(f"piece {pid}: no usable mesh path in puzzle.json (files.stl = {name!r})")
+            continue
+        solid, area, problem = load_solid(folder / name)
+        if solid is None:
+            problems.append(f"piece {pid} ({name}): {problem}")
+            continue
+        parts = len(solid.decompose())
+        if parts != 1:
+            problems.append(f"piece {pid} ({name}): {parts} separate bodies, expected one")
+            continue
+        bodies += 1
+        lo, hi = _bounds(solid)
+        pieces[pid] = _Piece(pid, solid, area, lo, hi)
+    count = len(record.pieces)
+    if problems:
+        checks["solids"] = Check("solids", False, _first(problems, count, "pieces fail"))
+    else:
+        tris = sum(p.solid.num_tri() for p in pieces.values())
+        checks["solids"] = Check("solids", True, f"each of the {count} pieces is one closed manifold body "
+                                                 f"({tris} triangles in all)")
+    if model is None or problems:
+        return skip(GEOMETRY_CHECKS, "the model or a piece mesh is unusable")
+
+    corners = np.array([origin, origin + pitch * np.array(labels.shape)])
+    extent = float(max(np.abs(corners).max(), *(np.abs(np.concatenate([p.lo, p.hi])).max()
+                                                 for p in pieces.values())))
+    floor = 1e-9 * pitch**3
+
+    def tol(area: float) -> float:
+        return area * extent * 2.0**-22 + floor
+
+    # inside model, inside cells, coverage: per piece
+    outside, uncelled, unfilled = [], [], []
+    worst_out = worst_cell = worst_fill = 0.0
+    lost = 0.0
+    region_total = 0.0
+    for pid, piece in pieces.items():
+        t = tol(piece.area)
+        v_out = (piece.solid - model).volume()
+        worst_out = max(worst_out, v_out)
+        if v_out > t:
+            outside.append(f"piece {pid}: {v_out:.4g} mm^3 lies outside the model (allowed {t:.2g})")
+        region = piece_region(labels, pid, pitch, origin, clearance)
+        v_cell = (piece.solid - region).volume()
+        worst_cell = max(worst_cell, v_cell)
+        if v_cell > t:
+            uncelled.append(f"piece {pid}: {v_cell:.4g} mm^3 lies outside its {int((labels == pid).sum())} "
+                            f"cells eroded by the clearance against the other pieces (allowed {t:.2g})")
+        expected = model ^ region
+        region_total += expected.volume()
+        for part in expected.decompose():
+            v_part = part.volume()
+            met = (part ^ piece.solid).volume()
+            if met <= t:
+                lost += v_part
+                continue
+            missing = v_part - met
+            worst_fill = max(worst_fill, missing)
+            if missing > t:
+                unfilled.append(f"piece {pid}: {missing:.4g} mm^3 of the model inside its region is not in "
+                                f"the piece (allowed {t:.2g})")
+    checks["inside model"] = (Check("inside model", False, _first(outside, count, "pieces stick out"))
+                              if outside else
+                              Check("inside model", True, f"every piece lies inside the model (largest "
+                                                          f"excess {worst_out:.2g} mm^3)"))
+    checks["inside cells"] = (Check("inside cells", False, _first(uncelled, count, "pieces stick out"))
+                              if uncelled else
+                              Check("inside cells", True, f"every piece lies inside its cells eroded by "
+                                                          f"{clearance:g} mm against the other pieces "
+                                                          f"(largest excess {worst_cell:.2g} mm^3)"))
+    owned = cells_solid(np.argwhere(labels > 0), pitch, origin)
+    v_uncovered = (model - owned).volume()
+    if v_uncovered > tol(model_area):
+        checks["cover"] = Check("cover", False, f"{v_uncovered:.4g} mm^3 of the model lies in no owned cell "
+                                                f"(allowed {tol(model_area):.2g})")
+    else:
+        checks["cover"] = Check("cover", True, f"the {int((labels > 0).sum())} owned cells cover the model "
+                                               f"(uncovered {v_uncovered:.2g} mm^3)")
+    v_model = model.volume()
+    v_pieces = sum(p.solid.volume() for p in pieces.values())
+    gaps = v_model - region_total
+    balance = (f"model {v_model:.6g} = pieces {v_pieces:.6g} + gaps {gaps:.6g} + lost {lost:.4g} "
+               f"+ rest {v_model - v_pieces - gaps - lost:.2g} mm^3")
+    reported = record.raw.get("lost_volume")
+    if unfilled:
+        checks["coverage"] = Check("coverage", False, _first(unfilled, count, "pieces incomplete"))
+    elif isinstance(reported, (int, float)) and abs(float(reported) - lost) > tol(model_area):
+        checks["coverage"] = Check("coverage", False, f"puzzle.json reports {float(reported):.6g} mm^3 lost but "
+                                                      f"the dropped fragments hold {lost:.6g} mm^3; {balance}")
+    else:
+        checks["coverage"] = Check("coverage", True, f"each piece fills the model inside its region (largest "
+                                                     f"shortfall {worst_fill:.2g} mm^3); {balance}")
+
+    # gaps between neighbouring pieces
+    ids = sorted(pieces)
+    gap_tol = extent * 2.0**-21
+    need = 2 * clearance - gap_tol
+    close, tested, smallest = [], 0, math.inf
+    for n, a in enumerate(ids):
+        for b in ids[n + 1:]:
+            pa, pb = pieces[a], pieces[b]
+            if not _overlap(pa.lo, pa.hi, pb.lo, pb.hi, 2 * clearance + gap_tol):
+                continue
+            tested += 1
+            gap = pa.solid.min_gap(pb.solid, 4 * clearance)
+            smallest = min(smallest, gap)
+            if gap < need:
+                close.append(f"pieces {a} and {b} are {gap:.6g} mm apart, less than 2 x clearance = "
+                             f"{2 * clearance:g} mm")
+    checks["gaps"] = (Check("gaps", False, _first(close, tested, "neighbouring pairs too close")) if close else
+                      Check("gaps", True, f"all {tested} neighbouring pairs are at least {2 * clearance:g} mm "
+                                          f"apart (smallest {smallest:.6g} mm, allowed {gap_tol:.1g} less)"))
+
+    # slides and geometric interlocking need a usable step list
+    steps = list(puzzle.disassembly)
+    seen: set[int] = set()
+    structural = None
+    if len(steps) != len(ids) - 1:
+        structural = f"{len(steps)} steps for {len(ids)} pieces, expected {len(ids) - 1}"
+    for s, step in enumerate(steps, start=1):
+        if int(step.piece) in seen:
+            structural = f"step {s}: piece {step.piece} is removed again"
+        seen.add(int(step.piece))
+    if structural is not None:
+        return skip(("slides", "interlocking (geometry)"), structural)
+
+    block_tol = _BLOCK_VOLUME * pitch**3
+    checks["slides"] = _slides_check(pieces, steps, block_tol)
+    delta = min(max(_BLOCK_FRACTION * pitch, 4 * clearance), pitch / 2)
+    pairs = _blocking_pairs(pieces, delta, block_tol)
+    check = stages_interlocking_check(pairs, np.asarray(ids, dtype=np.int64), steps, "interlocking (geometry)")
+    edges = sum(len(p) for p in pairs)
+    checks["interlocking (geometry)"] = Check(check.name, check.ok, f"{check.detail} (printed geometry: "
+                                              f"{edges} blocking contacts at a {delta:g} mm nudge; "
+                                              f"{time.perf_counter() - started:.1f} s for the geometric checks)")
+    return [checks[n] for n in GEOMETRY_CHECKS]
+
+
+def _slides_check(pieces: dict[int, _Piece], steps: Sequence[DisassemblyStep], block_tol: float) -> Check:
+    present = set(pieces)
+    hits = []
+    for s, step in enumerate(steps, start=1):
+        pid = int(step.piece)
+        present.discard(pid)
+        moving = pieces[pid]
+        d = np.array(DIRECTION_VECTORS[step.direction], dtype=np.float64)
+        axis = int(np.flatnonzero(d)[0])
+        sign = float(d[axis])
+        # the sweep's box: the piece's box stretched to infinity along d
+        lo, hi = moving.lo.copy(), moving.hi.copy()
+        if sign > 0:
+            hi[axis] = math.inf
+        else:
+            lo[axis] = -math.inf
+        ahead = [q for q in sorted(present) if _overlap(lo, hi, pieces[q].lo, pieces[q].hi)]
+        if not ahead:
+            continue
+        reach = max(sign * (pieces[q].hi[axis] if sign > 0 else pieces[q].lo[axis]) for q in ahead)
+        solids = [moving.solid, *sweep_solids(moving.solid, step.direction, reach)]
+        hit = None
+        for q in ahead:
+            for part in solids:
+                v = (part ^ pieces[q].solid).volume()
+                if v > block_tol:
+                    hit = (q, v)
+                    break
+            if hit:
+                break
+        if hit:
+            hits.append(f"stage {s}: piece {pid} sliding {step.direction} hits piece {hit[0]} "
+                        f"({hit[1]:.4g} mm^3 of its volume lies in the swept path)")
+    if hits:
+        return Check("slides", False, _first(hits, len(steps), "steps collide"))
+    return Check("slides", True, f"each of the {len(steps)} steps sweeps its printed piece to infinity without "
+                                 f"meeting the pieces still in place")
+
+
+def _blocking_pairs(pieces: dict[int, _Piece], delta: float, block_tol: float) -> list[np.ndarray]:
+    """Per axis, rows (a, b): piece a moved by ``delta`` along +axis meets piece b with positive volume."""
+    ids = sorted(pieces)
+    out: list[list[tuple[int, int]]] = [[], [], []]
+    for axis in range(3):
+        shift = np.zeros(3)
+        shift[axis] = delta
+        moved = {p: pieces[p].solid.translate(shift.tolist()) for p in ids}
+        for a in ids:
+            pa = pieces[a]
+            for b in ids:
+                if a == b:
+                    continue
+                pb = pieces[b]
+                if not _overlap(pa.lo + shift, pa.hi + shift, pb.lo, pb.hi):
+                    continue
+                if (moved[a] ^ pb.solid).volume() > block_tol:
+                    out[axis].append((a, b))
+    return [np.array(rows, dtype=np.int64).reshape(-1, 2) for rows in out]
