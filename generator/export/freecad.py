@@ -17,9 +17,9 @@ from pathlib import Path
 import numpy as np
 
 from .. import __version__
-from ..solids.erosion import eroded_boxes
+from ..solids.erosion import eroded_boxes, region_boxes
 from ..errors import BadInputError, OutputError
-from .scad import render_template
+from .scad import SmoothSurface, render_template
 from ..show.palette import piece_colors
 from ..puzzle import Puzzle, piece_label, piece_stem
 
@@ -34,13 +34,67 @@ def _tuple(values) -> str:
     return "(" + ", ".join(str(int(v)) for v in values) + ")"
 
 
-def macro_source(puzzle: Puzzle, clearance: float) -> str:
-    """The text of ``puzzle_freecad.py`` for a puzzle eroded by ``clearance`` mm (the sheet's default)."""
+#: The smooth macro's extra definitions (``@SOURCE@`` is the model's file name as a Python literal).
+_SMOOTH_DEFS = '''# ---------------------------------------------------------------------------------------------------------
+# SMOOTH PUZZLE: the boxes of each piece are its cells, eroded by clearance only against the other pieces;
+# the piece is that fused body in common with the model (SOURCE_STL, in model coordinates, next to this
+# macro), so the model's own surface is kept and clearance stays live. The model is read as a mesh, sewn
+# into a solid (Part.Shape.makeShapeFromMesh) and checked with isValid.
+SOURCE_STL = @SOURCE@
+
+
+def _model_solid():
+    import Mesh
+    import Part
+
+    here = globals().get("__file__")
+    folder = os.path.dirname(os.path.abspath(here)) if here else os.getcwd()
+    mesh = Mesh.Mesh(os.path.join(folder, SOURCE_STL))
+    shell = Part.Shape()
+    shell.makeShapeFromMesh(mesh.Topology, 1e-6)
+    solid = Part.Solid(Part.Shell(shell.Faces))
+    if solid.Volume < 0:
+        solid.reverse()
+    if not solid.isValid():
+        raise RuntimeError("%s did not sew into a valid solid" % SOURCE_STL)
+    return solid
+
+
+def _smooth(doc, bodies):
+    """Each piece body in common with the model; returns [(common, rgb, hidden objects)]."""
+    model = doc.addObject("Part::Feature", "Model")
+    model.Label = "model (%s)" % SOURCE_STL
+    model.Shape = _model_solid()
+    out = []
+    for n, (body, rgb, parts) in enumerate(bodies):
+        common = doc.addObject("Part::Common", body.Name + "_smooth")
+        common.Base = body
+        common.Tool = model
+        common.Refine = False
+        label = body.Label
+        body.Label = label + " cells"  # labels are unique: free the piece's name first
+        common.Label = label
+        hidden = list(parts) + ([body] if body not in parts else [])
+        out.append((common, rgb, hidden + ([model] if n == 0 else [])))
+    doc.recompute()
+    return out
+
+
+'''
+
+
+def macro_source(puzzle: Puzzle, clearance: float, smooth: SmoothSurface | None = None) -> str:
+    """The text of ``puzzle_freecad.py`` for a puzzle eroded by ``clearance`` mm (the sheet's default).
+
+    With ``smooth`` each piece's boxes are its cells eroded against the other pieces only and the piece is
+    their fusion in common with the model ``smooth.source`` (beside the macro); without it the output is
+    the voxel macro, unchanged.
+    """
     count = puzzle.piece_count
     colors = piece_colors(count)
     entries = []
     for piece in range(1, count + 1):
-        boxes = eroded_boxes(puzzle.piece_voxels(piece))
+        boxes = eroded_boxes(puzzle.piece_voxels(piece)) if smooth is None else region_boxes(puzzle.labels, piece)
         rows = []
         for m in range(len(boxes)):
             rows.append("(" + ", ".join(_tuple(v[m]) for v in (boxes.lo_cell, boxes.lo_sign, boxes.hi_cell,
@@ -59,19 +113,22 @@ def macro_source(puzzle: Puzzle, clearance: float) -> str:
         "CLEARANCE": repr(float(clearance)),
         "ORIGIN": "(" + ", ".join(repr(float(v)) for v in origin) + ")",
         "PIECES": "[\n" + "\n".join(entries) + "\n]",
+        "SMOOTH_DEFS": "" if smooth is None else _SMOOTH_DEFS.replace("@SOURCE@", repr(str(smooth.source))),
+        "SMOOTH_CALL": "" if smooth is None else "    bodies = _smooth(doc, bodies)\n",
     }
     return render_template("puzzle_freecad.py.in", values)
 
 
-def write_freecad_macro(puzzle: Puzzle, clearance: float, out_dir: Path | str) -> Path:
-    """Write ``puzzle_freecad.py`` into ``out_dir`` and return its path."""
+def write_freecad_macro(puzzle: Puzzle, clearance: float, out_dir: Path | str,
+                        smooth: SmoothSurface | None = None) -> Path:
+    """Write ``puzzle_freecad.py`` into ``out_dir`` and return its path (``smooth``: see :func:`macro_source`)."""
     if not 0.0 < clearance < puzzle.pitch / 2.0:
         raise BadInputError(f"clearance {clearance:g} mm must lie strictly between 0 and pitch/2 = "
                             f"{puzzle.pitch / 2:g} mm")
     out = Path(out_dir) / "puzzle_freecad.py"
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(macro_source(puzzle, clearance), encoding="utf-8")
+        out.write_text(macro_source(puzzle, clearance, smooth), encoding="utf-8")
     except OSError as err:
         raise OutputError(f"cannot write {out}: {err.strerror or err}") from err
     return out

@@ -20,7 +20,7 @@ from typing import Mapping
 import numpy as np
 
 from .. import __version__
-from ..solids.erosion import ParametricBoxes, eroded_boxes, piece_mesh, refined_occupancy
+from ..solids.erosion import ParametricBoxes, eroded_boxes, piece_mesh, refined_occupancy, region_boxes, region_occupancy
 from ..errors import BadInputError, OutputError
 from ..show.palette import piece_colors
 from ..solids.plate import PlateLayout, layout_plates
@@ -35,7 +35,24 @@ __all__ = [
     "piece_meshes",
     "scad_source",
     "write_scad",
+    "SmoothSurface",
 ]
+
+
+@dataclass(frozen=True)
+class SmoothSurface:
+    """What the CAD exporters need to write a smooth puzzle (``"surface": "smooth"``) live.
+
+    ``source`` is the model's file name as the CAD file should open it, relative to the CAD file's folder
+    (``"source.stl"``: S in puzzle coordinates); ``meshes`` are the printed pieces by id (model coordinates),
+    used only for the numbers a CAD file cannot cheaply re-derive (bounding boxes and the plate layout).
+    Each piece is then written as ``intersection() { import(source); <its cells eroded by `clearance`
+    against the other pieces> }`` (the FreeCAD macro: the same boxes, fused, ``Part::Common`` with the
+    model), so ``clearance`` and ``bevel`` stay live.
+    """
+
+    source: str
+    meshes: Mapping[int, object]
 
 
 def template_path(name: str) -> Path:
@@ -103,7 +120,11 @@ def convex_edges(cells: np.ndarray) -> ConvexEdges:
     exactly one of the four sub-boxes around it is kept; consecutive sub-boxes with the same kept quadrant
     form one run.
     """
-    kept, offset = refined_occupancy(cells)
+    return _convex_runs(*refined_occupancy(cells))
+
+
+def _convex_runs(kept: np.ndarray, offset: np.ndarray) -> ConvexEdges:
+    """The convex edges of a refined occupancy grid ``kept`` whose index 0 is refined index ``offset``."""
     rows: list[tuple[int, int, int, int, int, int, int]] = []
     for a in range(3):
         b, c = (a + 1) % 3, (a + 2) % 3
@@ -141,6 +162,23 @@ def piece_meshes(puzzle: Puzzle, clearance: float) -> dict[int, object]:
     }
 
 
+#: The smooth file's model, inserted before the piece modules (``@SOURCE@`` is the quoted file name).
+_SMOOTH_SCAD = """// ---------------------------------------------------------------------------------------------------------
+// SMOOTH PUZZLE: each piece below is the model (source_file, in model coordinates) cut by the piece's cells,
+// whose faces towards other pieces move inward by `clearance` (two pieces end up 2*clearance apart); the
+// model's own surface is kept as it is. `bevel` chamfers the convex edges of those cells (where they lie
+// inside the model). OpenSCAD 2021 renders the intersection with CGAL: allow a while for big models.
+source_file = @SOURCE@;  // the model, relative to this file
+module _model() { translate(-origin) import(source_file, convexity = 10); }
+
+"""
+
+
+def _scad_string(text: str) -> str:
+    """An OpenSCAD string literal."""
+    return '"' + text.replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
 def _num(value: float) -> str:
     """The shortest text that reads back as the same double (``10`` for whole numbers)."""
     value = float(value)
@@ -166,10 +204,16 @@ def _module_name(piece: int, count: int) -> str:
     return piece_stem(piece, count).replace("-", "_")
 
 
-def _piece_module(piece: int, count: int, cells: np.ndarray) -> tuple[str, str]:
-    """(module source, bounding-box expression) of one piece."""
-    boxes = eroded_boxes(cells)
-    edges = convex_edges(cells)
+def _piece_module(piece: int, count: int, cells: np.ndarray,
+                  labels: np.ndarray | None = None) -> tuple[str, str]:
+    """(module source, bounding-box expression) of one piece; with ``labels`` the smooth piece (the model cut
+    by the piece's cells eroded against the other pieces only)."""
+    if labels is None:
+        boxes = eroded_boxes(cells)
+        edges = convex_edges(cells)
+    else:
+        boxes = region_boxes(labels, piece)
+        edges = _convex_runs(*region_occupancy(labels, piece))
     lines = [f"// {piece_label(piece, count)}: {len(cells)} cells, {len(boxes)} boxes, {len(edges)} convex edges",
              f"module {_module_name(piece, count)}() {{", "    _bevelled(["]
     edge_rows = []
@@ -179,12 +223,14 @@ def _piece_module(piece: int, count: int, cells: np.ndarray) -> tuple[str, str]:
                   str(int(edges.inward[n, 0])), str(int(edges.inward[n, 1]))]
         edge_rows.append("        [" + ", ".join(fields) + "]")
     lines.append(",\n".join(edge_rows))
-    lines += ["    ]) union() {"]
+    pad = "        " if labels is None else "            "
+    lines += ["    ]) union() {"] if labels is None else ["    ]) intersection() {", "        _model();",
+                                                          "        union() {"]
     for m in range(len(boxes)):
         lo = ", ".join(coordinate_expr(boxes.lo_cell[m, k], boxes.lo_sign[m, k]) for k in range(3))
         hi = ", ".join(coordinate_expr(boxes.hi_cell[m, k], boxes.hi_sign[m, k]) for k in range(3))
-        lines.append(f"        _box([{lo}], [{hi}]);")
-    lines += ["    }", "}", ""]
+        lines.append(f"{pad}_box([{lo}], [{hi}]);")
+    lines += ["    }", "}", ""] if labels is None else ["        }", "    }", "}", ""]
 
     rlo, rhi = _refined_corners(boxes)
     bmin, bmax = rlo.min(axis=0), rhi.max(axis=0)
@@ -193,20 +239,31 @@ def _piece_module(piece: int, count: int, cells: np.ndarray) -> tuple[str, str]:
     return "\n".join(lines), bbox
 
 
-def scad_source(puzzle: Puzzle, clearance: float, layout: PlateLayout | None = None) -> str:
-    """The text of ``puzzle.scad`` for a puzzle eroded by ``clearance`` mm (the file's default)."""
+def scad_source(puzzle: Puzzle, clearance: float, layout: PlateLayout | None = None,
+                smooth: SmoothSurface | None = None) -> str:
+    """The text of ``puzzle.scad`` for a puzzle eroded by ``clearance`` mm (the file's default).
+
+    With ``smooth`` (a smooth puzzle) every piece is the model ``smooth.source`` cut by its cells eroded
+    against the other pieces, and the plate layout and bounding boxes come from ``smooth.meshes``; without it
+    the output is the voxel file, unchanged.
+    """
     count = puzzle.piece_count
     if not 0.0 < clearance < puzzle.pitch / 2.0:
         raise BadInputError(f"clearance {clearance:g} mm must lie strictly between 0 and pitch/2 = "
                             f"{puzzle.pitch / 2:g} mm")
     if layout is None:
         try:
-            layout = layout_plates(piece_meshes(puzzle, clearance))
+            layout = layout_plates(piece_meshes(puzzle, clearance) if smooth is None else dict(smooth.meshes))
         except BadInputError:  # a piece larger than the default plate: the file just has no plate part
             layout = PlateLayout(placements=(), plate_size=(220.0, 220.0), gap=5.0)
     modules, bboxes = [], []
+    labels = None if smooth is None else np.asarray(puzzle.labels)
     for piece in range(1, count + 1):
-        source, bbox = _piece_module(piece, count, puzzle.piece_voxels(piece))
+        source, bbox = _piece_module(piece, count, puzzle.piece_voxels(piece), labels)
+        if smooth is not None:
+            # the printed piece's box (at the export clearance) in grid coordinates: a plate seats it on z = 0
+            bounds = np.asarray(smooth.meshes[piece].bounds, dtype=np.float64) - np.asarray(puzzle.origin, float)
+            bbox = "[" + _vec(bounds[0]) + ", " + _vec(bounds[1]) + "]"
         modules.append(source)
         bboxes.append(bbox)
     dispatch = "\n".join(f"    if (i == {p}) {_module_name(p, count)}();" for p in range(1, count + 1))
@@ -238,19 +295,21 @@ def scad_source(puzzle: Puzzle, clearance: float, layout: PlateLayout | None = N
         "LAYOUT": "[\n    " + ",\n    ".join(layout_rows) + "\n]",
         "PIECE_MODULES": "\n".join(modules),
         "DISPATCH": dispatch,
+        "SMOOTH": "" if smooth is None else _SMOOTH_SCAD.replace("@SOURCE@", _scad_string(smooth.source)),
     }
     return render_template("puzzle.scad.in", values)
 
 
 def write_scad(puzzle: Puzzle, clearance: float, out_dir: Path | str,
-               layout: PlateLayout | None = None) -> list[Path]:
+               layout: PlateLayout | None = None, smooth: SmoothSurface | None = None) -> list[Path]:
     """Write ``puzzle.scad`` into ``out_dir`` and return ``[path]``.
 
     ``layout`` is the print-plate layout to embed (pass the one used for ``plate.3mf``); it is computed with
-    the default plate when omitted (and left empty when a piece does not fit on that plate).
+    the default plate when omitted (and left empty when a piece does not fit on that plate). ``smooth``
+    makes the smooth file (see :func:`scad_source`); ``smooth.source`` must be in ``out_dir``.
     """
     out = Path(out_dir) / "puzzle.scad"
-    text = scad_source(puzzle, clearance, layout)
+    text = scad_source(puzzle, clearance, layout, smooth=smooth)
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(text, encoding="utf-8")

@@ -421,3 +421,51 @@ def piece_mesh(
         keep = (t[:, 0] != t[:, 1]) & (t[:, 1] != t[:, 2]) & (t[:, 2] != t[:, 0])
         tris.append(t[keep])
     return trimesh.Trimesh(vertices=vertices, faces=np.concatenate(tris), process=False)
+
+
+# --------------------------------------------------------------------------------------------------
+# smooth puzzles: the region of a piece eroded against the other pieces only
+
+
+def _touch_axis(g: np.ndarray, axis: int) -> np.ndarray:
+    """Triple ``g`` along ``axis``: sub-index 0 touches the cell or its low neighbour, 1 the cell, 2 the cell or its high neighbour."""
+    g = np.moveaxis(g, axis, 0)
+    prev = np.zeros_like(g)
+    prev[1:] = g[:-1]
+    nxt = np.zeros_like(g)
+    nxt[:-1] = g[1:]
+    out = np.stack([g | prev, g, g | nxt], axis=1).reshape((3 * g.shape[0],) + g.shape[1:])
+    return np.moveaxis(out, 0, axis)
+
+
+def region_occupancy(labels: ArrayLike, piece: int) -> tuple[np.ndarray, np.ndarray]:
+    """The region of a smooth piece on the 3x-refined grid: its cells minus every other piece's cells grown by the clearance.
+
+    Same sub-boxes and return convention as :func:`refined_occupancy`: a sub-box of one of the piece's cells
+    is kept iff none of the cells it touches (the cell itself and, for a face / edge / corner sub-box, its
+    neighbours across that face / edge / corner) belongs to another piece. Faces towards unowned cells (label
+    0, outside the model) are not moved, so the region is the contract's ``cells(P) - grown(other pieces)``
+    for every ``0 < clearance < pitch / 2``; cutting it by the model gives the printed piece.
+    """
+    labels = np.asarray(labels)
+    cells = _as_cells(np.argwhere(labels == piece))
+    lo = cells.min(axis=0) - 1
+    hi = cells.max(axis=0) + 2
+    padded = np.pad(labels, 1)  # label 0 around the grid: owned by no piece
+    window = padded[lo[0] + 1:hi[0] + 1, lo[1] + 1:hi[1] + 1, lo[2] + 1:hi[2] + 1]
+    mine = window == piece
+    foreign = (window > 0) & ~mine
+    own = mine
+    for axis in range(3):
+        own = np.repeat(own, 3, axis=axis)
+        foreign = _touch_axis(foreign, axis)
+    return own & ~foreign, 3 * lo
+
+
+def region_boxes(labels: ArrayLike, piece: int) -> ParametricBoxes:
+    """The region of :func:`region_occupancy` as few disjoint parametric boxes (order as :func:`eroded_boxes`)."""
+    kept, offset = region_occupancy(labels, piece)
+    boxes = _boxes_from_grid(kept)
+    lo_cell, lo_sign = _split_boundary(boxes[:, 0] + offset)
+    hi_cell, hi_sign = _split_boundary(boxes[:, 1] + offset)
+    return ParametricBoxes(lo_cell=lo_cell, lo_sign=lo_sign, hi_cell=hi_cell, hi_sign=hi_sign)

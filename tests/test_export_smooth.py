@@ -1,0 +1,150 @@
+"""Smooth puzzles in the CAD files (live OpenSCAD intersection, FreeCAD common) and in the real print tools."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import subprocess
+
+import pytest
+import trimesh
+
+import smooth_fixtures as sf
+from export_fixtures import require_program
+from interlock.core.verify_geometry import piece_region
+from interlock.export.freecad import build_fcstd, macro_source, write_freecad_macro
+from interlock.export.scad import SmoothSurface, scad_source, write_scad
+from interlock.export.threemf import write_plate_3mf
+from interlock.solids.erosion import region_boxes
+from interlock.solids.plate import layout_plates
+
+
+@pytest.fixture(scope="module")
+def meshes():
+    return sf.piece_meshes()
+
+
+@pytest.fixture(scope="module")
+def folder(tmp_path_factory, meshes):
+    return sf.write_folder(tmp_path_factory.mktemp("smooth-cad") / "puzzle", meshes)
+
+
+def test_region_boxes_are_the_contract_region():
+    """The parametric boxes of the CAD files give the same region as the verifier's cube booleans."""
+    for clearance in (0.2, 1.5):
+        for piece in range(1, 5):
+            boxes = region_boxes(sf.LABELS, piece)
+            expected = piece_region(sf.LABELS, piece, sf.PITCH, (0.0, 0.0, 0.0), clearance).volume()
+            assert boxes.volumes(sf.PITCH, clearance).sum() == pytest.approx(expected, rel=1e-12)
+
+
+def test_scad_smooth_pieces_cut_the_model_and_voxel_files_do_not(meshes):
+    puzzle = sf.puzzle()
+    smooth = scad_source(puzzle, sf.CLEARANCE, smooth=SmoothSurface("source.stl", meshes))
+    voxel = scad_source(puzzle, sf.CLEARANCE)
+    assert 'source_file = "source.stl";' in smooth and "import(source_file" in smooth
+    assert smooth.count("        _model();") == 4 and smooth.count("]) intersection() {") == 4
+    assert "import(" not in voxel and "_model" not in voxel and "SMOOTH" not in voxel
+
+
+def test_freecad_smooth_macro_is_python_and_voxel_macro_has_no_model(meshes):
+    smooth = macro_source(sf.puzzle(), sf.CLEARANCE, SmoothSurface("source.stl", meshes))
+    compile(smooth, "puzzle_freecad.py", "exec")
+    assert "SOURCE_STL = 'source.stl'" in smooth and "bodies = _smooth(doc, bodies)" in smooth
+    voxel = macro_source(sf.puzzle(), sf.CLEARANCE)
+    assert "SOURCE_STL" not in voxel and "_smooth" not in voxel and "@@" not in voxel
+
+
+@pytest.mark.external
+def test_openscad_renders_a_smooth_piece_at_another_clearance(folder, meshes, tmp_path):
+    openscad = require_program("openscad")
+    write_scad(sf.puzzle(), sf.CLEARANCE, folder, smooth=SmoothSurface("source.stl", meshes))
+    volumes = {}
+    for clearance, bevel in ((0.35, 0), (0.35, 0.6)):
+        out = tmp_path / f"piece-{clearance}-{bevel}.stl"
+        proc = subprocess.run([openscad, "-D", 'part="piece"', "-D", "piece=2", "-D", f"clearance={clearance}",
+                               "-D", f"bevel={bevel}", "-o", str(out), str(folder / "puzzle.scad")],
+                              capture_output=True, text=True, timeout=600)
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        mesh = trimesh.load(str(out), force="mesh")
+        assert mesh.is_watertight
+        volumes[bevel] = mesh.volume
+    expected = sf.piece_meshes(0.35)[2].volume
+    assert expected < meshes[2].volume  # the clearance really changed the piece
+    assert volumes[0] == pytest.approx(expected, rel=1e-5)
+    assert volumes[0.6] < volumes[0] - 1.0  # the bevel stays live on smooth pieces
+
+
+FREECAD_CHECK = r'''
+import json, os, traceback
+try:
+    import FreeCAD
+    doc = FreeCAD.openDocument(os.environ["CHECK_FCSTD"])
+    def measure():
+        return {obj.Label: {"valid": bool(obj.Shape.isValid()), "solids": len(obj.Shape.Solids),
+                            "volume": obj.Shape.Volume}
+                for obj in doc.Objects if obj.TypeId == "Part::Common"}
+    result = {"before": measure()}
+    doc.getObject("Params").set("clearance", os.environ["CHECK_CLEARANCE"])
+    doc.recompute()
+    result["after"] = measure()
+    with open(os.environ["CHECK_OUT"], "w") as f:
+        json.dump(result, f)
+except BaseException:
+    traceback.print_exc()
+    os._exit(1)
+'''
+
+
+@pytest.mark.external
+def test_freecad_builds_valid_smooth_solids_live_in_clearance(folder, meshes, tmp_path):
+    program = require_program("freecadcmd")
+    macro = write_freecad_macro(sf.puzzle(), sf.CLEARANCE, folder, smooth=SmoothSurface("source.stl", meshes))
+    fcstd = build_fcstd(macro)
+    script = tmp_path / "check.py"
+    script.write_text(FREECAD_CHECK)
+    out = tmp_path / "check.json"
+    env = dict(os.environ, CHECK_FCSTD=str(fcstd), CHECK_CLEARANCE="0.35", CHECK_OUT=str(out))
+    proc = subprocess.run([program, str(script)], env=env, capture_output=True, text=True, timeout=600,
+                          stdin=subprocess.DEVNULL)
+    assert proc.returncode == 0 and out.is_file(), proc.stdout[-2000:] + proc.stderr[-2000:]
+    result = json.loads(out.read_text())
+    labels = ["piece-01 (key)", "piece-02", "piece-03", "piece-04"]
+    for stage, expected in (("before", meshes), ("after", sf.piece_meshes(0.35))):
+        assert sorted(result[stage]) == labels
+        for piece, label in enumerate(labels, start=1):
+            info = result[stage][label]
+            assert info["valid"] and info["solids"] == 1, (stage, label)
+            assert info["volume"] == pytest.approx(expected[piece].volume, rel=1e-5), (stage, label)
+
+
+@pytest.mark.external
+def test_admesh_finds_no_errors_in_smooth_piece_stls(folder):
+    admesh = require_program("admesh")
+    stls = sorted((folder / "pieces").glob("piece-*.stl"))
+    assert len(stls) == 4
+    for stl in stls:
+        proc = subprocess.run([admesh, "-e", str(stl)], capture_output=True, text=True, timeout=60)
+        assert proc.returncode == 0, proc.stderr
+        for field in ("Degenerate facets", "Edges fixed", "Facets removed", "Facets added", "Facets reversed",
+                      "Backwards edges"):
+            match = re.search(field + r"\s*:\s*(\d+)", proc.stdout)
+            assert match and match.group(1) == "0", f"{stl.name}: {field}: {proc.stdout}"
+        match = re.search(r"Total disconnected facets\s*:\s*(\d+)\s+(\d+)", proc.stdout)
+        assert match and match.groups() == ("0", "0"), f"{stl.name}: {proc.stdout}"
+
+
+@pytest.mark.external
+def test_prusa_slicer_slices_a_plate_of_smooth_pieces(meshes, tmp_path):
+    slicer = require_program("prusa-slicer")
+    layout = layout_plates(meshes)
+    path = write_plate_3mf(meshes, layout, tmp_path / "plate.3mf")[0]
+    gcode = tmp_path / "plate.gcode"
+    proc = subprocess.run([slicer, "--export-gcode", "--bed-shape", "0x0,220x220", "-o", str(gcode), str(path)],
+                          capture_output=True, text=True, timeout=600)
+    log = proc.stdout + proc.stderr
+    assert proc.returncode == 0, log
+    assert gcode.is_file() and gcode.stat().st_size > 1000
+    for word in ("warning", "error", "empty layer"):
+        assert word not in log.lower(), log
