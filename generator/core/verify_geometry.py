@@ -36,7 +36,8 @@ Checks (each one :class:`~interlock.core.verify.Check`; volumes in mm^3, lengths
     balance ``vol(S) = sum vol(P') + gaps + lost`` (gaps = ``vol(S) - sum vol(S ∩ R(P))``), and compared with
     ``lost_volume`` when ``puzzle.json`` records one.
 ``gaps``
-    every pair of pieces whose bounding boxes come within ``2 * clearance`` is at least
+    every pair of pieces whose cells are neighbours (26-neighbourhood) or whose bounding boxes come within
+    ``2 * clearance`` is at least
     ``2 * clearance - gap_tol`` apart (manifold3d ``min_gap``). Under the definitions the gap is exactly
     ``2 * clearance`` across a face shared by two pieces; it can only be smaller (down to
     ``sqrt(2) * clearance``) where ``S`` has a concave edge lying exactly on grid planes between two
@@ -49,12 +50,14 @@ Checks (each one :class:`~interlock.core.verify.Check`; volumes in mm^3, lengths
     along ``d`` is one-to-one (its projected triangles' areas add up to the area of their union, to 1e-6
     relative: manifold3d's 2-D unions round to 1e-8 mm) is swept as
     one closed solid (the patch, its copy on a plane beyond every remaining piece, and vertical walls on its
-    boundary edges), any other patch triangle by triangle. A step collides when any of these solids (or
-    ``P`` itself) meets a piece still in place with volume above ``block_tol``.
+    boundary edges), any other patch triangle by triangle. A step collides when the union of these solids
+    and ``P`` meets a piece still in place (one whose bounding box meets the sweep's) with volume above
+    ``block_tol``.
 ``interlocking (geometry)``
     the directional blocking graphs of the printed pieces: an edge ``A -> B`` in ``G(d)`` when ``A``
     translated by ``delta`` along ``d`` meets ``B`` with volume above ``block_tol``, tested for the pairs
-    whose bounding boxes meet after that shift; ``delta = max(pitch / 4, 4 * clearance)`` (at most
+    whose cells touch across a face normal to ``d`` (with every piece inside its cells and ``delta`` below
+    the pitch no other pair can meet) and whose bounding boxes meet after that shift; ``delta = max(pitch / 4, 4 * clearance)`` (at most
     ``pitch / 2``), well above the ``2 * clearance`` gap, so an edge means real material in the way within a
     quarter cell. The same strongly-connected-components test as the voxel check
     (:func:`interlock.core.verify.stages_interlocking_check`) then runs at every stage. A missing edge only
@@ -378,29 +381,36 @@ def verify_smooth(record: PuzzleRecord, folder: Path) -> list[Check]:
     region_total = 0.0
     for pid, piece in pieces.items():
         t = tol(piece.area)
-        v_out = (piece.solid - model).volume()
-        worst_out = max(worst_out, v_out)
+        region = piece_region(labels, pid, pitch, origin, clearance)
+        expected = model ^ region
+        # P - (S ∩ R) holds both P - S and P - R: compute those only when it is not empty
+        v_out = v_cell = 0.0
+        if (piece.solid - expected).volume() > t:
+            v_out = (piece.solid - model).volume()
+            v_cell = (piece.solid - region).volume()
+        worst_out, worst_cell = max(worst_out, v_out), max(worst_cell, v_cell)
         if v_out > t:
             outside.append(f"piece {pid}: {v_out:.4g} mm^3 lies outside the model (allowed {t:.2g})")
-        region = piece_region(labels, pid, pitch, origin, clearance)
-        v_cell = (piece.solid - region).volume()
-        worst_cell = max(worst_cell, v_cell)
         if v_cell > t:
             uncelled.append(f"piece {pid}: {v_cell:.4g} mm^3 lies outside its {int((labels == pid).sum())} "
                             f"cells eroded by the clearance against the other pieces (allowed {t:.2g})")
-        expected = model ^ region
         region_total += expected.volume()
-        for part in expected.decompose():
-            v_part = part.volume()
-            met = (part ^ piece.solid).volume()
-            if met <= t:
-                lost += v_part
-                continue
-            missing = v_part - met
-            worst_fill = max(worst_fill, missing)
-            if missing > t:
-                unfilled.append(f"piece {pid}: {missing:.4g} mm^3 of the model inside its region is not in "
-                                f"the piece (allowed {t:.2g})")
+        parts = expected.decompose()
+        if len(parts) == 1 and not (v_out > t or v_cell > t):
+            missing = expected.volume() - piece.solid.volume()  # P lies in S ∩ R, so this is vol(S ∩ R - P)
+        else:
+            missing = 0.0
+            for part in parts:
+                v_part = part.volume()
+                met = (part ^ piece.solid).volume()
+                if met <= t:
+                    lost += v_part
+                else:
+                    missing += v_part - met
+        worst_fill = max(worst_fill, missing)
+        if missing > t:
+            unfilled.append(f"piece {pid}: {missing:.4g} mm^3 of the model inside its region is not in "
+                            f"the piece (allowed {t:.2g})")
     checks["inside model"] = (Check("inside model", False, _first(outside, count, "pieces stick out"))
                               if outside else
                               Check("inside model", True, f"every piece lies inside the model (largest "
@@ -438,10 +448,11 @@ def verify_smooth(record: PuzzleRecord, folder: Path) -> list[Check]:
     gap_tol = extent * 2.0**-21
     need = 2 * clearance - gap_tol
     close, tested, smallest = [], 0, math.inf
+    near = _cell_neighbours(labels)
     for n, a in enumerate(ids):
         for b in ids[n + 1:]:
             pa, pb = pieces[a], pieces[b]
-            if not _overlap(pa.lo, pa.hi, pb.lo, pb.hi, 2 * clearance + gap_tol):
+            if (a, b) not in near and not _overlap(pa.lo, pa.hi, pb.lo, pb.hi, 2 * clearance + gap_tol):
                 continue
             tested += 1
             gap = pa.solid.min_gap(pb.solid, 4 * clearance)
@@ -469,7 +480,7 @@ def verify_smooth(record: PuzzleRecord, folder: Path) -> list[Check]:
     block_tol = _BLOCK_VOLUME * pitch**3
     checks["slides"] = _slides_check(pieces, steps, block_tol)
     delta = min(max(_BLOCK_FRACTION * pitch, 4 * clearance), pitch / 2)
-    pairs = _blocking_pairs(pieces, delta, block_tol)
+    pairs = _blocking_pairs(pieces, labels, delta, block_tol)
     check = stages_interlocking_check(pairs, np.asarray(ids, dtype=np.int64), steps, "interlocking (geometry)")
     edges = sum(len(p) for p in pairs)
     checks["interlocking (geometry)"] = Check(check.name, check.ok, f"{check.detail} (printed geometry: "
@@ -498,16 +509,11 @@ def _slides_check(pieces: dict[int, _Piece], steps: Sequence[DisassemblyStep], b
         if not ahead:
             continue
         reach = max(sign * (pieces[q].hi[axis] if sign > 0 else pieces[q].lo[axis]) for q in ahead)
-        solids = [moving.solid, *sweep_solids(moving.solid, step.direction, reach)]
+        sweep = manifold3d.Manifold.batch_boolean([moving.solid, *sweep_solids(moving.solid, step.direction, reach)],
+                                                  manifold3d.OpType.Add)
         hit = None
-        for q in ahead:
-            for part in solids:
-                v = (part ^ pieces[q].solid).volume()
-                if v > block_tol:
-                    hit = (q, v)
-                    break
-            if hit:
-                break
+        if (sweep ^ _together([pieces[q].solid for q in ahead])).volume() > block_tol:
+            hit = max(((q, (sweep ^ pieces[q].solid).volume()) for q in ahead), key=lambda h: h[1])
         if hit:
             hits.append(f"stage {s}: piece {pid} sliding {step.direction} hits piece {hit[0]} "
                         f"({hit[1]:.4g} mm^3 of its volume lies in the swept path)")
@@ -517,22 +523,67 @@ def _slides_check(pieces: dict[int, _Piece], steps: Sequence[DisassemblyStep], b
                                  f"meeting the pieces still in place")
 
 
-def _blocking_pairs(pieces: dict[int, _Piece], delta: float, block_tol: float) -> list[np.ndarray]:
-    """Per axis, rows (a, b): piece a moved by ``delta`` along +axis meets piece b with positive volume."""
+def _cell_neighbours(labels: np.ndarray) -> set[tuple[int, int]]:
+    """Pairs ``(a, b)``, ``a < b``, of pieces with cells among each other's 26 neighbours."""
+    labels = np.asarray(labels, dtype=np.int64)
+    base = int(labels.max(initial=0)) + 1
+    padded = np.pad(labels, 1)
+    n = labels.shape
+    codes = []
+    for off in np.ndindex(3, 3, 3):
+        other = padded[off[0]:off[0] + n[0], off[1]:off[1] + n[1], off[2]:off[2] + n[2]]
+        touch = (labels > 0) & (other > 0) & (labels < other)
+        codes.append(labels[touch] * base + other[touch])
+    return {(int(c // base), int(c % base)) for c in np.unique(np.concatenate(codes))}
+
+
+def _face_contacts(labels: np.ndarray, axis: int) -> set[tuple[int, int]]:
+    """Pairs ``(a, b)``: a cell of piece ``a`` has its +axis neighbour in piece ``b``."""
+    labels = np.asarray(labels, dtype=np.int64)
+    a = np.moveaxis(labels, axis, 0)[:-1]
+    b = np.moveaxis(labels, axis, 0)[1:]
+    touch = (a > 0) & (b > 0) & (a != b)
+    return set(zip(a[touch].tolist(), b[touch].tolist()))
+
+
+def _together(solids: Sequence[manifold3d.Manifold]) -> manifold3d.Manifold:
+    """Disjoint solids as one (their meshes side by side, no boolean): a fast obstacle for one intersection.
+
+    Overlapping inputs make it meaningless; the pieces in place are disjoint whenever the gaps check passes.
+    """
+    verts, tris, offset = [], [], 0
+    for solid in solids:
+        mesh = solid.to_mesh()
+        v = np.asarray(mesh.vert_properties, dtype=np.float32)[:, :3]
+        verts.append(v)
+        tris.append(np.asarray(mesh.tri_verts, dtype=np.int64) + offset)
+        offset += len(v)
+    return manifold3d.Manifold(manifold3d.Mesh(vert_properties=np.concatenate(verts),
+                                               tri_verts=np.concatenate(tris).astype(np.uint32)))
+
+
+def _blocking_pairs(pieces: dict[int, _Piece], labels: np.ndarray, delta: float,
+                    block_tol: float) -> list[np.ndarray]:
+    """Per axis, rows (a, b): piece a moved by ``delta`` along +axis meets piece b with positive volume.
+
+    Tested for the pairs whose cells touch across a face normal to the axis, or whose bounding boxes meet
+    after the shift: with every piece inside its cells (the ``inside cells`` check) and ``delta`` below the
+    pitch, no other pair can meet.
+    """
     ids = sorted(pieces)
     out: list[list[tuple[int, int]]] = [[], [], []]
     for axis in range(3):
         shift = np.zeros(3)
         shift[axis] = delta
-        moved = {p: pieces[p].solid.translate(shift.tolist()) for p in ids}
+        contacts = _face_contacts(labels, axis)
         for a in ids:
             pa = pieces[a]
+            moved = None
             for b in ids:
-                if a == b:
-                    continue
                 pb = pieces[b]
-                if not _overlap(pa.lo + shift, pa.hi + shift, pb.lo, pb.hi):
+                if a == b or (a, b) not in contacts or not _overlap(pa.lo + shift, pa.hi + shift, pb.lo, pb.hi):
                     continue
-                if (moved[a] ^ pb.solid).volume() > block_tol:
+                moved = pa.solid.translate(shift.tolist()) if moved is None else moved
+                if (moved ^ pb.solid).volume() > block_tol:
                     out[axis].append((a, b))
     return [np.array(rows, dtype=np.int64).reshape(-1, 2) for rows in out]
