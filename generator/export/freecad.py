@@ -5,6 +5,12 @@ clearance, every eroded box is a ``Part::Box`` bound to it by expressions, and e
 ``Part::MultiFuse``. :func:`build_fcstd` runs the macro through ``freecadcmd``. FreeCAD exits 0 even when a
 script raises, so the macro ends with status 1 on any error, and its output path is passed in the
 environment (extra command-line arguments would be opened as documents).
+
+Smooth puzzles (``smooth=SmoothSurface(...)``): the boxes are each piece's cells eroded against the other
+pieces only, and each piece is a ``Part::Common`` of its fused boxes with the model (``source.stl`` beside the
+macro, read with ``Mesh``, sewn by ``Part.Shape.makeShapeFromMesh`` into a solid that must pass ``isValid``), so
+the clearance stays live. The smooth code enters the template only through the ``@@SMOOTH_DEFS@@`` and
+``@@SMOOTH_CALL@@`` markers, which are empty for voxel puzzles: their macro is unchanged byte for byte.
 """
 
 from __future__ import annotations

@@ -7,6 +7,12 @@ holds the colours, the slide directions (exploded view) and the print-plate layo
 (rotations are exact; the plate positions are those computed at the export clearance, and the pieces are
 re-seated on z = 0 for any clearance).
 
+Smooth puzzles (``smooth=SmoothSurface(...)``): each piece module is ``intersection() { _model(); union() {
+boxes } }`` where ``_model()`` imports the model (``source.stl`` beside the file) and the boxes are the piece's
+cells eroded by ``clearance`` against the other pieces only (:func:`interlock.solids.erosion.region_boxes`), so
+``clearance`` and ``bevel`` stay live; the bounding boxes and plate layout come from the printed meshes. Without
+``smooth`` the file is byte-for-byte the voxel file.
+
 The template lives in ``cad_templates/``; :func:`template_path` finds it.
 """
 
