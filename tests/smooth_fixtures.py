@@ -63,16 +63,18 @@ def to_trimesh(m: manifold3d.Manifold) -> trimesh.Trimesh:
     return trimesh.Trimesh(np.asarray(mesh.vert_properties)[:, :3], np.asarray(mesh.tri_verts), process=False)
 
 
-def piece_meshes(clearance: float = CLEARANCE) -> dict[int, trimesh.Trimesh]:
+def piece_meshes(clearance: float = CLEARANCE, labels: np.ndarray | None = None) -> dict[int, trimesh.Trimesh]:
     s = model()
-    return {p: to_trimesh(printed_piece(s, LABELS, p, clearance)) for p in range(1, int(LABELS.max()) + 1)}
+    labels = LABELS if labels is None else labels
+    return {p: to_trimesh(printed_piece(s, labels, p, clearance)) for p in range(1, int(labels.max()) + 1)}
 
 
 def puzzle() -> Puzzle:
     return Puzzle(labels=LABELS.copy(), pitch=PITCH, origin=np.zeros(3), disassembly=STEPS, seed=6)
 
 
-def write_folder(folder: Path, meshes: dict[int, trimesh.Trimesh] | None = None) -> Path:
+def write_folder(folder: Path, meshes: dict[int, trimesh.Trimesh] | None = None, labels: np.ndarray | None = None,
+                 lost_volume: float = 0.0) -> Path:
     """Write a smooth puzzle folder (puzzle.json, source.stl, pieces/piece-NN.stl) and return it."""
     folder = Path(folder)
     (folder / "pieces").mkdir(parents=True, exist_ok=True)
@@ -85,7 +87,9 @@ def write_folder(folder: Path, meshes: dict[int, trimesh.Trimesh] | None = None)
         (folder / name).write_bytes(trimesh.exchange.stl.export_stl(mesh))
         files[pid] = {"stl": name}
         volumes[pid] = float(mesh.volume)
-    doc = puzzle_document(puzzle(), CLEARANCE, {"file": "rounded-box", "sha256": None}, files, volumes,
-                          extra={"surface": "smooth", "min_wall": 0.8})
+    record = puzzle() if labels is None else Puzzle(labels=labels, pitch=PITCH, origin=np.zeros(3),
+                                                     disassembly=STEPS, seed=6)
+    doc = puzzle_document(record, CLEARANCE, {"file": "rounded-box", "sha256": None}, files, volumes,
+                          extra={"surface": "smooth", "min_wall": 0.8, "lost_volume": float(lost_volume)})
     write_puzzle_json(folder / "puzzle.json", doc)
     return folder

@@ -54,7 +54,7 @@ def test_the_fixture_passes_every_check(folder, capsys):
 def test_the_numbers_add_up(folder, meshes):
     """Model volume = pieces + gaps (no fragment is lost in the fixture); the gap is exactly 2 x clearance."""
     checks = {c.name: c.detail for c in verify_smooth(read_puzzle_json(folder / "puzzle.json"), folder)}
-    assert "lost 0 " in checks["coverage"]
+    assert "fragments 0 " in checks["coverage"] and "uncovered 0 " in checks["coverage"]
     assert "smallest 0.4 mm" in checks["gaps"]
     assert "all 2 stages" in checks["interlocking (geometry)"]
     pieces = sum(m.volume for m in meshes.values())
@@ -201,3 +201,34 @@ def test_piece_region_matches_the_definition():
         own = cells_solid(np.argwhere(sf.LABELS == piece), sf.PITCH, origin)
         others = cells_solid(np.argwhere((sf.LABELS > 0) & (sf.LABELS != piece)), sf.PITCH, origin, sf.CLEARANCE)
         assert region.volume() == pytest.approx((own - others).volume(), rel=1e-12)
+
+
+def test_a_dropped_cell_is_fine_for_cover_and_coverage_when_its_volume_is_reported_lost(tmp_path):
+    """A shell cell dropped (label 0) leaves its model volume uncovered: fine when lost_volume says so."""
+    labels = sf.LABELS.copy()
+    corner = (3, 3, 2)  # a rounded corner cell of piece 1
+    assert labels[corner] == 1
+    labels[corner] = 0
+    box = manifold3d.Manifold.cube([sf.PITCH] * 3).translate((sf.PITCH * np.array(corner, dtype=float)).tolist())
+    lost = (sf.model() ^ box).volume()
+    assert 0 < lost < sf.PITCH**3
+    meshes = sf.piece_meshes(labels=labels)
+    honest = sf.write_folder(tmp_path / "honest", meshes, labels=labels, lost_volume=lost)
+    failed = _failed(verify_directory(honest))
+    # Pieces meeting diagonally across the dropped cell keep only sqrt(2) x clearance there (the contract erodes
+    # against other pieces' cells only): the gaps check says so, nothing else fails.
+    assert list(failed) == ["gaps"]
+    assert f"apart, less than 2 x clearance = 0.4 mm (sqrt(2) x clearance" in failed["gaps"]
+    gap = float(failed["gaps"].split(" mm apart")[0].split()[-1])
+    assert gap == pytest.approx(np.sqrt(2) * sf.CLEARANCE, abs=1e-5)
+    silent = sf.write_folder(tmp_path / "silent", meshes, labels=labels, lost_volume=0.0)
+    failed = _failed(verify_directory(silent))
+    assert set(failed) == {"cover", "coverage", "gaps"}
+    assert "lies in no owned cell, but puzzle.json reports 0 mm^3 lost" in failed["cover"]
+
+
+def test_a_wrong_lost_volume_fails_coverage(tmp_path, meshes):
+    folder = sf.write_folder(tmp_path / "wrong", meshes, lost_volume=50.0)
+    failed = _failed(verify_directory(folder))
+    assert list(failed) == ["coverage"]
+    assert failed["coverage"].startswith("puzzle.json reports 50 mm^3 lost but the dropped fragments and cells hold 0")

@@ -29,19 +29,23 @@ Checks (each one :class:`~interlock.core.verify.Check`; volumes in mm^3, lengths
     pieces are eroded by at least ``clearance``. A mirrored, rotated, moved or substituted piece sticks out
     of its region (or of the model) and fails here.
 ``cover``
-    ``vol(S - union of all owned cells) <= tol(S)``: the owned cells cover the model.
+    ``vol(S - union of all owned cells) <= tol(S) + lost_volume``: the owned cells cover the model but for
+    cells dropped (label 0) whose volume ``puzzle.json`` reports as lost (``lost_volume``, mm^3, 0 if absent).
 ``coverage``
     for every piece, the parts of ``S ∩ R(P)`` (``decompose``) that the piece meets are filled by it:
-    ``vol(part - P) <= tol(P)``; the parts it does not meet are the lost fragments. Reported with the
-    balance ``vol(S) = sum vol(P') + gaps + lost`` (gaps = ``vol(S) - sum vol(S ∩ R(P))``), and compared with
-    ``lost_volume`` when ``puzzle.json`` records one.
+    ``vol(part - P) <= tol(P)``; the parts it does not meet are the dropped fragments. The reported
+    ``lost_volume`` must equal the fragments plus the uncovered model (``vol(S - owned cells)``) to the sum of
+    the tolerances. Reported with the balance ``vol(S) = sum vol(P') + gaps + fragments + uncovered``.
 ``gaps``
     every pair of pieces whose cells are neighbours (26-neighbourhood) or whose bounding boxes come within
     ``2 * clearance`` is at least
     ``2 * clearance - gap_tol`` apart (manifold3d ``min_gap``). Under the definitions the gap is exactly
-    ``2 * clearance`` across a face shared by two pieces; it can only be smaller (down to
-    ``sqrt(2) * clearance``) where ``S`` has a concave edge lying exactly on grid planes between two
-    pieces' cells whose other neighbours are unowned, which a real scanned or smooth model does not have.
+    ``2 * clearance`` across a face shared by two pieces, but only ``sqrt(2) * clearance`` where two pieces'
+    cells meet along an edge (or at a corner) and a cell beside that edge is owned by no piece while the
+    model has material next to it in both (a cell dropped for a thin wall, or a model face on a grid plane):
+    each side is eroded by ``clearance`` in the max-norm only. This check then fails, as the brief asks
+    (every pair at least ``2 * clearance`` apart), and says so; eroding against dropped cells as if another
+    piece owned them would restore ``2 * clearance``.
 ``slides``
     each disassembly step moves its piece to infinity without collision. The swept volume of ``P`` along
     ``d`` is exact: ``sweep(P) = P ∪ {x + t d: x on a triangle of P facing +d, t >= 0}`` (a point of the
@@ -422,26 +426,31 @@ def verify_smooth(record: PuzzleRecord, folder: Path) -> list[Check]:
                                                           f"(largest excess {worst_cell:.2g} mm^3)"))
     owned = cells_solid(np.argwhere(labels > 0), pitch, origin)
     v_uncovered = (model - owned).volume()
-    if v_uncovered > tol(model_area):
-        checks["cover"] = Check("cover", False, f"{v_uncovered:.4g} mm^3 of the model lies in no owned cell "
-                                                f"(allowed {tol(model_area):.2g})")
+    reported = record.raw.get("lost_volume")
+    declared = float(reported) if isinstance(reported, (int, float)) and not isinstance(reported, bool) else 0.0
+    said = f"puzzle.json reports {declared:.6g} mm^3 lost" if reported is not None else "puzzle.json reports no loss"
+    if v_uncovered > tol(model_area) + declared:
+        checks["cover"] = Check("cover", False, f"{v_uncovered:.4g} mm^3 of the model lies in no owned cell, "
+                                                f"but {said}")
     else:
-        checks["cover"] = Check("cover", True, f"the {int((labels > 0).sum())} owned cells cover the model "
-                                               f"(uncovered {v_uncovered:.2g} mm^3)")
+        checks["cover"] = Check("cover", True, f"the {int((labels > 0).sum())} owned cells cover the model but "
+                                               f"{v_uncovered:.4g} mm^3 (in dropped cells; {said})")
     v_model = model.volume()
     v_pieces = sum(p.solid.volume() for p in pieces.values())
-    gaps = v_model - region_total
-    balance = (f"model {v_model:.6g} = pieces {v_pieces:.6g} + gaps {gaps:.6g} + lost {lost:.4g} "
-               f"+ rest {v_model - v_pieces - gaps - lost:.2g} mm^3")
-    reported = record.raw.get("lost_volume")
+    gaps = v_model - v_uncovered - region_total
+    balance = (f"model {v_model:.6g} = pieces {v_pieces:.6g} + gaps {gaps:.6g} + fragments {lost:.4g} "
+               f"+ uncovered {v_uncovered:.4g} + rest {v_model - v_pieces - gaps - lost - v_uncovered:.2g} mm^3")
+    slack = tol(model_area) + sum(tol(p.area) for p in pieces.values())
     if unfilled:
         checks["coverage"] = Check("coverage", False, _first(unfilled, count, "pieces incomplete"))
-    elif isinstance(reported, (int, float)) and abs(float(reported) - lost) > tol(model_area):
-        checks["coverage"] = Check("coverage", False, f"puzzle.json reports {float(reported):.6g} mm^3 lost but "
-                                                      f"the dropped fragments hold {lost:.6g} mm^3; {balance}")
+    elif abs(declared - lost - v_uncovered) > slack:
+        checks["coverage"] = Check("coverage", False, f"{said} but the dropped fragments and cells hold "
+                                                      f"{lost + v_uncovered:.6g} mm^3 (allowed difference "
+                                                      f"{slack:.2g}); {balance}")
     else:
         checks["coverage"] = Check("coverage", True, f"each piece fills the model inside its region (largest "
-                                                     f"shortfall {worst_fill:.2g} mm^3); {balance}")
+                                                     f"shortfall {worst_fill:.2g} mm^3), the lost volume is "
+                                                     f"what puzzle.json reports; {balance}")
 
     # gaps between neighbouring pieces
     ids = sorted(pieces)
@@ -458,8 +467,11 @@ def verify_smooth(record: PuzzleRecord, folder: Path) -> list[Check]:
             gap = pa.solid.min_gap(pb.solid, 4 * clearance)
             smallest = min(smallest, gap)
             if gap < need:
+                why = (" (sqrt(2) x clearance: the erosion of the contract leaves this where two pieces meet "
+                       "diagonally across a cell no piece owns)" if abs(gap - math.sqrt(2) * clearance) <= gap_tol
+                       else "")
                 close.append(f"pieces {a} and {b} are {gap:.6g} mm apart, less than 2 x clearance = "
-                             f"{2 * clearance:g} mm")
+                             f"{2 * clearance:g} mm{why}")
     checks["gaps"] = (Check("gaps", False, _first(close, tested, "neighbouring pairs too close")) if close else
                       Check("gaps", True, f"all {tested} neighbouring pairs are at least {2 * clearance:g} mm "
                                           f"apart (smallest {smallest:.6g} mm, allowed {gap_tol:.1g} less)"))
