@@ -8,10 +8,10 @@ import re
 import subprocess
 
 import pytest
-import trimesh
-
 import smooth_fixtures as sf
+import trimesh
 from export_fixtures import require_program
+
 from interlock.core.verify_geometry import piece_region
 from interlock.export.freecad import build_fcstd, macro_source, write_freecad_macro
 from interlock.export.scad import SmoothSurface, scad_source, write_scad

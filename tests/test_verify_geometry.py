@@ -9,10 +9,10 @@ import shutil
 import manifold3d
 import numpy as np
 import pytest
-import trimesh
-
 import smooth_fixtures as sf
+import trimesh
 from conftest import run_cli
+
 from interlock.core.verify import verify_directory
 from interlock.core.verify_geometry import GEOMETRY_CHECKS, cells_solid, piece_region, sweep_solids, verify_smooth
 from interlock.puzzle import DisassemblyStep
@@ -198,8 +198,8 @@ def test_piece_region_matches_the_definition():
     origin = (0.0, 0.0, 0.0)
     for piece in range(1, 5):
         region = piece_region(sf.LABELS, piece, sf.PITCH, origin, sf.CLEARANCE)
-        own = cells_solid(np.argwhere(sf.LABELS == piece), sf.PITCH, origin)
-        others = cells_solid(np.argwhere((sf.LABELS > 0) & (sf.LABELS != piece)), sf.PITCH, origin, sf.CLEARANCE)
+        own = cells_solid(np.argwhere(piece == sf.LABELS), sf.PITCH, origin)
+        others = cells_solid(np.argwhere((sf.LABELS > 0) & (piece != sf.LABELS)), sf.PITCH, origin, sf.CLEARANCE)
         assert region.volume() == pytest.approx((own - others).volume(), rel=1e-12)
 
 
@@ -218,7 +218,7 @@ def test_a_dropped_cell_is_fine_for_cover_and_coverage_when_its_volume_is_report
     # Pieces meeting diagonally across the dropped cell keep only sqrt(2) x clearance there (the contract erodes
     # against other pieces' cells only): the gaps check says so, nothing else fails.
     assert list(failed) == ["gaps"]
-    assert f"apart, less than 2 x clearance = 0.4 mm (sqrt(2) x clearance" in failed["gaps"]
+    assert "apart, less than 2 x clearance = 0.4 mm (sqrt(2) x clearance" in failed["gaps"]
     gap = float(failed["gaps"].split(" mm apart")[0].split()[-1])
     assert gap == pytest.approx(np.sqrt(2) * sf.CLEARANCE, abs=1e-5)
     silent = sf.write_folder(tmp_path / "silent", meshes, labels=labels, lost_volume=0.0)
