@@ -148,3 +148,17 @@ def test_prusa_slicer_slices_a_plate_of_smooth_pieces(meshes, tmp_path):
     assert gcode.is_file() and gcode.stat().st_size > 1000
     for word in ("warning", "error", "empty layer"):
         assert word not in log.lower(), log
+
+
+def test_an_export_job_with_a_smooth_source_writes_smooth_cad_files(folder, meshes):
+    from interlock.export.formats import ExportJob, write_formats
+
+    job = ExportJob(puzzle=sf.puzzle(), clearance=sf.CLEARANCE, folder=folder, meshes=dict(meshes),
+                    smooth_source="source.stl")
+    assert list(write_formats(job, ["scad", "freecad"])) == ["scad", "freecad"]
+    assert "import(source_file" in (folder / "puzzle.scad").read_text()
+    assert "bodies = _smooth(doc, bodies)" in (folder / "puzzle_freecad.py").read_text()
+    voxel = ExportJob(puzzle=sf.puzzle(), clearance=sf.CLEARANCE, folder=folder, meshes=dict(meshes))
+    list(write_formats(voxel, ["scad", "freecad"]))
+    assert (folder / "puzzle.scad").read_text() == scad_source(sf.puzzle(), sf.CLEARANCE, voxel.layout)
+    assert (folder / "puzzle_freecad.py").read_text() == macro_source(sf.puzzle(), sf.CLEARANCE)
