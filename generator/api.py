@@ -102,6 +102,7 @@ def make(model: str | Path | trimesh.Trimesh | None = None, *, pieces: int = _de
          clearance: float = _default("clearance"), size: float | None = _default("size"),
          seed: int = _default("seed"), beta: float = _default("beta"),
          key_direction: str = _default("key_direction"), time_limit: float = _default("time_limit"),
+         up: str = _default("up"), repair: bool = _default("repair"),
          progress: Callable[..., Any] | None = None) -> Result:
     """Compute a verified recursive interlocking puzzle in memory; nothing is written.
 
@@ -127,12 +128,21 @@ def make(model: str | Path | trimesh.Trimesh | None = None, *, pieces: int = _de
         Direction the key slides out: ``+x -x +y -y +z -z``.
     time_limit : float
         Seconds the partition search may take.
+    up : str
+        The model axis that points up: ``+x -x +y -y +z -z`` (many scans and game models are ``+y``). The
+        model is turned by a proper rotation so this axis becomes +z before scaling and voxelizing.
+    repair : bool
+        Rebuild a surface that is open or not manifold (a typical scan) with MeshFix: holes closed,
+        non-manifold edges and self-intersections removed; what changed is in ``summary["input"]["repair"]``.
+        A surface that cannot be made one closed solid is still refused.
     progress : callable, optional
         Makes progress bars, e.g. ``tqdm.tqdm``.
 
     Returns
     -------
     Result
+        ``summary["warnings"]`` lists printability warnings (cells too small to print well, a single-voxel
+        piece, a piece holding most of the model, a model size that suggests wrong units), one line each.
 
     Raises
     ------
@@ -147,7 +157,7 @@ def make(model: str | Path | trimesh.Trimesh | None = None, *, pieces: int = _de
         raise BadInputError("give voxels or pitch (cells along the longest side, or the cell edge in mm)")
     options = MakeOptions(model=model, pieces=pieces, voxels=voxels if pitch is None else None, pitch=pitch,
                           clearance=clearance, size=size, seed=seed, beta=beta, key_direction=key_direction,
-                          time_limit=time_limit)
+                          time_limit=time_limit, up=up, repair=repair)
     return result_of(compute(options, bar_factory=progress))
 
 

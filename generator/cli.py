@@ -22,6 +22,7 @@ from .errors import (EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_OUTPUT, EXIT_UNREACH
                      BadInputError, InterlockError, OutputError, param)
 from .export.formats import ALL_FORMATS, DEFAULT_FORMATS, parse_formats, preload_modules
 from .options import MakeOptions, WriteOptions, default_of
+from .puzzle import DIRECTION_NAMES
 
 #: Exit status of an unexpected error (a bug), after sysexits' EX_SOFTWARE.
 EXIT_INTERNAL = 70
@@ -107,10 +108,22 @@ def build_parser() -> argparse.ArgumentParser:
     make.add_argument("--seed", type=int, default=make_default("seed"),
                       help="random seed; same input and seed give the same puzzle")
     make.add_argument("--beta", type=_positive_float, default=make_default("beta"),
-                      help=f"growth sharpness: higher takes thin, hard-to-reach voxels first (default "
-                           f"{make_default('beta'):g})")
+                      help=f"how pieces grow (default {make_default('beta'):g}; 1 to 6 is sensible): a higher "
+                           f"value makes each piece take the cells that are hardest to reach from outside "
+                           f"(thin tips, corners) first, giving more compact pieces; a lower value gives "
+                           f"rounder, more random pieces")
     make.add_argument("--key-direction", default=make_default("key_direction"),
-                      help=f"direction the key slides out (default {make_default('key_direction')}, up)")
+                      metavar="{" + ",".join(DIRECTION_NAMES) + "}",
+                      help=f"direction the key (piece 1) slides out: +x -x +y -y +z -z, after --up (default "
+                           f"{make_default('key_direction')}, up)")
+    make.add_argument("--up", default=make_default("up"),
+                      metavar="{" + ",".join(DIRECTION_NAMES) + "}",
+                      help=f"which axis of the model file points up: +x -x +y -y +z -z (default "
+                           f"{make_default('up')}; many scans and game models are +y); the model is turned so "
+                           f"it stands on the plate before it is cut")
+    make.add_argument("--repair", action="store_true",
+                      help="repair a scan: close holes and remove non-manifold edges and self-intersections "
+                           "with MeshFix before cutting (the summary says what changed)")
     make.add_argument("--time-limit", type=_positive_float, default=make_default("time_limit"),
                       help=f"seconds the partition search may take before giving up (default "
                            f"{make_default('time_limit'):g})")
@@ -133,23 +146,36 @@ def build_parser() -> argparse.ArgumentParser:
                                         "independently of how it was made. Exit 0 when all checks pass, else 1.",
                             epilog="example:\n  interlock verify outputs/demo",
                             formatter_class=argparse.RawDescriptionHelpFormatter, parents=[common])
-    verify.add_argument("folder", type=Path)
+    verify.add_argument("folder", type=Path, help="a folder written by 'interlock make' (or its puzzle.json)")
 
     render = sub.add_parser("render", help="redraw the pictures of a puzzle folder",
+                            description="Draw the pictures of a puzzle folder again from its puzzle.json and "
+                                        "piece STL files (assembled, exploded, every piece, the disassembly "
+                                        "steps); prints the path of each picture written.",
                             epilog="example:\n  interlock render outputs/demo",
                             formatter_class=argparse.RawDescriptionHelpFormatter, parents=[common])
-    render.add_argument("folder", type=Path)
+    render.add_argument("folder", type=Path, help="a folder written by 'interlock make'")
 
     view = sub.add_parser("view", help="open the puzzle's 3D viewer in the browser",
+                          description="Open the folder's viewer.html (a self-contained 3D view of the pieces "
+                                      "with an explode slider and the disassembly steps) in the web browser; "
+                                      "writes it first when the folder has none. Prints the page's path.",
                           epilog="example:\n  interlock view outputs/demo",
                           formatter_class=argparse.RawDescriptionHelpFormatter, parents=[common])
-    view.add_argument("folder", type=Path)
+    view.add_argument("folder", type=Path, help="a folder written by 'interlock make'")
 
     bench = sub.add_parser("bench", help="run the benchmark suite",
+                           description="Time the generator against Song et al. 2012 (cube and bunny), the "
+                                       "most pieces reached on small cubes, the model corpus, scaling with "
+                                       "voxels and pieces, the CAD solids and verification; writes "
+                                       "results.json, BENCHMARKS.md and benchmarks.png into --out (runs from a "
+                                       "source checkout only). Exit 1 when a generated puzzle failed "
+                                       "verification.",
                            epilog="example:\n  interlock bench --quick",
                            formatter_class=argparse.RawDescriptionHelpFormatter, parents=[common])
     bench.add_argument("--quick", action="store_true", help="one small case of each kind (under a minute)")
-    bench.add_argument("--out", type=Path, default=Path("outputs/bench"))
+    bench.add_argument("--out", type=Path, default=Path("outputs/bench"),
+                       help="folder for results.json, BENCHMARKS.md and benchmarks.png (default outputs/bench)")
     return parser
 
 
@@ -235,7 +261,7 @@ def _cmd_make(args: argparse.Namespace) -> int:
         model=args.model, pieces=args.pieces,
         voxels=args.voxels if args.voxels is not None or args.pitch is not None else default_of(MakeOptions, "voxels"),
         pitch=args.pitch, clearance=args.clearance, size=args.size, seed=args.seed, beta=args.beta,
-        key_direction=args.key_direction, time_limit=args.time_limit)
+        key_direction=args.key_direction, time_limit=args.time_limit, up=args.up, repair=args.repair)
     output = WriteOptions(formats=parse_formats(args.formats) if args.formats else default_of(WriteOptions, "formats"),
                           plate=args.plate, render=not args.no_render, force=args.force)
     check_make_options(options)
@@ -254,6 +280,11 @@ def _cmd_make(args: argparse.Namespace) -> int:
         check_destination(destination[0], output.force, args.model)
 
     computed = compute(options, bar_factory=bars, on_loaded=claim_destination)
+    if not args.quiet:
+        from .errors import render
+
+        for warning in computed.warnings:
+            print(f"interlock: warning: {render(warning, cli=True)}", file=sys.stderr)
     summary = write(computed, destination[0], output, bar_factory=bars)
     if args.json:
         print(json.dumps(summary, indent=2, default=str))

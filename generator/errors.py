@@ -46,7 +46,7 @@ def param(name: str, value: object = None) -> str:
 
 
 #: How a bare reference reads for Python callers, where the parameter's name alone would not.
-_PYTHON_BARE = {"render": "render=False", "force": "force=True", "out": "folder"}
+_PYTHON_BARE = {"render": "render=False", "force": "force=True", "out": "folder", "repair": "repair=True"}
 
 
 def _as_python(match: re.Match) -> str:
@@ -60,6 +60,12 @@ def _as_flag(match: re.Match) -> str:
     name, value = match.group(1), match.group(2)
     flag = _FLAGS.get(name, "--" + name.replace("_", "-"))
     return flag if value is None else f"{flag} {value}"
+
+
+def render(message: str, cli: bool = False) -> str:
+    """A message with :func:`param` markers as Python callers read it (``size=80``) or, with ``cli``, as the
+    command line shows it (``--size 80``); used for warnings, which are not exceptions."""
+    return _REFERENCE.sub(_as_flag if cli else _as_python, message)
 
 
 class InterlockError(Exception):

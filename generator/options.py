@@ -51,6 +51,11 @@ class MakeOptions:
         Direction the key slides out: one of ``+x -x +y -y +z -z``.
     time_limit : float
         Seconds the partition search may take before giving up.
+    up : str
+        The model axis that points up (``+x -x +y -y +z -z``); the model is turned so it becomes +z before
+        scaling and voxelizing (many scans and game models are y-up).
+    repair : bool
+        Rebuild a surface that is open or not manifold (a scan) with MeshFix before the checks.
     """
 
     model: str | Path | "trimesh.Trimesh" | None = None
@@ -63,6 +68,8 @@ class MakeOptions:
     beta: float = 3.0
     key_direction: str = "+z"
     time_limit: float = 120.0
+    up: str = "+z"
+    repair: bool = False
 
 
 @dataclass
@@ -133,15 +140,22 @@ def check_make_options(options: MakeOptions) -> None:
     if options.key_direction not in DIRECTION_NAMES:
         raise BadInputError(f"{param('key_direction', repr(options.key_direction))}: use one of "
                             f"{' '.join(DIRECTION_NAMES)}")
+    if options.up not in DIRECTION_NAMES:
+        raise BadInputError(f"{param('up', repr(options.up))}: use one of {' '.join(DIRECTION_NAMES)} (the model "
+                            f"axis that points up)")
     if not _finite(options.time_limit) or options.time_limit <= 0:
         raise BadInputError(f"{param('time_limit', format(options.time_limit, 'g'))} must be a positive number "
                             f"of seconds")
     if options.seed < 0:
         raise BadInputError(f"{param('seed', options.seed)} must be 0 or more")
     if options.pitch is not None and options.clearance >= options.pitch / 4:
+        from .advice import MIN_CELL_MM
+
+        better = max(MIN_CELL_MM, 8 * options.clearance)
         raise BadInputError(f"{param('clearance', format(options.clearance, 'g'))} mm is not below a quarter of "
-                            f"{param('pitch')} {options.pitch:g} mm; use a {param('pitch')} above "
-                            f"{4 * options.clearance:g} or a {param('clearance')} below {options.pitch / 4:g}")
+                            f"{param('pitch')} {options.pitch:g} mm; use e.g. {param('pitch', format(better, 'g'))} "
+                            f"(cells of {MIN_CELL_MM:g} mm or more print well) or a {param('clearance')} below "
+                            f"{options.pitch / 4:g}")
 
 
 def check_write_options(options: WriteOptions) -> None:
@@ -173,11 +187,15 @@ def check_clearance(clearance: float, pitch: float, extents, label: str | None =
         With a ``size`` that would make the clearance fit.
     """
     if clearance >= pitch / 4:
+        from .advice import cells_along, printable_size
+
         longest = float(max(extents))
-        suggestion = longest * (4 * clearance / pitch) * 1.25
+        cells = cells_along(longest, pitch)
+        # a size whose cells print well (interlock.advice), and at least one where the clearance fits
+        suggestion = max(printable_size(cells), int(math.ceil(cells * 8 * clearance / 10.0)) * 10)
         raise BadInputError(
             f"{label + ': ' if label else ''}{param('clearance', format(clearance, 'g'))} mm is not below a "
             f"quarter of the voxel pitch {pitch:.4g} mm: the model is only {longest:.4g} mm long (units may not "
-            f"be mm); scale it with e.g. {param('size', format(suggestion, '.0f'))} or use a smaller "
-            f"{param('clearance')}")
+            f"be mm); scale it with e.g. {param('size', suggestion)} (cells of {suggestion / cells:.3g} mm) or "
+            f"use a smaller {param('clearance')}")
 

@@ -13,7 +13,7 @@ import shutil
 import tempfile
 import time
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Callable, Iterator
 
@@ -260,6 +260,9 @@ class Computed:
         Piece id -> exact volume in mm^3 after the clearance erosion.
     timings : dict
         Stage name -> seconds.
+    warnings : list of str
+        Printability warnings (:mod:`interlock.advice`), with parameter markers (render them with
+        :func:`interlock.errors.render`).
     """
 
     options: MakeOptions
@@ -269,6 +272,7 @@ class Computed:
     checks: list
     volumes: dict[int, float]
     timings: dict[str, float]
+    warnings: list[str] = field(default_factory=list)
 
 
 def _loaded_model(options: MakeOptions):
@@ -277,15 +281,16 @@ def _loaded_model(options: MakeOptions):
     from .core.load import load_mesh, prepare_mesh
 
     model = options.model
+    how = {"size": options.size, "up": options.up, "repair": options.repair}
     if model is None:
-        return prepare_mesh(default_model(), name="demo", size=options.size)
+        return prepare_mesh(default_model(), name="demo", **how)
     if isinstance(model, (str, os.PathLike)):
-        return load_mesh(Path(model), size=options.size)
+        return load_mesh(Path(model), **how)
     import trimesh
 
     if isinstance(model, trimesh.Trimesh):
         name = str(model.metadata.get("name") or "model") if isinstance(model.metadata, dict) else "model"
-        return prepare_mesh(model, name=name, size=options.size)
+        return prepare_mesh(model, name=name, **how)
     raise BadInputError(f"{param('model')} must be a file path or a trimesh.Trimesh, not {type(model).__name__}")
 
 
@@ -372,8 +377,14 @@ def compute(options: MakeOptions, bar_factory: Callable[..., object] | None = No
     with watch.stage("solids"):
         volumes = {p: eroded_volume(puzzle.piece_voxels(p), puzzle.pitch, options.clearance)
                    for p in range(1, puzzle.piece_count + 1)}
+    from .advice import make_warnings
+
+    counts = np.bincount(np.asarray(puzzle.labels).ravel(), minlength=puzzle.piece_count + 1)
+    warnings = make_warnings(float(extents.max()), float(puzzle.pitch),
+                             {p: int(counts[p]) for p in range(1, puzzle.piece_count + 1)},
+                             scaled=options.size is not None)
     return Computed(options=options, loaded=loaded, grid=grid, puzzle=puzzle, checks=checks, volumes=volumes,
-                    timings=dict(watch.seconds))
+                    timings=dict(watch.seconds), warnings=warnings)
 
 
 def write(computed: Computed, destination: Path, options: WriteOptions,
@@ -430,12 +441,15 @@ def write(computed: Computed, destination: Path, options: WriteOptions,
         opts = computed.options
         extra = {
             "generator": {"name": "interlock", "version": __version__, "beta": opts.beta,
-                          "voxels": opts.voxels if opts.pitch is None else None, "size": opts.size},
+                          "voxels": opts.voxels if opts.pitch is None else None, "size": opts.size,
+                          "up": opts.up, "repair": opts.repair},
             "mesh_volume": float(grid.mesh_volume),
         }
         document = puzzle_document(puzzle, clearance, source, job.piece_files, computed.volumes, extra=extra)
         write_puzzle_json(work / "puzzle.json", document)
         summary = build_summary(computed, watch, destination)
+        with watch.stage("solids"):
+            summary["first_print"] = first_print(computed, meshes, options, job.layout)
         _write_pictures_and_report(summary, work, options, computed, meshes, watch, bar_factory)
     return summary
 
@@ -444,6 +458,8 @@ def build_summary(computed: Computed, watch: Stopwatch, out_dir: Path | None) ->
     """The run summary behind the summary table, report.md and ``--json``."""
     from .show.report import grid_summary, pieces_summary
 
+    from .errors import render
+
     loaded, grid, puzzle, options = computed.loaded, computed.grid, computed.puzzle, computed.options
     mesh = loaded.mesh
     return {
@@ -451,7 +467,9 @@ def build_summary(computed: Computed, watch: Stopwatch, out_dir: Path | None) ->
         "input": {"file": loaded.source_file or f"(built-in {loaded.name} model)", "sha256": loaded.sha256,
                   "triangles": int(len(mesh.faces)), "volume": float(mesh.volume),
                   "extents_mm": [round(float(e), 4) for e in mesh.extents],
-                  "scale": loaded.scale, "repairs": list(loaded.repairs)},
+                  "scale": loaded.scale, "up": getattr(loaded, "up", "+z"), "repairs": list(loaded.repairs),
+                  "repair": loaded.repair.as_dict() if getattr(loaded, "repair", None) is not None else None},
+        "warnings": [render(w) for w in computed.warnings],
         "grid": grid_summary(grid),
         "puzzle": {"pieces": puzzle.piece_count, "seed": options.seed, "clearance": options.clearance,
                    "key": puzzle.key},
@@ -463,6 +481,20 @@ def build_summary(computed: Computed, watch: Stopwatch, out_dir: Path | None) ->
         "files": [],
         "images": [],
     }
+
+
+def first_print(computed: Computed, meshes: dict, options: WriteOptions, layout: Any) -> dict:
+    """The facts behind the report's "First print" guide: the file to slice, the overhangs of each piece as
+    ``plate.3mf`` lays it out (:func:`interlock.advice.overhangs`), the plate and the cell size."""
+    from .advice import overhangs
+
+    formats = set(options.formats)
+    rows = [{"piece": o.piece, "area_mm2": round(o.area, 1), "over_piece_mm2": round(o.over_piece, 1),
+             "height_mm": round(o.height, 2)} for o in overhangs(meshes, layout)]
+    return {"plate_file": "plate.3mf" if "3mf" in formats else None,
+            "edit_file": "puzzle.scad" if "scad" in formats else ("assembly.step" if "step" in formats else None),
+            "plate": list(options.plate), "pitch": float(computed.puzzle.pitch),
+            "cells_along": int(max(computed.grid.shape)), "overhangs": rows}
 
 
 def _write_pictures_and_report(summary: Summary, work: Path, options: WriteOptions, computed: Computed, meshes: dict,

@@ -269,8 +269,10 @@ def model(tmp_path) -> Path:
     (["--plate", "nanx200"], "--plate nanx200 must be positive millimetres, e.g. 220x220"),
     (["--key-direction", "up"], "--key-direction 'up': use one of +x -x +y -y +z -z"),
     (["--max-memory", "0"], "--max-memory 0 must be a positive number of megabytes"),
-    (["--pitch", "2", "--clearance", "0.5"], "--clearance 0.5 mm is not below a quarter of --pitch 2 mm; use a "
-                                             "--pitch above 2 or a --clearance below 0.5"),
+    (["--pitch", "2", "--clearance", "0.5"], "--clearance 0.5 mm is not below a quarter of --pitch 2 mm; use "
+                                             "e.g. --pitch 4 (cells of 3 mm or more print well) or a --clearance "
+                                             "below 0.5"),
+    (["--up", "y"], "--up 'y': use one of +x -x +y -y +z -z (the model axis that points up)"),
     (["--size", "-3"], "--size -3 must be a positive number of millimetres"),
 ])
 def test_absurd_options_are_refused_before_reading_the_model(capsys, tmp_path, argv, message):
@@ -300,6 +302,24 @@ def test_clearance_against_the_quarter_pitch_rule(capsys, tmp_path, model, fract
         code, _, err = run(capsys, "make", model, *SMALL, "--clearance", repr(clearance), "--out", tmp_path / "o")
         assert code == 0, err
         assert json.loads((tmp_path / "o" / "puzzle.json").read_text())["clearance"] == clearance
+
+
+@pytest.mark.parametrize("longest, voxels", [(3.0, 10), (1.0, 6), (0.05, 20)])
+def test_following_the_clearance_hint_gives_printable_cells(capsys, tmp_path, longest, voxels):
+    """A model in the wrong units is refused with a --size; at that size the cells print well and the
+    clearance fits (the hint used to give 0.5 mm cells for a 3-unit torus)."""
+    import re
+
+    from interlock.advice import MIN_CELL_MM
+
+    path = tmp_path / "tiny.stl"
+    trimesh.creation.box(extents=[longest, longest / 2, longest / 3]).export(path)
+    code, line = refused(capsys, tmp_path, path, "--voxels", str(voxels))
+    assert code == 2
+    size = float(re.search(r"--size (\d+)", line).group(1))
+    assert size % 10 == 0
+    assert size / voxels >= MIN_CELL_MM
+    assert 0.1 < size / voxels / 4
 
 
 # ------------------------------------------------------------------------------------------------ verify

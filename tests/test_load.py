@@ -15,8 +15,10 @@ from interlock.core.voxelize import voxelize
 
 from conftest import SHARED_MODELS, shared_model, shared_models
 
-HOLE_HINT = "(close the holes in a mesh editor, e.g. Meshmixer or Blender's 3D-Print toolbox)"
-MANIFOLD_HINT = "(repair it in a mesh editor, e.g. Blender's 3D-Print toolbox (Make Manifold) or Meshmixer)"
+HOLE_HINT = ("(use repair=True to close them with MeshFix, or close the holes in a mesh editor, e.g. Meshmixer or "
+             "Blender's 3D-Print toolbox)")
+MANIFOLD_HINT = ("(use repair=True to repair it with MeshFix, or repair it in a mesh editor, e.g. Blender's 3D-Print "
+                 "toolbox (Make Manifold) or Meshmixer)")
 
 
 def unit_box() -> trimesh.Trimesh:
@@ -406,3 +408,144 @@ def test_huge_mesh_loads_and_voxelizes(tmp_path):
     grid = voxelize(loaded.mesh, voxels=60)
     assert grid.count == pytest.approx(sphere.volume / grid.pitch**3, rel=0.01)
 
+
+
+# ------------------------------------------------------------------------------------- --up and --repair
+
+
+@pytest.mark.parametrize("up", ["+x", "-x", "+y", "-y", "+z", "-z"])
+def test_up_rotation_is_proper_and_takes_the_axis_to_z(up):
+    from interlock.core.load import up_rotation
+    from interlock.puzzle import direction_vector
+
+    rotation = up_rotation(up)
+    assert rotation.dtype.kind == "i"
+    assert (rotation @ rotation.T == np.eye(3)).all()
+    assert round(np.linalg.det(rotation)) == 1  # a rotation, never a mirror
+    assert (rotation @ direction_vector(up) == [0, 0, 1]).all()
+
+
+def _y_up_figure() -> trimesh.Trimesh:
+    """A figure modelled y-up: a 60 mm tall post (along y) on a wide 40 x 10 x 40 foot at y = 0..10."""
+    foot = trimesh.creation.box(bounds=[[-20, 0, -20], [20, 10, 20]])
+    post = trimesh.creation.box(bounds=[[-5, 10, -5], [5, 60, 5]])
+    return trimesh.util.concatenate([foot, post])
+
+
+def test_up_y_stands_a_y_up_model_on_its_foot():
+    loaded = prepare_mesh(_y_up_figure(), "figure", up="+y")
+    assert loaded.up == "+y"
+    assert loaded.mesh.extents == pytest.approx([40, 40, 60])  # the height is now along z
+    low = loaded.mesh.vertices[:, 2] < loaded.mesh.bounds[0][2] + 1e-9
+    assert np.ptp(loaded.mesh.vertices[low][:, :2], axis=0) == pytest.approx([40, 40])  # the foot is at the bottom
+    assert loaded.mesh.volume == pytest.approx(40 * 10 * 40 + 10 * 50 * 10)
+    assert "turned the model so that its +y axis points up (+z)" in loaded.repairs
+    # the whole pipeline: the grid's z extent is the figure's height
+    import interlock
+
+    result = interlock.make(_y_up_figure(), up="+y", voxels=12, pieces=3, clearance=0.1)
+    grid = result.summary["grid"]
+    assert grid["shape"][2] * grid["pitch"] == pytest.approx(60)
+    assert result.summary["input"]["up"] == "+y"
+    labels = result.puzzle.labels
+    assert np.count_nonzero(labels[:, :, 0]) == 8 * 8  # the 40 x 40 foot at 5 mm cells, on the bottom layer
+    assert np.count_nonzero(labels[:, :, -1]) == 2 * 2  # the post's top
+
+
+def test_up_minus_y_stands_the_model_on_its_head():
+    loaded = prepare_mesh(_y_up_figure(), "figure", up="-y")
+    high = loaded.mesh.vertices[:, 2] > loaded.mesh.bounds[1][2] - 1e-9
+    assert np.ptp(loaded.mesh.vertices[high][:, :2], axis=0) == pytest.approx([40, 40])  # the foot is on top
+
+
+def test_bad_up_is_refused():
+    assert bad(unit_box(), up="y") == "up='y': use one of +x -x +y -y +z -z (the model axis that points up)"
+
+
+def _holed_sphere(holes: int) -> tuple[trimesh.Trimesh, float]:
+    """An icosphere of radius 10 mm with ``holes`` separate fans of faces removed (each a big hole)."""
+    sphere = trimesh.creation.icosphere(subdivisions=3, radius=10.0)
+    drop: set[int] = set()
+    centres = trimesh.creation.icosphere(subdivisions=0).vertices[:holes]  # well apart
+    for centre in centres:
+        near = np.argsort(np.linalg.norm(sphere.triangles_center - centre * 10.0, axis=1))[:12]
+        drop.update(int(f) for f in near)
+    keep = np.setdiff1d(np.arange(len(sphere.faces)), sorted(drop))
+    removed_area = float(sphere.area_faces[sorted(drop)].sum())
+    return trimesh.Trimesh(sphere.vertices, sphere.faces[keep], process=False), removed_area
+
+
+def test_repair_closes_holes_and_reports_them():
+    holed, removed_area = _holed_sphere(3)
+    assert "not watertight" in bad(holed)  # the holes are far above 1 % of the surface: refused without repair
+    loaded = prepare_mesh(holed, "scan", repair=True)
+    report = loaded.repair
+    assert report is not None and report.repaired
+    assert report.holes_closed == 3
+    assert report.non_manifold_edges == 0
+    assert loaded.mesh.is_watertight and loaded.mesh.is_winding_consistent
+    assert report.area_added == pytest.approx(removed_area, rel=0.35)  # patches roughly replace what was cut
+    assert report.volume_after == pytest.approx(loaded.mesh.volume, rel=1e-9)
+    assert 0.9 * 4 / 3 * np.pi * 1000 < loaded.mesh.volume < 4 / 3 * np.pi * 1000
+    assert loaded.repairs[0].startswith("MeshFix repair: closed 3 holes")
+    # and it gives a verified puzzle
+    import interlock
+
+    result = interlock.make(holed, repair=True, voxels=8, pieces=4)
+    assert all(check.ok for check in result.checks)
+    assert result.summary["input"]["repair"]["holes_closed"] == 3
+
+
+def test_repair_scales_its_report_with_size():
+    holed, _ = _holed_sphere(1)
+    plain = prepare_mesh(holed, "scan", repair=True).repair
+    doubled = prepare_mesh(holed, "scan", repair=True, size=40.0).repair
+    assert doubled.area_added == pytest.approx(4 * plain.area_added)
+    assert doubled.volume_after == pytest.approx(8 * plain.volume_after)
+
+
+def test_repair_leaves_a_closed_mesh_alone():
+    box = trimesh.creation.box(extents=[10, 20, 30])
+    loaded = prepare_mesh(box, "box", repair=True)
+    assert loaded.repair is not None and not loaded.repair.repaired
+    assert loaded.mesh.volume == pytest.approx(6000)
+    assert len(loaded.mesh.faces) == 12
+
+
+def test_repair_refuses_loose_triangles_with_the_reason():
+    rng = np.random.default_rng(1)
+    soup = trimesh.Trimesh(rng.random((60, 3)) * 10, np.arange(60).reshape(-1, 3), process=False)
+    message = bad(soup, repair=True)
+    assert message.startswith("t: repair=True could not turn the surface into one closed solid (MeshFix kept ")
+
+
+@pytest.mark.shared
+def test_real_cow_stands_on_its_four_feet_with_up_y():
+    """spot the cow is modelled y-up (feet at -y): with up=+y the lowest layer of cells is four hooves."""
+    from scipy import ndimage
+
+    path = shared_model("wt_organic_spot_cow.obj")
+    for up, feet in (("+y", 4), ("+z", 1)):
+        loaded = load_mesh(path, size=100, up=up)
+        grid = voxelize(loaded.mesh, voxels=30)
+        bottom = np.flatnonzero(grid.filled.any(axis=(0, 1)))[0]
+        assert ndimage.label(grid.filled[:, :, bottom])[1] == feet, up
+    upright = load_mesh(path, size=100, up="+y")
+    raw = trimesh.load(path, force="mesh")
+    assert upright.mesh.extents[2] == pytest.approx(raw.extents[1] * upright.scale)  # z extent = its height
+
+
+@pytest.mark.shared
+def test_real_open_bunny_scan_is_repaired():
+    loaded = load_mesh(shared_model("nwt_open_bunny_scan.ply"), size=120, repair=True)
+    report = loaded.repair
+    assert report.repaired and report.holes_closed >= 1 and report.non_manifold_edges == 150
+    assert loaded.mesh.is_watertight and loaded.mesh.is_winding_consistent
+
+
+@pytest.mark.shared
+def test_real_triangle_soup_is_refused_even_with_repair():
+    message = bad(shared_model("nwt_triangle_soup.stl"), repair=True)
+    assert message == ("nwt_triangle_soup.stl: repair=True could not turn the surface into one closed solid "
+                       "(MeshFix kept 1 of 100 triangles: the file is loose triangles rather than a surface "
+                       "around a volume); model it as a closed solid in a mesh editor")

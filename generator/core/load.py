@@ -6,6 +6,18 @@ file, the problem with the number behind it, and what to try. Repairs that canno
 patch is under 1% of the surface, uniting overlapping or touching bodies, keeping the largest of separate
 bodies) are done and reported in
 :attr:`LoadedMesh.repairs`, one sentence each.
+
+Two steps are only done when asked for:
+
+- ``repair=True`` (``--repair``) hands a surface that is open or not manifold (a typical scan) to MeshFix
+  (the ``pymeshfix`` wrapper): it closes the holes, removes the edges shared by more than two faces, the
+  self-intersections and the small loose components, and keeps the largest component. What it changed
+  (holes closed, faces, surface area and enclosed volume before and after) is reported in
+  :attr:`LoadedMesh.repair`. A surface MeshFix cannot turn into one closed solid (a triangle soup) is still
+  refused. A mesh that is already closed and manifold is left alone.
+- ``up`` (``--up``) names the model axis that points up; the mesh is turned by the proper rotation (an
+  exact integer matrix, determinant +1, so nothing is mirrored) that takes that axis to +z, before scaling
+  and voxelizing. The key slides and the plate stands along the new z.
 """
 
 from __future__ import annotations
@@ -22,8 +34,10 @@ import numpy as np
 import trimesh
 
 from ..errors import BadInputError, param
+from ..puzzle import DIRECTION_NAMES, direction_vector
 
-__all__ = ["LoadedMesh", "SUPPORTED_FORMATS", "load_mesh", "prepare_mesh", "winding_number"]
+__all__ = ["LoadedMesh", "RepairReport", "SUPPORTED_FORMATS", "UP_AXES", "load_mesh", "prepare_mesh",
+           "up_rotation", "winding_number"]
 
 #: File extensions we read, with the name used in messages.
 SUPPORTED_FORMATS: dict[str, str] = {
@@ -39,8 +53,72 @@ SUPPORTED_FORMATS: dict[str, str] = {
 #: Holes are filled only when the patch is at most this fraction of the surface area.
 SMALL_HOLE_AREA = 0.01
 
-_HOLE_HINT = "close the holes in a mesh editor, e.g. Meshmixer or Blender's 3D-Print toolbox"
-_MANIFOLD_HINT = "repair it in a mesh editor, e.g. Blender's 3D-Print toolbox (Make Manifold) or Meshmixer"
+_HOLE_HINT = (f"use {param('repair')} to close them with MeshFix, or close the holes in a mesh editor, e.g. "
+              f"Meshmixer or Blender's 3D-Print toolbox")
+_MANIFOLD_HINT = (f"use {param('repair')} to repair it with MeshFix, or repair it in a mesh editor, e.g. "
+                  f"Blender's 3D-Print toolbox (Make Manifold) or Meshmixer")
+
+#: The axis names ``up`` accepts (the slide-direction names).
+UP_AXES = DIRECTION_NAMES
+
+
+@dataclass(frozen=True)
+class RepairReport:
+    """What ``repair=True`` changed (lengths in mm after scaling, as the puzzle is made).
+
+    ``volume_before`` is the signed volume of the open input surface measured from its centroid (an open
+    surface encloses no volume, so this is only indicative); ``volume_added`` is ``volume_after`` minus it.
+    """
+
+    #: False when the mesh was already closed and manifold (nothing was handed to MeshFix).
+    repaired: bool
+    holes_closed: int = 0
+    open_edges: int = 0
+    non_manifold_edges: int = 0
+    components_dropped: int = 0
+    faces_before: int = 0
+    faces_after: int = 0
+    area_before: float = 0.0
+    area_after: float = 0.0
+    volume_before: float = 0.0
+    volume_after: float = 0.0
+
+    @property
+    def area_added(self) -> float:
+        return self.area_after - self.area_before
+
+    @property
+    def volume_added(self) -> float:
+        return self.volume_after - self.volume_before
+
+    def scaled(self, scale: float) -> "RepairReport":
+        """The same report with lengths multiplied by ``scale``."""
+        from dataclasses import replace
+
+        return replace(self, area_before=self.area_before * scale**2, area_after=self.area_after * scale**2,
+                       volume_before=self.volume_before * scale**3, volume_after=self.volume_after * scale**3)
+
+    def as_dict(self) -> dict:
+        """Plain JSON for the run summary."""
+        return {"tool": "MeshFix (pymeshfix)", "repaired": self.repaired, "holes_closed": self.holes_closed,
+                "open_edges": self.open_edges,
+                "non_manifold_edges": self.non_manifold_edges, "components_dropped": self.components_dropped,
+                "faces_before": self.faces_before, "faces_after": self.faces_after,
+                "area_added_mm2": round(self.area_added, 4), "volume_added_mm3": round(self.volume_added, 4),
+                "volume_after_mm3": round(self.volume_after, 4)}
+
+    def sentence(self) -> str:
+        """One line for the report's repairs."""
+        if not self.repaired:
+            return "repair: the mesh was already closed and manifold, MeshFix was not needed"
+        bits = [f"closed {_plural(self.holes_closed, 'hole')} ({_plural(self.open_edges, 'open edge')})"]
+        if self.non_manifold_edges:
+            bits.append(f"removed {_plural(self.non_manifold_edges, 'non-manifold edge')}")
+        if self.components_dropped:
+            bits.append(f"dropped {_plural(self.components_dropped, 'small loose component')}")
+        return (f"MeshFix repair: {', '.join(bits)}; {self.faces_before} -> {self.faces_after} faces, surface area "
+                f"{self.area_added:+.4g} mm^2, volume {self.volume_added:+.4g} mm^3 (now {self.volume_after:.4g} "
+                f"mm^3)")
 
 
 @dataclass(frozen=True)
@@ -61,12 +139,17 @@ class LoadedMesh:
     scale: float
     #: Bounding-box extents of the checked mesh before scaling, in file units.
     original_extents: tuple[float, float, float]
+    #: The model axis that was turned to +z (``"+z"``: not turned).
+    up: str = "+z"
+    #: What ``repair=True`` changed; None when no repair was asked for.
+    repair: RepairReport | None = None
 
 
-def load_mesh(path: str | Path, size: float | None = None) -> LoadedMesh:
+def load_mesh(path: str | Path, size: float | None = None, *, up: str = "+z", repair: bool = False) -> LoadedMesh:
     """Read a mesh file (STL, OBJ, PLY, OFF, GLB/glTF, 3MF) and check it with :func:`prepare_mesh`.
 
-    ``size`` scales the model uniformly so the longest side of its bounding box is ``size`` mm.
+    ``size`` scales the model uniformly so the longest side of its bounding box is ``size`` mm; ``up`` and
+    ``repair`` are as in :func:`prepare_mesh`.
     """
     path = Path(path)
     label = path.name or str(path)
@@ -109,22 +192,51 @@ def load_mesh(path: str | Path, size: float | None = None) -> LoadedMesh:
                             f"open it in a mesh editor and export it again)")
     # names undecodable in UTF-8 (surrogate escapes) get U+FFFD, so they can go into puzzle.json and reports
     return prepare_mesh(loaded, name=_printable(path.stem), size=size, source_file=_printable(path.name),
-                        sha256=hashlib.sha256(data).hexdigest(), label=label)
+                        sha256=hashlib.sha256(data).hexdigest(), label=label, up=up, repair=repair)
 
 
 def prepare_mesh(mesh: trimesh.Trimesh, name: str, size: float | None = None, *,
                  source_file: str | None = None, sha256: str | None = None,
-                 label: str | None = None) -> LoadedMesh:
+                 label: str | None = None, up: str = "+z", repair: bool = False) -> LoadedMesh:
     """Check and safely repair an in-memory mesh; the same checks :func:`load_mesh` makes.
 
-    ``label`` is the name used in messages (default: ``source_file`` or ``name``). The input is not modified.
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh
+        The mesh; it is not modified.
+    name : str
+        Model name for output folders.
+    size : float, optional
+        Scale uniformly so the longest side is ``size`` mm (after turning).
+    source_file, sha256 : str, optional
+        Where the mesh came from, for the summary.
+    label : str, optional
+        The name used in messages (default: ``source_file`` or ``name``).
+    up : str
+        The model axis that points up (``+x -x +y -y +z -z``); it is turned to +z before scaling.
+    repair : bool
+        Rebuild an open or non-manifold surface with MeshFix first (see the module docstring).
+
+    Returns
+    -------
+    LoadedMesh
+
+    Raises
+    ------
+    BadInputError
+        One line naming the file, the problem and what to try (e.g. ``repair``).
     """
     label = label or source_file or name
     _check_size(size)
+    rotation = up_rotation(up)
+    report: RepairReport | None = None
     try:
         with warnings.catch_warnings(), np.errstate(all="ignore"), _quiet_trimesh():
             warnings.simplefilter("ignore")
             report_merge = not (source_file or "").lower().endswith(".stl") and not _has_uv(mesh)
+            if repair:
+                mesh, report = _meshfix(mesh, label)
+                report_merge = report_merge and not report.repaired
             checked, repairs = _check_and_repair(mesh, label, report_merge)
     except (BadInputError, MemoryError):
         raise
@@ -132,14 +244,99 @@ def prepare_mesh(mesh: trimesh.Trimesh, name: str, size: float | None = None, *,
         raise BadInputError(f"{label}: cannot check the mesh: {_one_line(exc)} "
                             f"(open it in a mesh editor and export it again)") from exc
 
+    if up != "+z":
+        checked.apply_transform(_homogeneous(rotation))
+        repairs.append(f"turned the model so that its {up} axis points up (+z)")
     extents = tuple(float(e) for e in checked.extents)
     scale = 1.0
     if size is not None:
         scale = float(size) / max(extents)
         checked.apply_scale(scale)
+    if report is not None:
+        report = report.scaled(scale)
+        repairs.insert(0, report.sentence())
     sentences = tuple(r(scale) if callable(r) else r for r in repairs)
     return LoadedMesh(mesh=checked, name=name, source_file=source_file, sha256=sha256,
-                      repairs=sentences, scale=scale, original_extents=extents)  # type: ignore[arg-type]
+                      repairs=sentences, scale=scale, original_extents=extents,  # type: ignore[arg-type]
+                      up=up, repair=report)
+
+
+def up_rotation(up: str) -> np.ndarray:
+    """The proper rotation (3x3 integer matrix, determinant +1) that turns axis ``up`` into +z.
+
+    +z gives the identity, -z a half turn about x, any other axis a quarter turn about ``up x z``.
+
+    Raises
+    ------
+    BadInputError
+        For a name that is not one of :data:`UP_AXES`.
+    """
+    if up not in UP_AXES:
+        raise BadInputError(f"{param('up', repr(up))}: use one of {' '.join(UP_AXES)} (the model axis that "
+                            f"points up)")
+    a = direction_vector(up)
+    z = np.array([0, 0, 1], dtype=np.int64)
+    if (a == z).all():
+        return np.eye(3, dtype=np.int64)
+    if (a == -z).all():
+        return np.diag([1, -1, -1]).astype(np.int64)
+    k = np.cross(a, z)  # a unit vector, since a is perpendicular to z
+    cross = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]], dtype=np.int64)
+    return np.eye(3, dtype=np.int64) + cross + cross @ cross  # Rodrigues for a quarter turn
+
+
+def _homogeneous(rotation: np.ndarray) -> np.ndarray:
+    out = np.eye(4)
+    out[:3, :3] = rotation
+    return out
+
+
+def _meshfix(mesh: trimesh.Trimesh, label: str) -> tuple[trimesh.Trimesh, RepairReport]:
+    """Rebuild an open or non-manifold surface with MeshFix; a closed manifold mesh is returned as it is.
+
+    Raises
+    ------
+    BadInputError
+        When MeshFix is missing, or cannot make one closed solid of the surface.
+    """
+    vertices = np.asarray(mesh.vertices, dtype=np.float64)
+    faces = np.asarray(mesh.faces, dtype=np.int64)
+    if vertices.ndim != 2 or vertices.shape[1:] != (3,) or faces.ndim != 2 or faces.shape[1:] != (3,) \
+            or len(faces) == 0 or not np.isfinite(vertices).all() or faces.min() < 0 or faces.max() >= len(vertices):
+        return mesh, RepairReport(repaired=False)  # the checks that follow refuse it with their own reason
+    merged = _merge_exact(vertices, faces)
+    merged.merge_vertices()
+    open_edges, shared_edges = _edge_problems(merged)
+    if open_edges == 0 and shared_edges == 0:
+        return mesh, RepairReport(repaired=False)
+    try:
+        import pymeshfix
+    except ImportError:  # pragma: no cover - a dependency
+        raise BadInputError(f"{label}: {param('repair')} needs the pymeshfix package (pip install pymeshfix)") from None
+    holes = _count_holes(merged) if open_edges else 0
+    components = _component_count(merged)
+    fixer = pymeshfix.MeshFix(np.asarray(merged.vertices, dtype=np.float64),
+                              np.asarray(merged.faces, dtype=np.int32))
+    fixer.repair(joincomp=False, remove_smallest_components=True)
+    points, new_faces = np.asarray(fixer.points, dtype=np.float64), np.asarray(fixer.faces, dtype=np.int64)
+    fixed = trimesh.Trimesh(vertices=points, faces=new_faces.reshape(-1, 3), process=False)
+    if len(fixed.faces) < 4 or _edge_problems(fixed) != (0, 0):
+        raise BadInputError(
+            f"{label}: {param('repair')} could not turn the surface into one closed solid (MeshFix kept "
+            f"{len(fixed.faces)} of {len(faces)} triangles: the file is loose triangles rather than a surface "
+            f"around a volume); model it as a closed solid in a mesh editor")
+    centroid = merged.vertices.mean(axis=0)
+    before = _signed_volume(trimesh.Trimesh(merged.vertices - centroid, merged.faces, process=False))
+    after = _signed_volume(fixed)
+    if after < 0:
+        fixed.invert()
+        after = -after
+        before = -before
+    report = RepairReport(repaired=True, holes_closed=holes, open_edges=open_edges, non_manifold_edges=shared_edges,
+                          components_dropped=max(components - _component_count(fixed), 0), faces_before=len(faces),
+                          faces_after=len(fixed.faces), area_before=float(merged.area), area_after=float(fixed.area),
+                          volume_before=before, volume_after=after)
+    return fixed, report
 
 
 def winding_number(mesh: trimesh.Trimesh, points: np.ndarray) -> np.ndarray:
@@ -410,6 +607,12 @@ def _drop_back_to_back(mesh: trimesh.Trimesh) -> tuple[trimesh.Trimesh, int]:
     kept = trimesh.Trimesh(vertices=mesh.vertices.copy(), faces=faces[~drop], process=False)
     kept.remove_unreferenced_vertices()
     return kept, int(drop.sum()) // 2
+
+
+def _component_count(mesh: trimesh.Trimesh) -> int:
+    """Number of face-connected components."""
+    labels = trimesh.graph.connected_component_labels(mesh.face_adjacency, node_count=len(mesh.faces))
+    return int(labels.max()) + 1 if len(labels) else 0
 
 
 def _count_holes(mesh: trimesh.Trimesh) -> int:

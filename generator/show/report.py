@@ -27,7 +27,9 @@ class InputSummary(TypedDict, total=False):
     volume: float              # of the (repaired, scaled) mesh
     extents_mm: list[float]
     scale: float               # applied by ``size``
+    up: str                    # the model axis turned to +z (``--up``)
     repairs: list[str]         # e.g. "merged 12 duplicate vertices"
+    repair: dict | None        # what ``--repair`` changed (holes_closed, area_added_mm2, ...); None if not asked
 
 
 class GridSummary(TypedDict, total=False):
@@ -61,10 +63,30 @@ class CheckSummary(TypedDict):
     detail: str
 
 
+class OverhangSummary(TypedDict):
+    piece: int
+    area_mm2: float            # faces facing down above the plate, as plate.3mf lays the piece
+    over_piece_mm2: float      # of which the piece's own material is below
+    height_mm: float           # highest such face above the plate
+
+
+class FirstPrintSummary(TypedDict, total=False):
+    """The facts behind the report's "First print" guide (``interlock.pipeline.first_print``)."""
+
+    plate_file: str | None     # "plate.3mf" when written
+    edit_file: str | None      # "puzzle.scad" (or "assembly.step")
+    plate: list[float]         # width, depth mm
+    pitch: float
+    cells_along: int           # cells along the grid's longest side
+    overhangs: list[OverhangSummary]
+
+
 class Summary(TypedDict, total=False):
     """The run summary behind the summary table, ``report.md`` and ``--json``."""
 
     title: str                 # heading; default: the input file's stem
+    warnings: list[str]        # printability warnings, one line each (interlock.advice)
+    first_print: FirstPrintSummary
     input: InputSummary
     grid: GridSummary
     puzzle: PuzzleSummary
@@ -182,6 +204,11 @@ def report_markdown(summary: Mapping, out_dir: Path = Path(".")) -> str:
         if "clearance" in puzzle:
             bits.append(f"clearance {float(puzzle['clearance']):g} mm")
         lines += ["Puzzle: " + ", ".join(bits) + ".", ""]
+    warnings = summary.get("warnings") or []
+    if warnings:
+        lines += ["## Warnings", ""] + [f"- {_cell(w)}" for w in warnings] + [""]
+    if summary.get("first_print"):
+        lines += first_print_markdown(summary)
     if source:
         rows = [("file", f"`{source['file']}`")] if "file" in source else []
         if "sha256" in source:
@@ -192,6 +219,8 @@ def report_markdown(summary: Mapping, out_dir: Path = Path(".")) -> str:
             rows.append(("triangles", f"{int(source['triangles'])}"))
         if "volume" in source:
             rows.append(("volume", f"{float(source['volume']):.1f} mm^3"))
+        if "up" in source:
+            rows.append(("up", f"{source['up']} of the file points up (+z)"))
         repairs = source.get("repairs")
         rows.append(("repairs", "; ".join(repairs) if repairs else "none"))
         lines += ["## Input", ""] + _md_table(["", "value"], rows, "ll") + [""]
@@ -246,6 +275,100 @@ def report_markdown(summary: Mapping, out_dir: Path = Path(".")) -> str:
     return "\n".join(lines).rstrip("\n") + "\n"
 
 
+def _axis_words(direction: str) -> str:
+    words = {"+z": "upwards", "-z": "downwards"}
+    return f"{direction} ({words[direction]})" if direction in words else direction
+
+
+def _opposite(direction: str) -> str:
+    return ("-" if direction[0] == "+" else "+") + direction[1:]
+
+
+def first_print_markdown(summary: Mapping) -> list[str]:
+    """The ``## First print`` section: which file to slice and to edit, supports for this puzzle's plate,
+    clearance for FDM and resin, a rule of thumb for size/voxels/pieces, this run's time, and how to
+    assemble (the disassembly in reverse)."""
+    from ..advice import FDM_CLEARANCE_MM, GOOD_CELL_MM, MIN_CELL_MM, NOZZLE_MM, RESIN_CLEARANCE_MM
+
+    guide = summary.get("first_print") or {}
+    pieces = summary.get("pieces") or []
+    puzzle = summary.get("puzzle") or {}
+    grid = summary.get("grid") or {}
+    lines = ["## First print", ""]
+    plate_file, edit_file = guide.get("plate_file"), guide.get("edit_file")
+    plate = guide.get("plate") or []
+    if plate_file:
+        size = f" ({float(plate[0]):g} x {float(plate[1]):g} mm)" if len(plate) == 2 else ""
+        lines.append(f"- **Slice `{plate_file}`**: every piece lies flat on its largest face on the plate{size}. "
+                     f"The files in `pieces/` are in assembled position (they overlap in a slicer); use one of "
+                     f"them only to reprint a single piece.")
+    else:
+        lines.append("- **Slice the files in `pieces/`** one at a time (they are in assembled position and "
+                     "overlap if loaded together); add `3mf` to `--formats` for a ready plate.")
+    if edit_file:
+        what = ("the cell size and the clearance are variables at the top" if edit_file.endswith(".scad")
+                else "the assembled B-rep solids, for a CAD program")
+        lines.append(f"- **Edit `{edit_file}`** to change the pieces ({what}).")
+    overhangs = guide.get("overhangs") or []
+    needing = [o for o in overhangs if float(o.get("area_mm2", 0.0)) > 0.0]
+    if overhangs and not needing:
+        lines.append("- **Supports: none needed.** On the plate no piece has a face that points down in mid-air.")
+    elif needing:
+        listed = ", ".join(f"piece {o['piece']} ({float(o['area_mm2']):.0f} mm^2, up to "
+                           f"{float(o['height_mm']):.0f} mm high)" for o in needing)
+        on_piece = [o["piece"] for o in needing if float(o.get("over_piece_mm2", 0.0)) > 0.0]
+        where = ("\"support on build plate only\" is enough" if not on_piece else
+                 f"pieces {', '.join(str(p) for p in on_piece)} need supports that start on the piece itself, "
+                 f"so allow supports everywhere")
+        lines.append(f"- **Supports: yes** for faces that point down in mid-air as the pieces lie on the plate: "
+                     f"{listed}; {where}. Remove supports carefully: any left-over nub on a sliding face makes "
+                     f"the puzzle jam.")
+    clearance = puzzle.get("clearance")
+    this = f"This puzzle was cut with {float(clearance):g} mm per face (a {2 * float(clearance):g} mm gap). " \
+        if clearance is not None else ""
+    lines.append(f"- **Clearance**: {this}For FDM with a {NOZZLE_MM:g} mm nozzle use "
+                 f"`--clearance {FDM_CLEARANCE_MM[0]:g}` to `{FDM_CLEARANCE_MM[1]:g}` (more if pieces bind); "
+                 f"for resin (MSLA) `{RESIN_CLEARANCE_MM[0]:g}` to `{RESIN_CLEARANCE_MM[1]:g}`. Print a small "
+                 f"puzzle first to tune it for your printer.")
+    pitch = grid.get("pitch") or guide.get("pitch")
+    cells = guide.get("cells_along")
+    voxels = grid.get("voxels")
+    here = ""
+    if pitch and cells:
+        here = f" Here: {cells} cells of {float(pitch):.3g} mm along the longest side"
+        if voxels and pieces:
+            here += f", {voxels} voxels in {len(pieces)} pieces (about {int(voxels) // len(pieces)} each)"
+        here += "."
+    lines.append(f"- **Size, voxels, pieces**: cells of about {GOOD_CELL_MM:g} mm print well (never under "
+                 f"{MIN_CELL_MM:g} mm with a {NOZZLE_MM:g} mm nozzle), so `--size` is about `--voxels` x "
+                 f"{GOOD_CELL_MM:g} mm (e.g. `--voxels 12 --size 100`). Give each piece at least about 10 voxels: "
+                 f"`--pieces` up to the voxel count / 10.{here}")
+    timings = summary.get("timings") or {}
+    if timings:
+        total = sum(float(t) for t in timings.values())
+        drawn = float(timings.get("render", 0.0))
+        cut = float(timings.get("partition", 0.0))
+        pictures = (f", pictures {drawn:.0f} s; `--no-render` skips them" if drawn else "")
+        lines.append(f"- **Run time**: this run took {total:.0f} s (cutting {cut:.1f} s{pictures}). More voxels and more pieces take longer; if the search "
+                     f"gives up, use fewer `--voxels` or `--pieces` or a longer `--time-limit`.")
+    moving = [p for p in pieces if p.get("direction")]
+    stays = [p for p in pieces if not p.get("direction")]
+    if pieces and stays:
+        picture = " (`disassembly.png` shows the steps the other way round)" if "disassembly.png" in (
+            summary.get("images") or []) else ""
+        lines += ["", f"**Assembling** is the disassembly in reverse{picture}. Directions are the model's axes; "
+                      f"+z is up as the model stands:", ""]
+        shown = " as in `assembled.png`" if "assembled.png" in (summary.get("images") or []) else ""
+        lines.append(f"1. Put piece {stays[0]['id']} (the one that stays) in front of you, standing{shown}.")
+        for n, piece in enumerate(sorted(moving, key=lambda p: -int(p["id"])), start=2):
+            out = piece["direction"]
+            inward = _opposite(out)
+            key = " (the key, last: it locks everything)" if int(piece["id"]) == puzzle.get("key", 1) else ""
+            lines.append(f"{n}. Slide piece {piece['id']}{key} in from the {out} side, moving it along "
+                         f"{_axis_words(inward)} in one straight push.")
+    return lines + [""]
+
+
 def write_report(summary: Mapping, out_dir: Path) -> Path:
     """Write ``out_dir/report.md`` from ``summary`` (keys in the module docstring); links are
     relative to ``out_dir``, so the folder can be moved or zipped."""
@@ -271,6 +394,14 @@ def summary_table(summary: Mapping) -> str:
         return "  ".join(c.rjust(w) if r else c.ljust(w) for c, w, r in zip(cells, widths, right)).rstrip()
 
     lines = []
+    source = summary.get("input") or {}
+    if source.get("up") and source["up"] != "+z":
+        lines.append(f"up: the model's {source['up']} axis was turned to +z")
+    repair = source.get("repair")
+    if repair and repair.get("repaired"):
+        lines.append(f"repair: closed {repair['holes_closed']} holes, removed {repair['non_manifold_edges']} "
+                     f"non-manifold edges, area {float(repair['area_added_mm2']):+.4g} mm^2, volume "
+                     f"{float(repair['volume_added_mm3']):+.4g} mm^3")
     if rows:
         lines += [fmt(header), fmt(["-" * w for w in widths])] + [fmt(r) for r in rows]
     checks = summary.get("verification") or []
