@@ -528,3 +528,31 @@ def test_max_memory_option_is_documented():
 def test_debug_shows_the_traceback(tmp_path):
     with pytest.raises(Exception, match="file not found"):
         main(["make", str(tmp_path / "missing.stl"), "--debug"])
+
+
+# -------------------------------------------------------------------------------------------------- help
+
+
+def test_every_command_says_what_it_does_and_what_its_arguments_are(capsys):
+    import argparse
+
+    parser = build_parser()
+    commands = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    assert set(commands.choices) == {"make", "verify", "render", "view", "bench"}
+    for name, sub in commands.choices.items():
+        assert sub.description and len(sub.description) > 40, name
+        for action in sub._actions:
+            assert action.help and action.help != argparse.SUPPRESS or action.dest == "debug", (name, action.dest)
+        code, out, _ = run(capsys, name, "--help")
+        assert code == 0 and sub.description.split()[0] in out
+
+
+def test_help_lists_the_values_of_up_and_key_direction_and_explains_beta(capsys):
+    code, out, _ = run(capsys, "make", "--help")
+    text = " ".join(out.split())
+    assert code == 0
+    for flag in ("--up", "--key-direction"):
+        assert f"{flag} {{+x,-x,+y,-y,+z,-z}}" in text
+    assert "+x -x +y -y +z -z" in text
+    assert "hardest to reach from outside" in text and "sharpness" not in text
+    assert "--repair" in text and "MeshFix" in text
