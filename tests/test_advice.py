@@ -120,3 +120,36 @@ def test_the_first_print_guide_is_accurate_for_the_puzzle(tmp_path):
         assert line.split(". ", 1)[1].startswith(f"Slide piece {step.piece}")
         assert f"from the {step.direction} side, moving it along {back}" in line
     assert "(the key, last" in steps[-1]
+
+
+def _readme_file_table() -> str:
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parent.parent / "README.md").read_text()
+    return text.split("What `make` writes into the output folder:", 1)[1].split("\n\n", 2)[1]
+
+
+def test_the_readme_file_table_lists_every_file_make_can_write():
+    import re
+
+    from interlock.export.formats import FORMATS
+    from interlock.show.report import IMAGE_CAPTIONS
+
+    table = _readme_file_table()
+    names = set(IMAGE_CAPTIONS) | {"viewer.html", "report.md", "puzzle.json"}
+    for fmt in FORMATS.values():
+        names |= set(re.findall(r"[\w/-]+\.[A-Za-z0-9]+", fmt.description.split(",")[0]))
+    assert "disassembly.png" in names and "plate.3mf" in names
+    missing = sorted(name for name in names if f"`{name}`" not in table and name not in table)
+    assert not missing
+
+
+def test_the_readme_first_print_section_exists_and_names_its_facts():
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parent.parent / "README.md").read_text()
+    section = text.split("## First print", 1)[1].split("\n## ", 1)[0]
+    for fact in ("plate.3mf", "--up", "--repair", "--size", "--voxels", "--pieces", "0.1 to 0.15 mm for FDM",
+                 "0.05 to 0.08 mm for resin", "disassembly.png", "report.md", f"{MIN_CELL_MM:g} mm",
+                 f"{GOOD_CELL_MM:g} mm"):
+        assert fact in section, fact
