@@ -85,9 +85,11 @@ def make_warnings(longest_mm: float, pitch: float, piece_voxels: Mapping[int, in
         out.append(f"the model is {longest_mm:.4g} mm long, {what} {limit:g} mm{given}; for a puzzle that prints "
                    f"in hand size use e.g. {param('size', printable_size(cells))}")
     if pitch < MIN_CELL_MM:
+        most = int(longest_mm // MIN_CELL_MM)  # the most cells at this size that still print well
+        fewer = f" or {param('voxels', most)} or fewer" if most >= 4 else ""
         out.append(f"cells are {pitch:.3g} mm, below the {MIN_CELL_MM:g} mm that prints well with a "
                    f"{NOZZLE_MM:g} mm nozzle (thin arms break, gaps fuse); use e.g. "
-                   f"{param('size', printable_size(cells))} or fewer {param('voxels')}")
+                   f"{param('size', printable_size(cells))}{fewer}")
     total = sum(int(v) for v in piece_voxels.values())
     singles = sorted(p for p, v in piece_voxels.items() if int(v) == 1)
     if singles:

@@ -35,7 +35,9 @@ def test_each_warning_is_provoked_alone():
     cell = make_warnings(20.0, 2.0, {1: 20, 2: 30, 3: 40}, scaled=True)
     assert [render(w, cli=True) for w in cell] == [
         f"cells are 2 mm, below the {MIN_CELL_MM:g} mm that prints well with a 0.4 mm nozzle (thin arms break, "
-        f"gaps fuse); use e.g. --size 80 or fewer --voxels"]
+        f"gaps fuse); use e.g. --size 80 or --voxels 6 or fewer"]
+    tiny = make_warnings(5.0, 0.5, {1: 20, 2: 30, 3: 40}, scaled=True)  # no voxel count makes 5 mm printable
+    assert render(tiny[0]).endswith("use e.g. size=80")
     single = make_warnings(100.0, 10.0, {1: 1, 2: 40, 3: 40}, scaled=True)
     assert [render(w) for w in single] == [
         "piece 1 is a single voxel (a loose cube, easily lost); try another seed or fewer pieces"]

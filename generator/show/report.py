@@ -395,8 +395,9 @@ def summary_table(summary: Mapping) -> str:
 
     lines = []
     source = summary.get("input") or {}
-    if source.get("up") and source["up"] != "+z":
-        lines.append(f"up: the model's {source['up']} axis was turned to +z")
+    if source.get("up"):
+        lines.append(f"up: the model's {source['up']} axis was turned to +z" if source["up"] != "+z" else
+                     "up: +z, as in the file (use --up to turn the model)")
     repair = source.get("repair")
     if repair and repair.get("repaired"):
         lines.append(f"repair: closed {repair['holes_closed']} holes, removed {repair['non_manifold_edges']} "
