@@ -108,10 +108,11 @@ def build_parser() -> argparse.ArgumentParser:
     make.add_argument("--seed", type=int, default=make_default("seed"),
                       help="random seed; same input and seed give the same puzzle")
     make.add_argument("--beta", type=_positive_float, default=make_default("beta"),
-                      help=f"how pieces grow (default {make_default('beta'):g}; 1 to 6 is sensible): a higher "
-                           f"value makes each piece take the cells that are hardest to reach from outside "
-                           f"(thin tips, corners) first, giving more compact pieces; a lower value gives "
-                           f"rounder, more random pieces")
+                      help=f"how strictly pieces grow by a rule (default {make_default('beta'):g}; 1 to 6 is "
+                           f"sensible): each piece prefers cells near the outside of what is left and in thin "
+                           f"parts, so the model is peeled from the outside and its core stays solid; a higher "
+                           f"value follows that rule more strictly, a lower one grows the pieces more at random "
+                           f"(try another value, or --seed, when a puzzle cannot be cut)")
     make.add_argument("--key-direction", default=make_default("key_direction"),
                       metavar="{" + ",".join(DIRECTION_NAMES) + "}",
                       help=f"direction the key (piece 1) slides out: +x -x +y -y +z -z, after --up (default "

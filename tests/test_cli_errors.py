@@ -554,5 +554,5 @@ def test_help_lists_the_values_of_up_and_key_direction_and_explains_beta(capsys)
     for flag in ("--up", "--key-direction"):
         assert f"{flag} {{+x,-x,+y,-y,+z,-z}}" in text
     assert "+x -x +y -y +z -z" in text
-    assert "hardest to reach from outside" in text and "sharpness" not in text
+    assert "near the outside of what is left" in text and "sharpness" not in text
     assert "--repair" in text and "MeshFix" in text
