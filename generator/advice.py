@@ -133,7 +133,6 @@ def overhangs(meshes: Mapping[int, object], layout) -> list[Overhang]:
     list of Overhang
         One per piece, in piece order.
     """
-    import trimesh
 
     out = []
     for placement in sorted(layout.placements, key=lambda p: p.piece):

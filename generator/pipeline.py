@@ -456,9 +456,8 @@ def write(computed: Computed, destination: Path, options: WriteOptions,
 
 def build_summary(computed: Computed, watch: Stopwatch, out_dir: Path | None) -> Summary:
     """The run summary behind the summary table, report.md and ``--json``."""
-    from .show.report import grid_summary, pieces_summary
-
     from .errors import render
+    from .show.report import grid_summary, pieces_summary
 
     loaded, grid, puzzle, options = computed.loaded, computed.grid, computed.puzzle, computed.options
     mesh = loaded.mesh

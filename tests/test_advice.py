@@ -7,12 +7,11 @@ import json
 import numpy as np
 import pytest
 import trimesh
+from conftest import run_cli
 
 import interlock
-from interlock.advice import (GOOD_CELL_MM, MIN_CELL_MM, make_warnings, placed_overhang, printable_size)
+from interlock.advice import GOOD_CELL_MM, MIN_CELL_MM, make_warnings, placed_overhang, printable_size
 from interlock.errors import render
-
-from conftest import run_cli
 
 
 def _box(*extents: float) -> trimesh.Trimesh:
