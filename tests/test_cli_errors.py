@@ -556,3 +556,55 @@ def test_help_lists_the_values_of_up_and_key_direction_and_explains_beta(capsys)
     assert "+x -x +y -y +z -z" in text
     assert "near the outside of what is left" in text and "sharpness" not in text
     assert "--repair" in text and "MeshFix" in text
+
+
+# ------------------------------------------------------------------------------------------ --repair, --up
+
+
+@pytest.mark.shared
+def test_repair_turns_the_open_bunny_scan_into_a_verified_puzzle(capsys, tmp_path):
+    from conftest import shared_model
+
+    scan = shared_model("nwt_open_bunny_scan.ply")
+    code, line = refused(capsys, tmp_path, scan, "--size", "120")
+    assert code == 2 and "not manifold" in line and "use --repair to repair it with MeshFix" in line
+    out = tmp_path / "bunny"
+    code, stdout, err = run(capsys, "make", scan, "--repair", "--size", "120", "--voxels", "12", "--pieces", "6",
+                            "--no-render", "--formats", "stl", "--out", out, "--json")
+    assert code == 0, err
+    summary = json.loads(stdout)
+    repair = summary["input"]["repair"]
+    assert repair["repaired"] and repair["holes_closed"] >= 1 and repair["non_manifold_edges"] == 150
+    assert repair["area_added_mm2"] != 0 and repair["volume_after_mm3"] > 0
+    assert summary["input"]["repairs"][0].startswith("MeshFix repair: closed ")
+    assert all(check["ok"] for check in summary["verification"])
+    assert run(capsys, "verify", out)[0] == 0
+
+
+@pytest.mark.shared
+def test_repair_of_a_triangle_soup_ends_with_exit_2_and_the_reason(capsys, tmp_path):
+    from conftest import shared_model
+
+    code, line = refused(capsys, tmp_path, shared_model("nwt_triangle_soup.stl"), "--repair")
+    assert code == 2
+    assert line == ("interlock: error: nwt_triangle_soup.stl: --repair could not turn the surface into one closed "
+                    "solid (MeshFix kept 1 of 100 triangles: the file is loose triangles rather than a surface "
+                    "around a volume); model it as a closed solid in a mesh editor")
+
+
+@pytest.mark.shared
+def test_up_y_stands_the_cow_on_its_feet(capsys, tmp_path):
+    """spot the cow is modelled y-up: with --up +y --size 100 the grid's z extent is the cow's height."""
+    from conftest import shared_model
+
+    path = shared_model("wt_organic_spot_cow.obj")
+    raw = trimesh.load(path, force="mesh")
+    height = 100.0 * raw.extents[1] / raw.extents.max()
+    code, stdout, err = run(capsys, "make", path, "--up", "+y", "--size", "100", "--no-render", "--formats", "stl",
+                            "--out", tmp_path / "cow", "--json")
+    assert code == 0, err
+    summary = json.loads(stdout)
+    assert summary["input"]["up"] == "+y"
+    assert summary["input"]["extents_mm"][2] == pytest.approx(height, abs=1e-3)
+    grid = summary["grid"]
+    assert abs(grid["shape"][2] * grid["pitch"] - height) < grid["pitch"]  # z extent of the grid = its height
