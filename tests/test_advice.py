@@ -104,7 +104,7 @@ def test_the_first_print_guide_is_accurate_for_the_puzzle(tmp_path):
     report = (folder / "report.md").read_text()
     section = report.split("## First print", 1)[1].split("\n## ", 1)[0]
     assert "**Slice `plate.3mf`**" in section and "**Edit `puzzle.scad`**" in section
-    assert "0.1 mm per face (a 0.2 mm gap)" in section
+    assert "cut with 0.1 mm per face (a 0.2 mm gap)" in section
     first = result.summary["first_print"]
     needing = [o for o in first["overhangs"] if o["area_mm2"] > 0]
     assert len(first["overhangs"]) == 4

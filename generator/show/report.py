@@ -324,9 +324,9 @@ def first_print_markdown(summary: Mapping) -> list[str]:
                      f"{listed}; {where}. Remove supports carefully: any left-over nub on a sliding face makes "
                      f"the puzzle jam.")
     clearance = puzzle.get("clearance")
-    this = f"This puzzle was cut with {float(clearance):g} mm per face (a {2 * float(clearance):g} mm gap). " \
+    this = f"this puzzle was cut with {float(clearance):g} mm per face (a {2 * float(clearance):g} mm gap); " \
         if clearance is not None else ""
-    lines.append(f"- **Clearance**: {this}For FDM with a {NOZZLE_MM:g} mm nozzle use "
+    lines.append(f"- **Clearance**: {this}for FDM with a {NOZZLE_MM:g} mm nozzle use "
                  f"`--clearance {FDM_CLEARANCE_MM[0]:g}` to `{FDM_CLEARANCE_MM[1]:g}` (more if pieces bind); "
                  f"for resin (MSLA) `{RESIN_CLEARANCE_MM[0]:g}` to `{RESIN_CLEARANCE_MM[1]:g}`. Print a small "
                  f"puzzle first to tune it for your printer.")
