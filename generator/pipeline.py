@@ -21,7 +21,8 @@ import numpy as np
 
 from . import __version__
 from .errors import BadInputError, OutputError, UnreachableError, param
-from .options import MakeOptions, WriteOptions, check_clearance, check_make_options, check_write_options
+from .options import (MakeOptions, WriteOptions, check_clearance, check_make_options, check_write_options,
+                      default_of)
 from .puzzle import Puzzle, VoxelGrid
 
 if TYPE_CHECKING:
@@ -439,12 +440,13 @@ def write(computed: Computed, destination: Path, options: WriteOptions,
         if loaded.source_file is None:
             source["builtin"] = loaded.name
         opts = computed.options
-        extra = {
-            "generator": {"name": "interlock", "version": __version__, "beta": opts.beta,
-                          "voxels": opts.voxels if opts.pitch is None else None, "size": opts.size,
-                          "up": opts.up, "repair": opts.repair},
-            "mesh_volume": float(grid.mesh_volume),
-        }
+        made_by = {"name": "interlock", "version": __version__, "beta": opts.beta,
+                   "voxels": opts.voxels if opts.pitch is None else None, "size": opts.size}
+        if opts.up != default_of(MakeOptions, "up"):  # only what differs, so a default run's bytes stay as they were
+            made_by["up"] = opts.up
+        if opts.repair:
+            made_by["repair"] = True
+        extra = {"generator": made_by, "mesh_volume": float(grid.mesh_volume)}
         document = puzzle_document(puzzle, clearance, source, job.piece_files, computed.volumes, extra=extra)
         write_puzzle_json(work / "puzzle.json", document)
         summary = build_summary(computed, watch, destination)
