@@ -195,6 +195,14 @@ def puzzle_file(folder: Path) -> Path:
     if not folder.exists():
         raise BadInputError(f"{folder}: no such folder (give a folder written by 'interlock make')")
     file = folder / "puzzle.json" if folder.is_dir() else folder
+    if folder.is_dir():
+        from .safe_paths import LeavesFolderError, inside
+
+        try:
+            inside(folder, "puzzle.json")
+        except LeavesFolderError:
+            raise BadInputError(f"{folder}: its puzzle.json is a link to a file outside the folder; give a folder "
+                                f"written by 'interlock make'") from None
     if not file.is_file():
         raise BadInputError(f"{folder}: no puzzle.json here (give a folder written by 'interlock make')")
     if file.stat().st_size == 0:

@@ -12,6 +12,7 @@ import argparse
 import json
 import math
 import os
+import re
 import signal
 import sys
 from functools import partial
@@ -22,6 +23,7 @@ from .errors import (EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_OUTPUT, EXIT_UNREACH
                      BadInputError, InterlockError, OutputError, param)
 from .export.formats import ALL_FORMATS, DEFAULT_FORMATS, parse_formats, preload_modules
 from .options import MakeOptions, WriteOptions, default_of
+from .text_safe import printable
 
 #: Exit status of an unexpected error (a bug), after sysexits' EX_SOFTWARE.
 EXIT_INTERNAL = 70
@@ -69,7 +71,31 @@ class _Parser(argparse.ArgumentParser):
     """argparse that exits 2 with one line, like every other bad input."""
 
     def error(self, message: str) -> None:  # type: ignore[override]
-        self.exit(2, f"interlock: error: {message} (see --help)\n")
+        self.exit(2, f"interlock: error: {printable(message)} (see --help)\n")
+
+
+#: Options whose values may start with "-" (argparse would take ``-x`` for an unknown option).
+_DASHED_VALUES = {"--key-direction": re.compile(r"[+-][xyzXYZ]")}
+
+
+def _joined_values(argv: list[str]) -> list[str]:
+    """``--key-direction -x`` -> ``--key-direction=-x`` (also for an abbreviated option name), so values
+    that look like options parse as a person types them."""
+    out: list[str] = []
+    index = 0
+    while index < len(argv):
+        token = argv[index]
+        if token == "--":
+            out += argv[index:]
+            break
+        option = next((name for name in _DASHED_VALUES if len(token) > 3 and name.startswith(token)), None)
+        if option is not None and index + 1 < len(argv) and _DASHED_VALUES[option].fullmatch(argv[index + 1]):
+            out.append(f"{token}={argv[index + 1]}")
+            index += 2
+            continue
+        out.append(token)
+        index += 1
+    return out
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -221,6 +247,9 @@ def _limit_memory(megabytes: float) -> None:
         raise BadInputError("--max-memory is not supported on this system (no RLIMIT_AS); leave it out")
     limit = _address_space() + int(megabytes * 2**20)
     _, hard = resource.getrlimit(resource.RLIMIT_AS)
+    if limit >= 2**63 - 1 or (hard == resource.RLIM_INFINITY and limit >= 2**62):
+        raise BadInputError(f"{param('max_memory_mb', format(megabytes, 'g'))} MB is more memory than this system can "
+                            f"address; give a smaller value or leave it out")
     if hard != resource.RLIM_INFINITY and limit > hard:
         raise BadInputError(f"--max-memory {megabytes:g} MB is above this session's hard limit of "
                             f"{hard / 2**20:.0f} MB of address space; give a smaller value")
@@ -236,10 +265,14 @@ def _cmd_make(args: argparse.Namespace) -> int:
         voxels=args.voxels if args.voxels is not None or args.pitch is not None else default_of(MakeOptions, "voxels"),
         pitch=args.pitch, clearance=args.clearance, size=args.size, seed=args.seed, beta=args.beta,
         key_direction=args.key_direction, time_limit=args.time_limit)
-    output = WriteOptions(formats=parse_formats(args.formats) if args.formats else default_of(WriteOptions, "formats"),
+    output = WriteOptions(formats=parse_formats(args.formats) if args.formats is not None
+                          else default_of(WriteOptions, "formats"),
                           plate=args.plate, render=not args.no_render, force=args.force)
     check_make_options(options)
     check_write_options(output)
+    early = _early_destination(args)
+    if early is not None:  # before loading anything: "already exists" should not wait for a big mesh
+        check_destination(early, output.force, args.model)
     if args.max_memory is not None:
         if not (math.isfinite(args.max_memory) and args.max_memory > 0):
             raise BadInputError(f"{param('max_memory_mb', format(args.max_memory, 'g'))} must be a positive number "
@@ -250,6 +283,8 @@ def _cmd_make(args: argparse.Namespace) -> int:
     destination: list[Path] = []
 
     def claim_destination(loaded) -> None:
+        for warning in getattr(loaded, "warnings", ()):
+            _error_line(f"interlock: warning: {warning}")
         destination.append(Path(args.out) if args.out is not None else default_out_dir(loaded.name))
         check_destination(destination[0], output.force, args.model)
 
@@ -262,6 +297,18 @@ def _cmd_make(args: argparse.Namespace) -> int:
 
         print(summary_table(summary))
     return 0
+
+
+def _early_destination(args: argparse.Namespace) -> Path | None:
+    """The output folder when it is known before loading the model (``--out``, or the model's file name)."""
+    from .pipeline import default_out_dir
+
+    if args.out is not None:
+        return Path(args.out)
+    if args.model is None:
+        return default_out_dir("demo")
+    name = Path(args.model).stem
+    return default_out_dir(name.encode("utf-8", "surrogateescape").decode("utf-8", "replace")) if name else None
 
 
 def _cmd_verify(args: argparse.Namespace) -> int:
@@ -350,7 +397,28 @@ def _one_line(text: object, limit: int = 200) -> str:
 
 
 def _raise_interrupt(signum, frame) -> None:  # noqa: ARG001 - signal handler signature
+    from .pipeline import note_interrupt
+
+    note_interrupt(signum)
     raise KeyboardInterrupt
+
+
+def _install_interrupt_handlers() -> dict:
+    """SIGINT, SIGTERM and SIGHUP end the run like Ctrl-C, and are recorded (see pipeline.note_interrupt)."""
+    from .pipeline import INTERRUPT_SIGNALS
+
+    previous = {}
+    for name in INTERRUPT_SIGNALS:
+        number = getattr(signal, name, None)
+        if number is None:
+            continue
+        try:
+            if signal.getsignal(number) is signal.SIG_IGN:
+                continue  # e.g. started with nohup: SIGHUP stays ignored
+            previous[number] = signal.signal(number, _raise_interrupt)
+        except (ValueError, OSError):  # not the main thread
+            break
+    return previous
 
 
 def _out_of_memory(args: argparse.Namespace) -> str:
@@ -387,7 +455,7 @@ def main(argv: list[str] | None = None) -> int:
     """Run one command; returns the exit status. Every failure is one ``interlock: ...`` line on stderr."""
     parser = build_parser()
     try:
-        args = parser.parse_args(argv)
+        args = parser.parse_args(_joined_values(sys.argv[1:] if argv is None else list(argv)))
     except SystemExit as done:  # --help, --version, or a usage error already printed on one line
         return done.code if isinstance(done.code, int) else EXIT_BAD_INPUT
     if args.command is None:
@@ -397,51 +465,73 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_BAD_INPUT
     debug = getattr(args, "debug", False)
     _route_library_logs(debug)
-    previous_term = None
+    from .pipeline import clear_interrupts, interrupted
+
+    clear_interrupts()
+    previous = _install_interrupt_handlers()
     try:
-        previous_term = signal.signal(signal.SIGTERM, _raise_interrupt)  # SIGTERM cleans up like Ctrl-C
-    except (ValueError, OSError, AttributeError):  # not the main thread, or no SIGTERM here
-        pass
-    try:
-        if args.command != "bench":
-            _import_uninterrupted(CORE_MODULES)
-        return COMMANDS[args.command](args)
-    except InterlockError as err:
-        if debug:
-            raise
-        print(f"interlock: error: {_one_line(err.cli_message(), 1000)}", file=sys.stderr)
-        return err.exit_code
-    except KeyboardInterrupt:
-        if debug:
-            raise
-        left = "; no partial output was left behind" if args.command == "make" else ""
-        print(f"interlock: interrupted{left}", file=sys.stderr)
-        return EXIT_INTERRUPTED
-    except MemoryError:
-        if debug:
-            raise
-        print(f"interlock: error: {_out_of_memory(args)}", file=sys.stderr)
-        return EXIT_UNREACHABLE
-    except BrokenPipeError:
-        _silence_stdout()
-        print("interlock: error: the output pipe was closed before everything was printed", file=sys.stderr)
-        return EXIT_OUTPUT
-    except OSError as err:
-        if debug:
-            raise
-        where = f"{err.filename}: " if getattr(err, "filename", None) else ""
-        print(f"interlock: error: {where}{err.strerror or _one_line(err)}; check the path, its permissions and "
-              f"the free space", file=sys.stderr)
-        return EXIT_OUTPUT
-    except Exception as err:  # noqa: BLE001 - a bug; still one line unless --debug
-        if debug:
-            raise
-        print(f"interlock: internal error: {type(err).__name__}: {_one_line(err)} (rerun with --debug for the "
-              f"traceback and please report it)", file=sys.stderr)
-        return EXIT_INTERNAL
+        try:
+            if args.command != "bench":
+                _import_uninterrupted(CORE_MODULES)
+            code = COMMANDS[args.command](args)
+            if interrupted():  # a Ctrl-C swallowed by a library after the output was complete
+                raise KeyboardInterrupt
+            return code
+        except BaseException as err:  # noqa: BLE001 - every failure becomes one line and its exit code
+            if isinstance(err, (SystemExit, GeneratorExit)):
+                raise
+            if debug:
+                import traceback
+
+                traceback.print_exc()
+            # An interrupt that a library turned into another error (ImportError: initialization failed)
+            # is still an interrupt.
+            return _report_failure(KeyboardInterrupt() if interrupted() else err, args)
     finally:
-        if previous_term is not None:
-            signal.signal(signal.SIGTERM, previous_term)
+        for number, handler in previous.items():
+            try:
+                signal.signal(number, handler)
+            except (ValueError, OSError, TypeError):
+                pass
+
+
+def _report_failure(err: BaseException, args: argparse.Namespace) -> int:
+    """Print the one line for ``err`` on stderr and return its exit status."""
+    from .pipeline import memory_capped
+
+    if isinstance(err, InterlockError):
+        _error_line(f"interlock: error: {_one_line(err.cli_message(), 1000)}")
+        return err.exit_code
+    if isinstance(err, KeyboardInterrupt):
+        left = "; no partial output was left behind" if args.command == "make" else ""
+        _error_line(f"interlock: interrupted{left}")
+        return EXIT_INTERRUPTED
+    if isinstance(err, MemoryError):
+        _error_line(f"interlock: error: {_out_of_memory(args)}")
+        return EXIT_UNREACHABLE
+    if isinstance(err, BrokenPipeError):
+        _silence_stdout()
+        _error_line("interlock: error: the output pipe was closed before everything was printed")
+        return EXIT_OUTPUT
+    if isinstance(err, OSError):
+        where = f"{err.filename}: " if getattr(err, "filename", None) else ""
+        _error_line(f"interlock: error: {where}{err.strerror or _one_line(err)}; check the path, its permissions "
+                    f"and the free space")
+        return EXIT_OUTPUT
+    if getattr(args, "max_memory", None) is not None and memory_capped():
+        # Under an address-space cap, C libraries report a failed allocation in their own words
+        # ("Failed to write STEP file", ImportError from a library that could not map itself).
+        _error_line(f"interlock: error: {_out_of_memory(args)} (the failure was: {type(err).__name__}: "
+                    f"{_one_line(err, 120)})")
+        return EXIT_UNREACHABLE
+    _error_line(f"interlock: internal error: {type(err).__name__}: {_one_line(err)} (rerun with --debug for the "
+                f"traceback and please report it)")
+    return EXIT_INTERNAL
+
+
+def _error_line(text: str) -> None:
+    """One line on stderr, with terminal control characters (from file names) made visible."""
+    print(printable(text), file=sys.stderr)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -9,6 +9,7 @@ leaves nothing behind. The Python API (:mod:`interlock.api`) and the command lin
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import tempfile
 import time
@@ -32,9 +33,11 @@ def default_out_dir(name: str) -> Path:
 def check_destination(destination: Path, force: bool, model: Path | None = None) -> None:
     """Refuse an output folder that cannot or must not be written, before any heavy work.
 
-    Without ``force`` an existing path is refused. With it, only a folder that is empty or holds a
-    ``puzzle.json`` (an earlier output) may be replaced, never the current folder, one holding it, or one
-    holding the input model. The nearest existing ancestor must be a writable folder.
+    Without ``force`` an existing path is refused. With it, only an earlier interlock output may be
+    replaced (see :func:`replaceable_output`), never a link, the current folder, one holding it, or one
+    holding the input model. The nearest existing ancestor must be a writable folder. This is an early,
+    friendly check only: :func:`atomic_output` claims the destination for real when it swaps the new
+    folder in, so a folder created meanwhile is never replaced.
     """
     destination = Path(destination)
     try:
@@ -48,6 +51,9 @@ def check_destination(destination: Path, force: bool, model: Path | None = None)
     if exists:
         if not force:
             raise OutputError(f"{destination}: already exists; use {param('force')} to replace it or choose another {param('out')}")
+        if destination.is_symlink():
+            raise OutputError(f"{destination}: is a symbolic link, so {param('force')} will not replace it; give the "
+                              f"folder it points to or another {param('out')}")
         if not destination.is_dir():
             raise OutputError(f"{destination}: exists and is not a folder; choose another {param('out')}")
         real = destination.resolve()
@@ -58,8 +64,9 @@ def check_destination(destination: Path, force: bool, model: Path | None = None)
         if model is not None and real in Path(model).resolve().parents:
             raise OutputError(f"{destination}: holds the input model {Path(model).name}, so it cannot be "
                               f"replaced; choose another {param('out')}")
-        if not (destination / "puzzle.json").is_file() and any(destination.iterdir()):
-            raise OutputError(f"{destination}: is not an interlock output folder (no puzzle.json), so {param('force')} "
+        problem = replaceable_output(destination)
+        if problem is not None:
+            raise OutputError(f"{destination}: is not an interlock output folder ({problem}), so {param('force')} "
                               f"will not replace it; choose another {param('out')}")
     ancestor = where.parent
     while not ancestor.exists() and ancestor != ancestor.parent:
@@ -71,6 +78,58 @@ def check_destination(destination: Path, force: bool, model: Path | None = None)
         raise OutputError(f"{ancestor}: cannot create {destination} here ({why}); choose another {param('out')}")
 
 
+#: Names interlock writes at the top of an output folder, and inside its ``pieces/`` folder. A folder holding
+#: anything else (a user's notes, another subfolder, a link) is not an earlier output and is never replaced.
+_OUTPUT_NAME = re.compile(r"(puzzle\.json|report\.md|viewer\.html|[A-Za-z0-9_-]+\.(png|gif|step|scad|3mf|py|FCStd|"
+                          r"xmpuzzle|stl))")
+_PIECE_NAME = re.compile(r"piece-[0-9]+\.(stl|step)")
+
+
+def replaceable_output(folder: Path) -> str | None:
+    """Why ``folder`` is not an earlier interlock output that ``force`` may replace, or None if it is one.
+
+    An earlier output is a real folder (not a link) with a valid interlock ``puzzle.json`` (read with
+    :func:`interlock.puzzle_file.read_puzzle_json`) and nothing but regular files of the names interlock
+    writes, plus its ``pieces/`` folder of piece files. An empty folder may be replaced too.
+    """
+    from .puzzle_file import read_puzzle_json
+
+    folder = Path(folder)
+    if folder.is_symlink() or not folder.is_dir():
+        return "not a folder"
+    try:
+        entries = sorted(os.scandir(folder), key=lambda e: e.name)
+    except OSError as exc:
+        return f"cannot list it: {exc.strerror or exc}"
+    if not entries:
+        return None
+    names = {entry.name for entry in entries}
+    if "puzzle.json" not in names:
+        return "no puzzle.json"
+    for entry in entries:
+        if entry.name == "pieces" and entry.is_dir(follow_symlinks=False):
+            try:
+                inner = list(os.scandir(entry.path))
+            except OSError as exc:
+                return f"cannot list pieces/: {exc.strerror or exc}"
+            for item in inner:
+                if not (item.is_file(follow_symlinks=False) and _PIECE_NAME.fullmatch(item.name)):
+                    return f"pieces/{_shown(item.name)} is not a file interlock writes"
+            continue
+        if not (entry.is_file(follow_symlinks=False) and _OUTPUT_NAME.fullmatch(entry.name)):
+            return f"{_shown(entry.name)} is not a file interlock writes"
+    try:
+        read_puzzle_json(folder / "puzzle.json")
+    except BadInputError:
+        return "its puzzle.json is not a valid interlock puzzle file"
+    return None
+
+
+def _shown(name: str) -> str:
+    """A file name for a message, with control characters escaped."""
+    return name.encode("unicode_escape", "backslashreplace").decode("ascii") if not name.isprintable() else name
+
+
 def _read_only(folder: Path) -> bool:
     try:
         return bool(os.statvfs(folder).f_flag & os.ST_RDONLY)
@@ -78,9 +137,41 @@ def _read_only(folder: Path) -> bool:
         return False
 
 
+#: Signals that end a run like Ctrl-C (the command line turns each into KeyboardInterrupt).
+INTERRUPT_SIGNALS = ("SIGINT", "SIGTERM", "SIGHUP")
+
+_interrupts: list[int] = []
+
+
+def note_interrupt(signum: int) -> None:
+    """Record that an interrupting signal arrived (the command line's handler calls this first).
+
+    A KeyboardInterrupt raised inside a library can be swallowed (trimesh catches BaseException around
+    its optional imports) or turned into another error (a C extension interrupted while it initialises
+    raises ImportError); the record survives both, so the run still ends as interrupted.
+    """
+    _interrupts.append(signum)
+
+
+def interrupted() -> bool:
+    """Whether an interrupting signal arrived since :func:`clear_interrupts`."""
+    return bool(_interrupts)
+
+
+def clear_interrupts() -> None:
+    """Forget earlier interrupts (at the start of a command)."""
+    _interrupts.clear()
+
+
+def raise_if_interrupted() -> None:
+    """Raise KeyboardInterrupt if an interrupt arrived and was swallowed somewhere."""
+    if _interrupts:
+        raise KeyboardInterrupt
+
+
 @contextmanager
 def signals_deferred() -> Iterator[None]:
-    """Hold Ctrl-C (SIGINT) and SIGTERM while the output folder is swapped in or cleaned up.
+    """Hold Ctrl-C (SIGINT), SIGTERM and SIGHUP while the output folder is swapped in or cleaned up.
 
     A signal that arrives meanwhile is only noted, and raised again once the block ends, so a rename
     pair is never split and a temporary folder is never left half-removed. The CLI also imports trimesh
@@ -96,7 +187,7 @@ def signals_deferred() -> Iterator[None]:
         return
     held: list[int] = []
     previous = {}
-    for number in (signal.SIGINT, getattr(signal, "SIGTERM", None)):
+    for number in (getattr(signal, name, None) for name in INTERRUPT_SIGNALS):
         if number is None:
             continue
         handler = signal.getsignal(number)
@@ -121,23 +212,78 @@ def _output_hint(exc: OSError) -> str:
     return f"choose another {param('out')}"
 
 
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OSError):
+        return True  # someone else's process: alive
+    return True
+
+
+def clear_stale_partials(parent: Path, name: str) -> list[Path]:
+    """Remove what killed runs left beside ``parent/name``; returns what was removed or restored.
+
+    A run writes into ``.NAME.partial-PID-*`` and moves an earlier output it replaces to ``.NAME.old-PID``.
+    SIGKILL (or a power cut) leaves them. Here a partial folder of a process that no longer exists is
+    removed; an ``.old`` folder of a dead run is moved back to ``NAME`` when nothing is there (the run died
+    between its two renames, so it is the user's only copy), else removed. Only real folders owned by
+    this user are touched; folders of live processes are left alone.
+    """
+    pattern = re.compile(rf"\.{re.escape(name)}\.(partial|old)-([0-9]+)(-.*)?")
+    touched: list[Path] = []
+    try:
+        entries = list(os.scandir(parent))
+    except OSError:
+        return touched
+    for entry in entries:
+        match = pattern.fullmatch(entry.name)
+        if match is None or int(match.group(2)) == os.getpid() or _pid_alive(int(match.group(2))):
+            continue
+        try:
+            if not entry.is_dir(follow_symlinks=False) or entry.stat(follow_symlinks=False).st_uid != os.getuid():
+                continue
+            path = Path(entry.path)
+            if match.group(1) == "old" and not os.path.lexists(parent / name):
+                from .safe_paths import rename_noreplace
+
+                rename_noreplace(path, parent / name)
+            else:
+                with signals_deferred():
+                    shutil.rmtree(path)
+            touched.append(path)
+        except OSError:
+            continue  # someone else is cleaning it, or it is not ours to remove
+    return touched
+
+
 @contextmanager
 def atomic_output(destination: Path, force: bool) -> Iterator[Path]:
     """Yield a fresh temporary folder beside ``destination``; on success it replaces ``destination``.
 
     On any error (or Ctrl-C) the temporary folder is removed and ``destination`` is left as it was.
     Error messages name ``destination``, not the temporary folder.
+
+    The swap never replaces what it did not check: the new folder is renamed in with
+    :func:`interlock.safe_paths.rename_noreplace`, which fails if anything exists at ``destination`` by
+    then (another run's result, a folder a user made meanwhile): that is an :class:`OutputError` (exit 4)
+    and the other thing stays. With ``force`` an earlier output is first renamed aside, checked again
+    with :func:`replaceable_output` once it can no longer change under us, and only then removed.
     """
+    from .safe_paths import rename_noreplace
+
     destination = Path(destination)
-    if destination.exists() and not force:
+    if os.path.lexists(destination) and not force:
         raise OutputError(f"{destination}: already exists; use {param('force')} to replace it or choose another {param('out')}")
-    if destination.exists() and not destination.is_dir():
+    if os.path.lexists(destination) and (destination.is_symlink() or not destination.is_dir()):
         raise OutputError(f"{destination}: exists and is not a folder; choose another {param('out')}")
     target = Path(os.path.abspath(destination))
     parent = target.parent
     try:
         parent.mkdir(parents=True, exist_ok=True)
-        work = Path(tempfile.mkdtemp(prefix=f".{target.name}.partial-", dir=parent))
+        clear_stale_partials(parent, target.name)
+        work = Path(tempfile.mkdtemp(prefix=f".{target.name}.partial-{os.getpid()}-", dir=parent))
         umask = os.umask(0)
         os.umask(umask)
         os.chmod(work, 0o777 & ~umask)  # mkdtemp makes it private; the output folder should not be
@@ -149,24 +295,47 @@ def atomic_output(destination: Path, force: bool) -> Iterator[Path]:
         with signals_deferred():
             shutil.rmtree(work, ignore_errors=True)
 
+    taken = f"{destination}: was created by someone else while this run was working (another run?); it was " \
+            f"left as it is and nothing was written; choose another {param('out')}"
     try:
         yield work
         with signals_deferred():
+            raise_if_interrupted()  # a Ctrl-C swallowed inside a library still ends the run, before the swap
             old = None
-            if target.exists():
+            if force and os.path.lexists(target):
                 old = parent / f".{target.name}.old-{os.getpid()}"
-                os.replace(target, old)
+                rename_noreplace(target, old)
+                problem = replaceable_output(old)
+                if problem is not None:
+                    try:
+                        rename_noreplace(old, target)
+                    except OSError:
+                        kept = parent / f".{target.name}.kept-{os.getpid()}"
+                        os.rename(old, kept)
+                        raise OutputError(f"{destination}: was replaced by another folder while this run was "
+                                          f"working ({problem}); that folder is kept as {kept}; choose another "
+                                          f"{param('out')}") from None
+                    raise OutputError(f"{destination}: is no longer an interlock output folder ({problem}), so "
+                                      f"{param('force')} did not replace it; choose another {param('out')}")
             try:
-                os.replace(work, target)
+                rename_noreplace(work, target)
+            except FileExistsError:
+                if old is not None:
+                    kept = parent / f".{target.name}.kept-{os.getpid()}"  # not a name clear_stale_partials takes
+                    os.rename(old, kept)
+                    raise OutputError(f"{destination}: was created by someone else while this run was working "
+                                      f"(another run?); it was left as it is, and the earlier output is kept as "
+                                      f"{kept}; choose another {param('out')}") from None
+                raise OutputError(taken) from None
             except OSError:
                 if old is not None:
-                    os.replace(old, target)
+                    rename_noreplace(old, target)
                 raise
             if old is not None:
                 shutil.rmtree(old, ignore_errors=True)
     except OutputError as exc:
         cleanup()
-        text = str(exc).replace(str(work), str(destination))
+        text = exc.message.replace(str(work), str(destination))
         cause = exc.__cause__ or exc.__context__
         if isinstance(cause, OSError) and param("out") not in exc.message:
             text += f"; {_output_hint(cause)}"
@@ -437,6 +606,77 @@ def write(computed: Computed, destination: Path, options: WriteOptions,
     return summary
 
 
+def memory_capped() -> bool:
+    """Whether this process runs under an address-space limit (``--max-memory``, or ``ulimit -v``)."""
+    try:
+        import resource
+
+        return resource.getrlimit(resource.RLIMIT_AS)[0] != resource.RLIM_INFINITY
+    except (ImportError, AttributeError, OSError, ValueError):
+        return False
+
+
+def _isolated_when_capped(draw: Callable[[], list[str]]) -> list[str]:
+    """Run ``draw`` (the pictures) in a forked child when memory is capped; returns its list of names.
+
+    VTK and its OpenGL driver do not report a failed allocation: under a cap they crash the process
+    (SIGSEGV, abort) or fail to load. In a child, such a crash only ends the child, and the run ends with
+    :class:`UnreachableError` (exit 3) while the atomic output removes the partial folder. The child keeps
+    the same cap. Without a cap (or without ``fork``) ``draw`` runs here.
+    """
+    import signal
+    import sys
+
+    if not memory_capped() or not hasattr(os, "fork"):
+        return draw()
+    for stream in (sys.stdout, sys.stderr):
+        stream.flush()
+    reader, writer = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the child: draw, report the names, never return into the caller's code
+        status = 1
+        try:
+            os.close(reader)
+            quiet = os.open(os.devnull, os.O_WRONLY)  # VTK and EGL print pages of warnings as they fail
+            os.dup2(quiet, 1)
+            os.dup2(quiet, 2)
+            names = draw()
+            os.write(writer, "\n".join(names).encode("utf-8", "surrogateescape"))
+            status = 0
+        except MemoryError:
+            status = 3
+        except BaseException:  # noqa: BLE001 - the parent reports it
+            status = 1
+        finally:
+            os._exit(status)
+    os.close(writer)
+    try:
+        chunks = []
+        while True:
+            chunk = os.read(reader, 65536)
+            if not chunk:
+                break
+            chunks.append(chunk)
+        _, status = os.waitpid(pid, 0)
+    except BaseException:
+        try:
+            os.kill(pid, signal.SIGKILL)
+            os.waitpid(pid, 0)
+        except OSError:
+            pass
+        raise
+    finally:
+        os.close(reader)
+    if os.WIFEXITED(status) and os.WEXITSTATUS(status) == 0:
+        text = b"".join(chunks).decode("utf-8", "surrogateescape")
+        return text.split("\n") if text else []
+    raise_if_interrupted()
+    how = (f"crashed ({signal.Signals(os.WTERMSIG(status)).name})" if os.WIFSIGNALED(status)
+           else "failed")
+    raise UnreachableError(f"out of memory: drawing the pictures {how} under the memory limit "
+                           f"({param('max_memory_mb')}); use {param('render')} or a larger {param('max_memory_mb')}")
+
+
 def build_summary(computed: Computed, watch: Stopwatch, out_dir: Path | None) -> dict:
     """The plain dict behind the summary table, report.md and ``--json`` (keys: see interlock.show.report)."""
     from .show.report import grid_summary, pieces_summary
@@ -473,12 +713,16 @@ def _write_pictures_and_report(summary: dict, work: Path, options: WriteOptions,
         except ImportError as exc:  # pragma: no cover - rendering is part of the package
             raise BadInputError(f"rendering is unavailable ({exc}); use {param('render')}") from exc
         with watch.stage("render"):
-            bar = _bar(bar_factory, 6, "render", unit="picture")
-            images = render_all(meshes, puzzle, work, source_mesh=computed.loaded.mesh, grid=computed.grid,
-                                progress=lambda name, done, total: bar.update())
-            bar.close()
-            write_viewer(meshes, puzzle, work / "viewer.html")
-        summary["images"] = [Path(p).name for p in images]
+            def draw() -> list[str]:
+                bar = _bar(bar_factory, 6, "render", unit="picture")
+                drawn = render_all(meshes, puzzle, work, source_mesh=computed.loaded.mesh, grid=computed.grid,
+                                   progress=lambda name, done, total: bar.update())
+                bar.close()
+                write_viewer(meshes, puzzle, work / "viewer.html")
+                return [Path(p).name for p in drawn]
+
+            images = _isolated_when_capped(draw)
+        summary["images"] = list(images)
     summary["timings"] = dict(watch.seconds)
     summary["files"] = sorted(p.relative_to(work).as_posix() for p in work.rglob("*") if p.is_file())
     from .show.report import write_report

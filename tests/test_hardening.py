@@ -48,12 +48,20 @@ def box_file(folder: Path, name: str = "box.stl") -> Path:
     return path
 
 
+_EARLIER: list[Path] = []
+
+
 def earlier_output(folder: Path) -> bytes:
-    """A stand-in for an earlier run's folder; returns its puzzle.json bytes."""
-    folder.mkdir(parents=True)
-    data = b'{"earlier": true}\n'
-    (folder / "puzzle.json").write_bytes(data)
-    return data
+    """A real earlier run's folder (made once per session, then copied); returns its puzzle.json bytes."""
+    if not _EARLIER:
+        import tempfile
+
+        root = Path(tempfile.mkdtemp(prefix="interlock-earlier-"))
+        assert main(["make", str(box_file(root)), "--pieces", "3", "--voxels", "6", *FAST,
+                     "--out", str(root / "earlier")]) == 0
+        _EARLIER.append(root / "earlier")
+    shutil.copytree(_EARLIER[0], folder)
+    return (folder / "puzzle.json").read_bytes()
 
 
 def cli(*argv, **kwargs) -> subprocess.Popen:
@@ -129,7 +137,7 @@ def test_disk_full_while_writing_cleans_up(capsys, tmp_path, monkeypatch):
     assert code == 4
     assert one_line(err) == (f"interlock: error: {dest}: cannot write the output: No space left on device; free "
                              f"some disk space or choose another --out")
-    assert (dest / "puzzle.json").read_bytes() == before and sorted(os.listdir(dest)) == ["puzzle.json"]
+    assert (dest / "puzzle.json").read_bytes() == before and sorted(os.listdir(dest)) == ["pieces", "puzzle.json"]
     assert leftovers(tmp_path) == []
 
 
@@ -170,7 +178,7 @@ def test_really_full_disk(capsys, tmp_path, tiny_disk):
     line = one_line(err)
     assert "No space left on device" in line and line.endswith("free some disk space or choose another --out")
     assert str(dest) in line and ".partial-" not in line
-    assert (dest / "puzzle.json").read_bytes() == before and sorted(os.listdir(dest)) == ["puzzle.json"]
+    assert (dest / "puzzle.json").read_bytes() == before and sorted(os.listdir(dest)) == ["pieces", "puzzle.json"]
     assert sorted(os.listdir(tiny_disk)) == ["filler", "out"]
 
 

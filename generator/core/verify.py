@@ -427,22 +427,88 @@ def verify_puzzle(labels: np.ndarray, disassembly: Sequence[DisassemblyStep],
 _FLOAT32_STEP = 2.0**-23
 
 
-def _mesh_check(folder: Path, piece: dict, origin: np.ndarray, pitch: float) -> Check:
+def _manifold(mesh) -> "object | None":
+    """``mesh`` as a manifold3d solid, or None when it is not a closed 2-manifold."""
+    import manifold3d
+
+    solid = manifold3d.Manifold(manifold3d.Mesh(vert_properties=np.asarray(mesh.vertices, dtype=np.float32),
+                                                tri_verts=np.asarray(mesh.faces, dtype=np.uint32)))
+    return None if solid.status() != manifold3d.Error.NoError or solid.is_empty() else solid
+
+
+def _shape_problem(mesh, cells: np.ndarray, pitch: float, clearance: float, origin: np.ndarray,
+                   slack: float, solids: dict | None, pid: int) -> str | None:
+    """Why ``mesh`` is not the piece its voxels and the clearance define, or None.
+
+    The exact piece is :func:`interlock.solids.erosion.piece_mesh` (the voxels' union shrunk by the
+    clearance). The volume of the symmetric difference ``vol(A) + vol(B) - 2 vol(A & B)`` is zero for the
+    same solid and at least the volume of what differs otherwise, so a mirrored or turned piece, or a box
+    of equal volume, fails while float32 rounding of the STL (``slack``) passes.
+    """
+    from ..solids.erosion import piece_mesh
+
+    found = _manifold(mesh)
+    if found is None:
+        return "not a closed 2-manifold solid"
+    expected = _manifold(piece_mesh(cells, pitch, clearance, origin))
+    if expected is None:  # pragma: no cover - piece_mesh always gives a closed solid
+        return "its voxels give no solid to compare with"
+    common = (found ^ expected).volume()
+    difference = found.volume() + expected.volume() - 2.0 * common
+    allowed = max(1e-6 * expected.volume(), 4.0 * slack)
+    if difference > allowed:
+        return (f"its shape differs from the piece its {len(cells)} voxels define at clearance {clearance:g} mm "
+                f"by {difference:.6g} mm^3 (symmetric difference, allowed {allowed:.2g}); was the file replaced?")
+    if solids is not None:
+        solids[pid] = found
+    return None
+
+
+def _gaps_check(solids: dict, labels: np.ndarray, clearance: float, pitch: float) -> Check:
+    """Every two touching pieces stay ``2 * clearance`` apart (manifold3d's ``min_gap``)."""
+    pairs = set()
+    for axis_pairs in _contact_pairs(labels):
+        pairs.update((int(min(a, b)), int(max(a, b))) for a, b in axis_pairs)
+    wanted = 2.0 * clearance
+    tolerance = 1e-4 * pitch
+    worst = None
+    for a, b in sorted(pairs):
+        if a not in solids or b not in solids:
+            continue
+        gap = solids[a].min_gap(solids[b], 2.0 * wanted)
+        if gap < wanted - tolerance and (worst is None or gap < worst[0]):
+            worst = (gap, a, b)
+    if worst is not None:
+        return Check("gaps", False, f"pieces {worst[1]} and {worst[2]} are only {worst[0]:.6g} mm apart, less than "
+                                    f"twice the clearance ({wanted:g} mm)")
+    return Check("gaps", True, f"all {len(pairs)} pairs of touching pieces are at least {wanted:g} mm apart")
+
+
+def _mesh_check(folder: Path, piece: dict, origin: np.ndarray, pitch: float, clearance: float | None = None,
+                solids: dict | None = None) -> Check:
     pid = piece["id"]
     name = piece.get("files", {}).get("stl")
     if name is None:
         return Check("meshes", False, f"piece {pid}: puzzle.json lists no mesh (files.stl)")
     label = f"piece {pid} ({name})"
-    relative = Path(name)
-    target = folder / relative
-    if relative.is_absolute() or ".." in relative.parts:
-        return Check("meshes", False, f"{label}: the path leaves the puzzle folder")
-    if not target.is_file():
-        return Check("meshes", False, f"{label}: file not found")
+    from ..safe_paths import LeavesFolderError, NotRegularFileError, read_inside
+
     try:
+        data = read_inside(folder, name)
+    except LeavesFolderError:
+        return Check("meshes", False, f"{label}: the path leaves the puzzle folder (absolute, '..' or a link)")
+    except NotRegularFileError:
+        return Check("meshes", False, f"{label}: not a regular file")
+    except FileNotFoundError:
+        return Check("meshes", False, f"{label}: file not found")
+    except OSError as err:
+        return Check("meshes", False, f"{label}: cannot be read ({err.strerror or err})")
+    try:
+        import io
+
         import trimesh
 
-        mesh = trimesh.load(str(target), force="mesh")
+        mesh = trimesh.load(io.BytesIO(data), file_type="stl", force="mesh")
     except Exception as err:  # noqa: BLE001 - any loader failure is a failed check, never a crash
         return Check("meshes", False, f"{label}: cannot be loaded ({type(err).__name__}: "
                                       f"{' '.join(str(err).split())[:80]})")
@@ -474,6 +540,11 @@ def _mesh_check(folder: Path, piece: dict, origin: np.ndarray, pitch: float) -> 
         by = float(max(below.max(), above.max()) + room)
         return Check("meshes", False, f"{label}: sticks out of its voxels' box by {by:.6g} mm")
     parts.append("inside its voxels' box")
+    if clearance is not None:
+        problem = _shape_problem(mesh, voxels, pitch, clearance, origin, slack, solids, pid)
+        if problem is not None:
+            return Check("meshes", False, f"{label}: {problem}")
+        parts.append("the shape its voxels define")
     return Check("meshes", True, f"{label}: " + ", ".join(parts))
 
 
@@ -501,7 +572,15 @@ def verify_directory(path: Path) -> list[Check]:
     if not any("stl" in p.get("files", {}) for p in pieces):
         checks.append(Check("meshes", False, f"none of the {len(pieces)} pieces lists a mesh (files.stl)"))
         return checks
-    checks += [_mesh_check(file.parent, piece, origin, puzzle.pitch) for piece in pieces]
+    # Piece meshes of a voxel puzzle are compared with the exact solids of their voxels; a puzzle with
+    # another surface (e.g. "smooth") is checked by its own verifier.
+    exact = record.raw.get("surface", "voxel") in (None, "voxel") and 0 < record.clearance < puzzle.pitch / 2
+    solids: dict = {}
+    meshes = [_mesh_check(file.parent, piece, origin, puzzle.pitch, record.clearance if exact else None, solids)
+              for piece in pieces]
+    checks += meshes
+    if exact and all(c.ok for c in meshes) and len(solids) == len(pieces):
+        checks.append(_gaps_check(solids, puzzle.labels, record.clearance, puzzle.pitch))
     return checks
 
 

@@ -632,18 +632,57 @@ def load_directory(path: Path) -> tuple[dict[int, trimesh.Trimesh], Puzzle, trim
         pid = int(piece["id"])
         cells = np.asarray(piece["voxels"], dtype=np.int64).reshape(-1, 3)
         labels[cells[:, 0], cells[:, 1], cells[:, 2]] = pid
-        meshes[pid] = trimesh.load_mesh(path / piece["files"]["stl"])
+        meshes[pid] = _read_folder_mesh(path, piece["files"]["stl"], f"piece {pid}'s mesh")
     steps = tuple(DisassemblyStep(int(s["piece"]), str(s["direction"])) for s in data.get("disassembly", []))
     puzzle = Puzzle(labels=labels, pitch=float(grid["pitch"]), origin=np.asarray(grid["origin"], dtype=float),
                     disassembly=steps, seed=int(data.get("seed", 0)))
     source = None
     source_name = (data.get("source") or {}).get("file") if isinstance(data.get("source"), dict) else None
-    if source_name and (path / source_name).is_file():
-        source = trimesh.load_mesh(path / source_name, force="mesh")
+    if source_name:  # drawn when a copy of the model sits in the folder; one outside is never read
+        relative = Path(source_name)
+        if relative.is_absolute() or ".." in relative.parts or os.path.lexists(path / relative):
+            source = _read_folder_mesh(path, source_name, "the source model (source.file)")
     return meshes, puzzle, source
+
+
+def _read_folder_mesh(folder: Path, name: str, what: str) -> trimesh.Trimesh:
+    """A mesh file named by puzzle.json, read only if it is a regular file inside ``folder``
+    (see :mod:`interlock.safe_paths`) of a type interlock reads."""
+    import io
+
+    from ..core.load import SUPPORTED_FORMATS
+    from ..errors import BadInputError
+    from ..safe_paths import read_inside
+    from ..text_safe import printable
+
+    shown = printable(name)
+    suffix = Path(name).suffix.lower()
+    if suffix not in SUPPORTED_FORMATS or suffix == ".gltf":  # a .gltf would read side files
+        raise BadInputError(f"{folder}: {what} {shown} is not a mesh type interlock reads; make the puzzle again")
+    try:
+        data = read_inside(folder, name)
+        mesh = trimesh.load(io.BytesIO(data), file_type=suffix[1:], force="mesh")
+    except (OSError, ValueError) as err:
+        raise BadInputError(f"{folder}: {what} {shown} cannot be used ({printable(err)}); make the puzzle "
+                            f"again") from err
+    except Exception as err:  # noqa: BLE001 - a damaged file is bad input, not a crash
+        raise BadInputError(f"{folder}: {what} {shown} cannot be read as a mesh ({type(err).__name__}); make "
+                            f"the puzzle again") from err
+    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+        raise BadInputError(f"{folder}: {what} {shown} holds no triangles; make the puzzle again")
+    return mesh
 
 
 def render_directory(path: Path, progress: Progress | None = None) -> list[Path]:
     """``interlock render DIR``: redraw every picture of an output folder from its files."""
+    import tempfile
+
     meshes, puzzle, source = load_directory(path)
-    return render_all(meshes, puzzle, Path(path), source_mesh=source, progress=progress)
+    # drawn beside, then renamed in: a link named like a picture is replaced, never written through
+    with tempfile.TemporaryDirectory(prefix=".render-", dir=path) as work:
+        drawn = render_all(meshes, puzzle, Path(work), source_mesh=source, progress=progress)
+        placed = []
+        for picture in drawn:
+            os.replace(picture, Path(path) / picture.name)
+            placed.append(Path(path) / picture.name)
+    return placed

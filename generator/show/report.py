@@ -27,12 +27,14 @@ shared types. The report holds no timestamp; only the timings change from run to
 
 from __future__ import annotations
 
+import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import OutputError
+from ..text_safe import markdown, printable
 from ..puzzle import Puzzle, VoxelGrid
 
 #: Captions of the pictures ``render_all`` writes; others get their file name.
@@ -91,7 +93,7 @@ def fill_ratio(grid: Mapping) -> float | None:
 
 
 def _cell(value) -> str:
-    return str(value).replace("|", "\\|").replace("\n", " ")
+    return re.sub(r"(?<!\\)\|", r"\\|", str(value)).replace("\n", " ")
 
 
 def _md_table(header: Sequence[str], rows: Sequence[Sequence], align: str) -> list[str]:
@@ -133,7 +135,7 @@ def report_markdown(summary: Mapping, out_dir: Path = Path(".")) -> str:
     out_dir = Path(out_dir)
     source = summary.get("input") or {}
     title = summary.get("title") or (Path(source["file"]).stem if source.get("file") else "puzzle")
-    lines = [f"# Interlock puzzle: {title}", ""]
+    lines = [f"# Interlock puzzle: {markdown(title)}", ""]
     puzzle = summary.get("puzzle") or {}
     if puzzle:
         bits = [f"{k} {puzzle[k]}" for k in ("pieces", "key", "seed") if k in puzzle]
@@ -141,7 +143,7 @@ def report_markdown(summary: Mapping, out_dir: Path = Path(".")) -> str:
             bits.append(f"clearance {float(puzzle['clearance']):g} mm")
         lines += ["Puzzle: " + ", ".join(bits) + ".", ""]
     if source:
-        rows = [("file", f"`{source['file']}`")] if "file" in source else []
+        rows = [("file", markdown(source["file"]))] if "file" in source else []
         if "sha256" in source:
             rows.append(("sha256", f"`{source['sha256']}`"))
         if "bytes" in source:
@@ -151,7 +153,7 @@ def report_markdown(summary: Mapping, out_dir: Path = Path(".")) -> str:
         if "volume" in source:
             rows.append(("volume", f"{float(source['volume']):.1f} mm^3"))
         repairs = source.get("repairs")
-        rows.append(("repairs", "; ".join(repairs) if repairs else "none"))
+        rows.append(("repairs", markdown("; ".join(repairs)) if repairs else "none"))
         lines += ["## Input", ""] + _md_table(["", "value"], rows, "ll") + [""]
     grid = summary.get("grid") or {}
     if grid:
@@ -170,7 +172,7 @@ def report_markdown(summary: Mapping, out_dir: Path = Path(".")) -> str:
         if ratio is not None:
             rows.append(("fill ratio", f"{ratio:.3f} (voxel volume / mesh volume)"))
         if grid.get("notes"):
-            rows.append(("notes", "; ".join(grid["notes"])))
+            rows.append(("notes", markdown("; ".join(grid["notes"]))))
         lines += ["## Voxel grid", ""] + _md_table(["", "value"], rows, "ll") + [""]
     pieces = summary.get("pieces") or []
     if pieces:
@@ -182,8 +184,8 @@ def report_markdown(summary: Mapping, out_dir: Path = Path(".")) -> str:
         passed = sum(1 for c in checks if c.get("ok"))
         lines += ["## Verification", "", f"{passed} of {len(checks)} checks passed.", ""]
         for c in checks:
-            detail = f": {c['detail']}" if c.get("detail") else ""
-            lines.append(f"- **{'PASS' if c.get('ok') else 'FAIL'}** {c['name']}{detail}")
+            detail = f": {markdown(c['detail'])}" if c.get("detail") else ""
+            lines.append(f"- **{'PASS' if c.get('ok') else 'FAIL'}** {markdown(c['name'])}{detail}")
         lines.append("")
     timings = summary.get("timings") or {}
     if timings:
@@ -246,5 +248,5 @@ def summary_table(summary: Mapping) -> str:
         stages = ", ".join(f"{name} {float(t):.2f}" for name, t in timings.items())
         lines.append(f"time: {sum(float(t) for t in timings.values()):.1f} s ({stages})")
     if summary.get("out_dir"):
-        lines.append(f"wrote: {summary['out_dir']}")
+        lines.append(f"wrote: {printable(summary['out_dir'])}")
     return "\n".join(lines)

@@ -129,8 +129,10 @@ def write_viewer(meshes: Mapping[int, trimesh.Trimesh], puzzle: Puzzle, path: Pa
     path = Path(path)
     if path.is_dir():
         path = path / "viewer.html"
+    from ..safe_paths import replace_file
+
     try:
-        path.write_text(viewer_html(meshes, puzzle), encoding="utf-8")
+        replace_file(path, viewer_html(meshes, puzzle))  # a link at the name is replaced, never written through
     except OSError as err:
         raise OutputError(f"cannot write {path}: {err.strerror or err}") from err
     return path
@@ -156,8 +158,14 @@ def open_viewer(path: Path) -> str:
     """
     path = Path(path)
     if path.is_dir():
+        from ..safe_paths import LeavesFolderError, inside
+
         folder, page = path, path / "viewer.html"
-        if not page.is_file() and (folder / "puzzle.json").is_file():
+        try:
+            usable = page.is_file() and inside(folder, "viewer.html") is not None
+        except LeavesFolderError:
+            usable = False  # a link out of the folder: never opened, replaced by a fresh page
+        if not usable and (folder / "puzzle.json").is_file():
             from .render import load_directory
 
             meshes, puzzle, _ = load_directory(folder)
