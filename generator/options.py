@@ -23,6 +23,10 @@ if TYPE_CHECKING:
 MIN_PIECES = 3
 MAX_PIECES = 2000
 MAX_VOXELS_ALONG_SIDE = 400
+#: Lengths (``size``, ``pitch``) outside this range in mm are refused: beyond it float64 geometry loses the
+#: precision the clearance needs, or overflows (volumes of 1e300 mm models are infinite).
+MIN_LENGTH_MM = 1e-6
+MAX_LENGTH_MM = 1e7
 
 
 @dataclass
@@ -116,6 +120,9 @@ def check_make_options(options: MakeOptions) -> None:
         if not _finite(options.pitch) or options.pitch <= 0:
             raise BadInputError(f"{param('pitch', format(options.pitch, 'g'))} must be a positive number of "
                                 f"millimetres")
+        if not MIN_LENGTH_MM <= options.pitch <= MAX_LENGTH_MM:
+            raise BadInputError(f"{param('pitch', format(options.pitch, 'g'))} mm is outside {MIN_LENGTH_MM:g} to "
+                                f"{MAX_LENGTH_MM:g} mm; give a cell edge in that range")
     elif options.voxels is None or options.voxels < 1:
         raise BadInputError(f"{param('voxels', options.voxels)} must be at least 1 (cells along the longest side)")
     elif options.voxels > MAX_VOXELS_ALONG_SIDE:
@@ -126,6 +133,9 @@ def check_make_options(options: MakeOptions) -> None:
                             f"millimetres (0.05 to 0.15 is usual for FDM)")
     if options.size is not None and (not _finite(options.size) or options.size <= 0):
         raise BadInputError(f"{param('size', format(options.size, 'g'))} must be a positive number of millimetres")
+    if options.size is not None and not MIN_LENGTH_MM <= options.size <= MAX_LENGTH_MM:
+        raise BadInputError(f"{param('size', format(options.size, 'g'))} mm is outside {MIN_LENGTH_MM:g} to "
+                            f"{MAX_LENGTH_MM:g} mm; give a size in that range")
     if not _finite(options.beta) or options.beta <= 0:
         raise BadInputError(f"{param('beta', format(options.beta, 'g'))} must be positive (1 to 6 is sensible)")
     from .puzzle import DIRECTION_NAMES

@@ -41,6 +41,11 @@ def check_destination(destination: Path, force: bool, model: Path | None = None)
     """
     destination = Path(destination)
     try:
+        if os.path.isdir(os.path.dirname(os.path.abspath(destination))):
+            clear_stale_partials(Path(os.path.abspath(destination)).parent, Path(os.path.abspath(destination)).name)
+    except (OSError, ValueError):
+        pass  # the checks below report an unusable path
+    try:
         os.lstat(destination)
         exists = True
     except (FileNotFoundError, NotADirectoryError):

@@ -22,7 +22,7 @@ import stat
 import tempfile
 from pathlib import Path
 
-__all__ = ["LeavesFolderError", "NotRegularFileError", "inside", "read_inside", "rename_noreplace", "replace_file"]
+__all__ = ["LeavesFolderError", "NotRegularFileError", "inside", "read_inside", "read_regular", "rename_noreplace", "replace_file"]
 
 
 class LeavesFolderError(ValueError):
@@ -90,18 +90,32 @@ def read_inside(folder: str | Path, name: str | Path, limit: int | None = None) 
         When it is larger than ``limit``.
     """
     path = inside(folder, name)
+    return read_regular(path, limit, root=folder)
+
+
+def read_regular(path: str | Path, limit: int | None = None, root: str | Path | None = None) -> bytes:
+    """The bytes of ``path`` if it is a regular file (never blocks on a FIFO), at most ``limit`` of them.
+
+    With ``root``, the file actually opened must also lie inside ``root`` (checked on the open descriptor
+    through ``/proc/self/fd`` where there is one, so a link swapped in after a check does not count).
+
+    Raises
+    ------
+    NotRegularFileError, LeavesFolderError, ValueError, OSError
+        As for :func:`read_inside`.
+    """
     descriptor = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
     try:
         info = os.fstat(descriptor)
         if not stat.S_ISREG(info.st_mode):
-            raise NotRegularFileError(f"{name}: is not a regular file (a folder, a pipe or a device)")
+            raise NotRegularFileError(f"{path}: is not a regular file (a folder, a pipe or a device)")
         if limit is not None and info.st_size > limit:
-            raise ValueError(f"{name}: is {info.st_size} bytes, above the limit of {limit}")
-        # re-check the real path of what was opened: a link swapped in after inside() must not count
-        root = os.path.realpath(folder)
-        opened = os.path.realpath(f"/proc/self/fd/{descriptor}") if os.path.isdir("/proc/self/fd") else None
-        if opened is not None and opened.startswith("/") and os.path.commonpath([root, opened]) != root:
-            raise LeavesFolderError(f"{name}: the path leads out of the folder through a link")
+            raise ValueError(f"{path}: is {info.st_size} bytes, above the limit of {limit}")
+        if root is not None and os.path.isdir("/proc/self/fd"):
+            real_root = os.path.realpath(root)
+            opened = os.path.realpath(f"/proc/self/fd/{descriptor}")
+            if opened.startswith("/") and os.path.commonpath([real_root, opened]) != real_root:
+                raise LeavesFolderError(f"{path}: the path leads out of the folder through a link")
         chunks = []
         left = limit + 1 if limit is not None else None
         while True:
@@ -112,7 +126,7 @@ def read_inside(folder: str | Path, name: str | Path, limit: int | None = None) 
             if left is not None:
                 left -= len(chunk)
                 if left <= 0:
-                    raise ValueError(f"{name}: is larger than the limit of {limit} bytes")
+                    raise ValueError(f"{path}: is larger than the limit of {limit} bytes")
         return b"".join(chunks)
     finally:
         os.close(descriptor)

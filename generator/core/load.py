@@ -36,6 +36,14 @@ SUPPORTED_FORMATS: dict[str, str] = {
     ".3mf": "3MF",
 }
 
+#: Largest model file read (bytes); a bigger one is refused before it is read.
+MAX_FILE_BYTES = 1 << 30
+#: Largest total a model may unpack to (bytes): the sizes a 3MF (zip) archive declares for its members, or the
+#: buffers and accessors a glTF/GLB declares. Refused before unpacking; zipfile never reads past a declared size.
+MAX_UNPACKED_BYTES = 1 << 29
+#: A body dropped as "separate" worth more than this share of the volume is warned about on stderr.
+DROPPED_VOLUME_WARNING = 0.0
+
 #: Holes are filled only when the patch is at most this fraction of the surface area.
 SMALL_HOLE_AREA = 0.01
 
@@ -61,6 +69,9 @@ class LoadedMesh:
     scale: float
     #: Bounding-box extents of the checked mesh before scaling, in file units.
     original_extents: tuple[float, float, float]
+    #: Repairs that lost part of the model (dropped bodies), each with the share of volume lost; the command
+    #: line prints them on stderr.
+    warnings: tuple[str, ...] = ()
 
 
 def load_mesh(path: str | Path, size: float | None = None) -> LoadedMesh:
@@ -71,26 +82,46 @@ def load_mesh(path: str | Path, size: float | None = None) -> LoadedMesh:
     path = Path(path)
     label = path.name or str(path)
     _check_size(size)
+    import errno
+    import os
+    import stat
+
     try:
-        exists = path.exists()
-    except (OSError, ValueError) as exc:
+        info = os.stat(path)
+    except FileNotFoundError:
+        raise BadInputError(f"{label}: file not found (check the path: {path})") from None
+    except OSError as exc:
+        if exc.errno == errno.ELOOP:
+            raise BadInputError(f"{label}: is a loop of symbolic links that never reaches a file; give the path "
+                                f"of the model file itself") from None
+        if exc.errno == errno.ENOTDIR:
+            raise BadInputError(f"{label}: file not found (a part of the path is not a folder: {path})") from None
         raise BadInputError(f"{label}: cannot use this path: {_one_line(exc)}") from exc
-    if not exists:
-        raise BadInputError(f"{label}: file not found (check the path: {path})")
-    if path.is_dir():
+    except ValueError as exc:
+        raise BadInputError(f"{label}: cannot use this path: {_one_line(exc)}") from exc
+    if stat.S_ISDIR(info.st_mode):
         raise BadInputError(f"{label}: is a directory, not a mesh file (give the path of one model file)")
-    if not path.is_file():  # a pipe or a device would block or never end
+    if not stat.S_ISREG(info.st_mode):  # a pipe or a device would block or never end
         raise BadInputError(f"{label}: is not a regular file (a pipe or a device?); give the path of a model file")
     ext = path.suffix.lower()
     if ext not in SUPPORTED_FORMATS:
         shown = f"'{path.suffix}'" if path.suffix else "no extension"
         raise BadInputError(f"{label}: unsupported file type ({shown}); use one of {_format_list()}")
+    if info.st_size > MAX_FILE_BYTES:
+        raise BadInputError(f"{label}: the file is {_bytes(info.st_size)}, above the {_bytes(MAX_FILE_BYTES)} "
+                            f"limit for a model; simplify (decimate) the mesh in a mesh editor, e.g. Blender's "
+                            f"Decimate modifier")
     try:
-        data = path.read_bytes()
+        from ..safe_paths import read_regular
+
+        data = read_regular(path, limit=MAX_FILE_BYTES)
+    except ValueError as exc:  # swapped for something else since the stat
+        raise BadInputError(f"{label}: cannot read the file: {_one_line(exc)}") from exc
     except OSError as exc:
         raise BadInputError(f"{label}: cannot read the file: {_one_line(exc)}") from exc
     if not data:
         raise BadInputError(f"{label}: file is empty (0 bytes); export the model again")
+    _check_declared_sizes(label, ext, data)
     if ext == ".stl":
         _check_stl_bytes(label, data)
 
@@ -98,7 +129,9 @@ def load_mesh(path: str | Path, size: float | None = None) -> LoadedMesh:
     try:
         with warnings.catch_warnings(), np.errstate(all="ignore"), _quiet_trimesh():
             warnings.simplefilter("ignore")
-            loaded = trimesh.load(_trimesh_source(path, data), file_type=ext[1:], force="mesh", process=False)
+            source = _trimesh_source(path, data)
+            resolver = _FolderResolver(str(path)) if isinstance(source, str) else None
+            loaded = trimesh.load(source, file_type=ext[1:], force="mesh", process=False, resolver=resolver)
     except MemoryError:
         raise  # not a property of the file: the caller reports it (exit 3)
     except Exception as exc:  # trimesh raises many types; the user gets one line
@@ -138,8 +171,11 @@ def prepare_mesh(mesh: trimesh.Trimesh, name: str, size: float | None = None, *,
         scale = float(size) / max(extents)
         checked.apply_scale(scale)
     sentences = tuple(r(scale) if callable(r) else r for r in repairs)
+    losses = tuple(f"{label}: {r(scale)} (use the file as intended by uniting or joining its bodies in a mesh "
+                   f"editor)" for r in repairs if isinstance(r, _Loss))
     return LoadedMesh(mesh=checked, name=name, source_file=source_file, sha256=sha256,
-                      repairs=sentences, scale=scale, original_extents=extents)  # type: ignore[arg-type]
+                      repairs=sentences, scale=scale, original_extents=extents,  # type: ignore[arg-type]
+                      warnings=losses)
 
 
 def winding_number(mesh: trimesh.Trimesh, points: np.ndarray) -> np.ndarray:
@@ -194,7 +230,16 @@ def _check_and_repair(source: trimesh.Trimesh, label: str,
 
     before = int(np.count_nonzero(np.bincount(faces.ravel(), minlength=len(vertices))))
     mesh = _merge_exact(vertices, faces)
+    # trimesh merges within an absolute tolerance (1e-8): a model of 1e-8 mm would collapse to a point and
+    # one of 1e11 mm loses its precision. Far outside 1e-3..1e6 the merge works on the model scaled by a power
+    # of two (exact), so the size of a model never decides its shape; --size then scales it as wanted.
+    span = float(np.ptp(mesh.vertices, axis=0).max()) if len(mesh.vertices) else 0.0
+    unit = 1.0 if span == 0 or 1e-3 <= span <= 1e6 else 2.0 ** float(np.round(np.log2(span / 100.0)))
+    if unit != 1.0:
+        mesh.vertices = mesh.vertices / unit
     mesh.merge_vertices(merge_tex=True, merge_norm=True)  # then within trimesh's tolerance
+    if unit != 1.0:
+        mesh.vertices = mesh.vertices * unit
     merged = before - len(mesh.vertices)
     if merged > 0 and report_merge:
         repairs.append(f"merged {_plural(merged, 'duplicate vertex', 'duplicate vertices')}")
@@ -302,9 +347,20 @@ def _one_body(mesh: trimesh.Trimesh, label: str, repairs: list[str]) -> trimesh.
     volumes = np.array([_signed_volume(b) for b in kept])
     best = int(np.argmax(volumes))
     count, largest = len(kept), float(volumes[best])
-    repairs.append(lambda scale: f"{count} separate bodies: kept the largest ({largest * scale**3:.4g} mm^3), "
-                                 f"dropped {count - 1}")
+    share = 1.0 - largest / float(volumes[volumes > 0].sum())
+    repairs.append(_Loss(lambda scale: f"{count} separate bodies: kept the largest ({largest * scale**3:.4g} mm^3), "
+                                       f"dropped {count - 1} with {100 * share:.3g}% of the volume"))
     return kept[best]
+
+
+class _Loss:
+    """A repair sentence (a callable of the final scale) for a repair that lost part of the model."""
+
+    def __init__(self, sentence) -> None:
+        self.sentence = sentence
+
+    def __call__(self, scale: float) -> str:
+        return self.sentence(scale)
 
 
 def _unite_overlapping(bodies: list[trimesh.Trimesh], repairs: list[str]) -> list[trimesh.Trimesh]:
@@ -453,6 +509,91 @@ def _trimesh_source(path: Path, data: bytes):
     except UnicodeEncodeError:
         return io.BytesIO(data)
     return str(path)
+
+
+class _FolderResolver(trimesh.resolvers.FilePathResolver):
+    """Side files (glTF buffers and images, OBJ materials) opened like the model itself: only regular files
+    inside the model's folder, at most :data:`MAX_FILE_BYTES` each, never blocking on a FIFO."""
+
+    def __init__(self, source: str):
+        import os
+
+        super().__init__(os.path.realpath(source))
+
+    def get(self, name: str) -> bytes:
+        from ..safe_paths import read_inside
+
+        return read_inside(self.parent, name.strip(), limit=MAX_FILE_BYTES)
+
+    def namespaced(self, namespace: str) -> "_FolderResolver":
+        raise ValueError(f"{namespace}: side files in other folders are not read")
+
+    def write(self, name: str, data) -> None:
+        raise ValueError(f"{name}: loading a model writes no files")
+
+
+def _check_declared_sizes(label: str, ext: str, data: bytes) -> None:
+    """Refuse a 3MF (zip) or glTF/GLB whose declared unpacked sizes exceed :data:`MAX_UNPACKED_BYTES`, before
+    anything is unpacked (a few-MB zip bomb can declare gigabytes)."""
+    import io
+    import json
+    import struct
+    import zipfile
+
+    limit = f"the {_bytes(MAX_UNPACKED_BYTES)} limit for a model"
+    if ext == ".3mf":
+        try:
+            with zipfile.ZipFile(io.BytesIO(data)) as archive:
+                members = archive.infolist()
+        except (zipfile.BadZipFile, OSError, ValueError, EOFError) as exc:
+            raise BadInputError(f"{label}: not a valid 3MF file (a 3MF is a zip archive: {_one_line(exc)}); export "
+                                f"the model again") from exc
+        total = sum(max(int(m.file_size), 0) for m in members)
+        if total > MAX_UNPACKED_BYTES or len(members) > 100_000:
+            raise BadInputError(f"{label}: the archive declares {_bytes(total)} unpacked in {len(members)} files, "
+                                f"above {limit} (a zip bomb?); export the model again, simplified")
+        return
+    if ext not in (".glb", ".gltf"):
+        return
+    document = None
+    if ext == ".glb" or data[:4] == b"glTF":
+        if len(data) < 20 or data[:4] != b"glTF":
+            raise BadInputError(f"{label}: not a GLB file (no glTF header); export the model again")
+        declared, = struct.unpack_from("<I", data, 8)
+        chunk, kind = struct.unpack_from("<II", data, 12)
+        if declared > len(data) or kind != 0x4E4F534A or 20 + chunk > len(data):
+            raise BadInputError(f"{label}: the GLB header declares {_bytes(max(declared, 20 + chunk))} but the file "
+                                f"has {_bytes(len(data))} (truncated or damaged); export the model again")
+        text = data[20:20 + chunk]
+    else:
+        text = data
+    try:
+        document = json.loads(text)
+    except (ValueError, RecursionError):
+        return  # trimesh reports an unreadable document in its own words
+    if not isinstance(document, dict):
+        return
+    sizes = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 9, "MAT4": 16}
+    total = 0.0
+    for accessor in document.get("accessors") or []:
+        if isinstance(accessor, dict):
+            count = accessor.get("count", 0)
+            count = count if isinstance(count, (int, float)) and count > 0 else 0
+            total += float(count) * sizes.get(accessor.get("type"), 16) * 4
+    for buffer in document.get("buffers") or []:
+        if isinstance(buffer, dict) and isinstance(buffer.get("byteLength"), (int, float)):
+            total += max(float(buffer["byteLength"]), 0.0)
+    if total > MAX_UNPACKED_BYTES:
+        raise BadInputError(f"{label}: its buffers and accessors declare {_bytes(int(total))}, above {limit}; export "
+                            f"the model again, simplified")
+
+
+def _bytes(count: int) -> str:
+    for unit in ("bytes", "KiB", "MiB", "GiB", "TiB"):
+        if count < 1024 or unit == "TiB":
+            return f"{count} {unit}" if unit == "bytes" else f"{count:.1f} {unit}"
+        count /= 1024
+    return f"{count} bytes"
 
 
 def _check_stl_bytes(label: str, data: bytes) -> None:

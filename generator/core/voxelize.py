@@ -106,10 +106,16 @@ def grid_shape(bounds: np.ndarray, voxels: int | None = None,
             raise BadInputError(f"{param('pitch')} must be a positive number of mm, got {pitch}")
         pitch = float(pitch)
     # cells per axis; the 1e-6 keeps an extent of exactly N cells from rounding up to N + 1
-    per_axis = np.maximum(1.0, np.ceil(extents / pitch - 1e-6))
-    if float(np.prod(per_axis)) > MAX_CELLS:
-        dims = " x ".join(f"{a:.0f}" for a in per_axis)
-        raise BadInputError(f"a grid of {dims} = {float(np.prod(per_axis)):.0f} cells is more than the limit of "
+    with np.errstate(over="ignore"):
+        per_axis = np.maximum(1.0, np.ceil(extents / pitch - 1e-6))
+        total = float(np.prod(per_axis))
+    if not total <= MAX_CELLS:
+
+        def count(value: float) -> str:
+            return f"{value:.0f}" if value < 1e9 else f"{value:.3g}"
+
+        dims = " x ".join(count(a) for a in per_axis)
+        raise BadInputError(f"a grid of {dims} = {count(total)} cells is more than the limit of "
                             f"{MAX_CELLS} (2**24); use fewer {param('voxels')} or a larger {param('pitch')}")
     thinnest = int(np.argmin(extents))
     if extents[thinnest] < pitch / 2:
