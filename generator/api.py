@@ -144,7 +144,12 @@ def make(model: str | Path | trimesh.Trimesh | None = None, *, pieces: int = _de
     options = MakeOptions(model=model, pieces=pieces, voxels=voxels if pitch is None else None, pitch=pitch,
                           clearance=clearance, size=size, seed=seed, beta=beta, key_direction=key_direction,
                           time_limit=time_limit)
-    return result_of(compute(options, bar_factory=progress))
+    computed = compute(options, bar_factory=progress)
+    import warnings
+
+    for warning in getattr(computed.loaded, "warnings", ()):  # a repair that lost part of the model
+        warnings.warn(warning, UserWarning, stacklevel=2)
+    return result_of(computed)
 
 
 def result_of(computed: Any) -> Result:

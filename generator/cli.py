@@ -317,14 +317,13 @@ def _cmd_verify(args: argparse.Namespace) -> int:
     folder = args.folder
     report = verify(folder)  # an unreadable puzzle.json is bad input (exit 2), not a failed check
     for check in report.checks:
-        print(f"{'ok  ' if check.ok else 'FAIL'} {check.name}: {check.detail}")
+        print(f"{'ok  ' if check.ok else 'FAIL'} {check.name}: {printable(check.detail)}")
     if report.ok:
         return 0
     failed = report.failed
     first = failed[0] if failed else None
     detail = f"; first: {first.name}: {first.detail}" if first else ""
-    print(f"interlock: verify: {len(failed)} of {len(report.checks)} checks failed for {folder}{detail}",
-          file=sys.stderr)
+    _error_line(f"interlock: verify: {len(failed)} of {len(report.checks)} checks failed for {folder}{detail}")
     return EXIT_VERIFY_FAILED
 
 
@@ -356,7 +355,7 @@ def _cmd_render(args: argparse.Namespace) -> int:
 
     _drawable(args.folder)
     for path in render_directory(args.folder):
-        print(path)
+        print(printable(path))
     return 0
 
 
@@ -369,7 +368,7 @@ def _cmd_view(args: argparse.Namespace) -> int:
     page = folder / "viewer.html"
     if not page.is_file():
         _drawable(folder)  # open_viewer writes the page from puzzle.json and the piece meshes
-    print(open_viewer(folder))
+    print(printable(open_viewer(folder)))
     return 0
 
 

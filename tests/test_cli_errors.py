@@ -85,10 +85,10 @@ def test_named_pipe_is_not_read(capsys, tmp_path):
 
 def test_nul_in_paths(capsys, tmp_path):
     code, line = refused(capsys, tmp_path, "bad\0name.stl", *SMALL)
-    assert code == 2 and line.startswith("interlock: error: bad\x00name.stl: file not found")
+    assert code == 2 and line.startswith("interlock: error: bad\\x00name.stl: file not found")  # NUL shown escaped
     code, _, err = run(capsys, "make", write(box(), tmp_path / "box.stl"), *SMALL, "--out", "out\0put")
     assert code == 4
-    assert one_line(err).startswith("interlock: error: out\x00put: cannot use this path as --out (")
+    assert one_line(err).startswith("interlock: error: out\\x00put: cannot use this path as --out (")
 
 
 def test_empty_file(capsys, tmp_path):
@@ -231,7 +231,8 @@ def test_inside_out_mesh_is_flipped(capsys, tmp_path):
 def test_several_bodies_apart_keep_the_largest(capsys, tmp_path):
     bodies = trimesh.util.concatenate([box(), box((10.0, 10.0, 10.0), at=(60.0, 0.0, 0.0))])
     summary = make_json(capsys, tmp_path, write(bodies, tmp_path / "two.stl"))
-    assert summary["input"]["repairs"] == ["2 separate bodies: kept the largest (2.4e+04 mm^3), dropped 1"]
+    assert summary["input"]["repairs"] == ["2 separate bodies: kept the largest (2.4e+04 mm^3), dropped 1 with 4% of "
+                                                "the volume"]
     assert summary["input"]["extents_mm"] == [40.0, 30.0, 20.0]
 
 
@@ -505,6 +506,8 @@ def test_max_memory_option_is_documented():
     assert "--max-memory MB" in text and "exit 3" in text
 
 
-def test_debug_shows_the_traceback(tmp_path):
-    with pytest.raises(Exception, match="file not found"):
-        main(["make", str(tmp_path / "missing.stl"), "--debug"])
+def test_debug_shows_the_traceback(capsys, tmp_path):
+    """--debug prints the traceback, then the usual line, and keeps the documented exit status."""
+    assert main(["make", str(tmp_path / "missing.stl"), "--debug"]) == 2
+    err = capsys.readouterr().err
+    assert "Traceback" in err and err.splitlines()[-1].startswith("interlock: error: missing.stl: file not found")

@@ -227,7 +227,7 @@ def test_separate_bodies_keep_the_largest():
     small = unit_box()
     large = trimesh.creation.box(bounds=[[3, 0, 0], [5, 2, 2]])
     loaded = prepare_mesh(trimesh.util.concatenate([small, large]), "t")
-    assert loaded.repairs == ("2 separate bodies: kept the largest (8 mm^3), dropped 1",)
+    assert loaded.repairs == ("2 separate bodies: kept the largest (8 mm^3), dropped 1 with 11.1% of the volume",)
     assert loaded.mesh.volume == pytest.approx(8.0)
     assert loaded.mesh.bounds.tolist() == [[3, 0, 0], [5, 2, 2]]
 
@@ -237,7 +237,7 @@ def test_separate_bodies_message_uses_scaled_volume():
     large = trimesh.creation.box(bounds=[[3, 0, 0], [5, 2, 2]])
     loaded = prepare_mesh(trimesh.util.concatenate([small, large]), "t", size=20)
     assert loaded.scale == pytest.approx(10.0)
-    assert loaded.repairs == ("2 separate bodies: kept the largest (8000 mm^3), dropped 1",)
+    assert loaded.repairs == ("2 separate bodies: kept the largest (8000 mm^3), dropped 1 with 11.1% of the volume",)
 
 
 def test_overlapping_pair_united_then_largest_kept():
@@ -246,7 +246,7 @@ def test_overlapping_pair_united_then_largest_kept():
     far = trimesh.creation.box(bounds=[[5, 5, 5], [6, 6, 6]])
     loaded = prepare_mesh(trimesh.util.concatenate([far, a, b]), "t")
     assert loaded.repairs == ("2 overlapping bodies united",
-                              "2 separate bodies: kept the largest (1.875 mm^3), dropped 1")
+                              "2 separate bodies: kept the largest (1.875 mm^3), dropped 1 with 34.8% of the volume")
     assert loaded.mesh.volume == pytest.approx(1.875)
 
 
@@ -265,7 +265,7 @@ def test_inside_out_body_beside_another_is_flipped():
     b.invert()
     loaded = prepare_mesh(trimesh.util.concatenate([a, b]), "t")
     assert loaded.repairs == ("turned 1 inside-out body right side out",
-                              "2 separate bodies: kept the largest (8 mm^3), dropped 1")
+                              "2 separate bodies: kept the largest (8 mm^3), dropped 1 with 11.1% of the volume")
     assert loaded.mesh.volume == pytest.approx(8.0)
 
 
@@ -361,7 +361,8 @@ def test_real_bad_winding_multibody_is_repaired():
     loaded = load_mesh(path)
     assert loaded.repairs == ("fixed winding of 6 faces",
                               "mesh was inside out (negative volume): flipped all its faces",
-                              f"2 separate bodies: kept the largest ({largest.volume:.4g} mm^3), dropped 1")
+                              f"2 separate bodies: kept the largest ({largest.volume:.4g} mm^3), dropped 1 with "
+                              f"{100 * (1 - largest.volume / sum(b.volume for b in bodies)):.3g}% of the volume")
     assert loaded.mesh.is_volume
     assert loaded.mesh.volume == pytest.approx(largest.volume, rel=1e-9)
     assert len(loaded.mesh.faces) == len(largest.faces) == 20

@@ -97,8 +97,8 @@ def load_mesh(path: str | Path, size: float | None = None) -> LoadedMesh:
         if exc.errno == errno.ENOTDIR:
             raise BadInputError(f"{label}: file not found (a part of the path is not a folder: {path})") from None
         raise BadInputError(f"{label}: cannot use this path: {_one_line(exc)}") from exc
-    except ValueError as exc:
-        raise BadInputError(f"{label}: cannot use this path: {_one_line(exc)}") from exc
+    except ValueError:  # a NUL byte: no file can have this name
+        raise BadInputError(f"{label}: file not found (a file name cannot hold a NUL byte: {path})") from None
     if stat.S_ISDIR(info.st_mode):
         raise BadInputError(f"{label}: is a directory, not a mesh file (give the path of one model file)")
     if not stat.S_ISREG(info.st_mode):  # a pipe or a device would block or never end
@@ -546,7 +546,7 @@ def _check_declared_sizes(label: str, ext: str, data: bytes) -> None:
             with zipfile.ZipFile(io.BytesIO(data)) as archive:
                 members = archive.infolist()
         except (zipfile.BadZipFile, OSError, ValueError, EOFError) as exc:
-            raise BadInputError(f"{label}: not a valid 3MF file (a 3MF is a zip archive: {_one_line(exc)}); export "
+            raise BadInputError(f"{label}: cannot read the file as 3MF: not a zip archive ({_one_line(exc)}); export "
                                 f"the model again") from exc
         total = sum(max(int(m.file_size), 0) for m in members)
         if total > MAX_UNPACKED_BYTES or len(members) > 100_000:
@@ -558,7 +558,7 @@ def _check_declared_sizes(label: str, ext: str, data: bytes) -> None:
     document = None
     if ext == ".glb" or data[:4] == b"glTF":
         if len(data) < 20 or data[:4] != b"glTF":
-            raise BadInputError(f"{label}: not a GLB file (no glTF header); export the model again")
+            raise BadInputError(f"{label}: cannot read the file as GLB: no glTF header; export the model again")
         declared, = struct.unpack_from("<I", data, 8)
         chunk, kind = struct.unpack_from("<II", data, 12)
         if declared > len(data) or kind != 0x4E4F534A or 20 + chunk > len(data):
