@@ -603,10 +603,10 @@ def test_two_runs_at_one_destination_the_loser_exits_4(capsys, tmp_path, monkeyp
     other = tmp_path / "other"
     earlier_output(other)
     _just_before_the_swap(monkeypatch, lambda: os.rename(other, dest))
-    theirs = (dest.parent / "other" / "puzzle.json").read_bytes() if (dest.parent / "other").exists() else None
+    theirs = (other / "puzzle.json").read_bytes()
     code, _, err = run(capsys, "make", box_file(tmp_path), *SMALL, *FAST, "--seed", "2", "--out", dest)
     assert code == 4 and "was created by someone else" in one_line(err)
-    assert (dest / "puzzle.json").read_bytes() == (theirs or (dest / "puzzle.json").read_bytes())
+    assert (dest / "puzzle.json").read_bytes() == theirs
     assert read_puzzle_json(dest / "puzzle.json").puzzle.seed == 0  # the other run's result, intact
     assert leftovers(tmp_path) == []
 
