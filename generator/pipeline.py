@@ -25,6 +25,7 @@ from .errors import BadInputError, OutputError, UnreachableError, param
 from .options import MakeOptions, WriteOptions, check_clearance, check_make_options, check_write_options
 from .puzzle import Puzzle, VoxelGrid
 
+
 def default_out_dir(name: str) -> Path:
     """``outputs/<model name>/`` in the current folder."""
     return Path("outputs") / name
@@ -645,6 +646,9 @@ def _isolated_when_capped(draw: Callable[[], list[str]]) -> list[str]:
             quiet = os.open(os.devnull, os.O_WRONLY)  # VTK and EGL print pages of warnings as they fail
             os.dup2(quiet, 1)
             os.dup2(quiet, 2)
+            import faulthandler
+
+            faulthandler.disable()  # a crash here is reported by the parent, in one line
             names = draw()
             os.write(writer, "\n".join(names).encode("utf-8", "surrogateescape"))
             status = 0

@@ -20,13 +20,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 import trimesh
+from conftest import one_line, run_cli
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
-from conftest import one_line, run_cli
 from interlock.cli import main
-from interlock.errors import BadInputError, UnreachableError
 from interlock.core.load import load_mesh
+from interlock.errors import BadInputError, UnreachableError
 from interlock.pipeline import time_limit
 from interlock.puzzle_file import read_puzzle_json
 
@@ -54,9 +54,8 @@ _EARLIER: list[Path] = []
 def earlier_output(folder: Path) -> bytes:
     """A real earlier run's folder (made once per session, then copied); returns its puzzle.json bytes."""
     if not _EARLIER:
-        import tempfile
-
         import atexit
+        import tempfile
 
         root = Path(tempfile.mkdtemp(prefix="interlock-earlier-"))
         atexit.register(shutil.rmtree, root, True)

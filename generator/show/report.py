@@ -34,8 +34,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import OutputError
-from ..text_safe import markdown, printable
 from ..puzzle import Puzzle, VoxelGrid
+from ..text_safe import markdown, printable
 
 #: Captions of the pictures ``render_all`` writes; others get their file name.
 IMAGE_CAPTIONS = {
