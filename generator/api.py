@@ -158,7 +158,12 @@ def make(model: str | Path | trimesh.Trimesh | None = None, *, pieces: int = _de
     options = MakeOptions(model=model, pieces=pieces, voxels=voxels if pitch is None else None, pitch=pitch,
                           clearance=clearance, size=size, seed=seed, beta=beta, key_direction=key_direction,
                           time_limit=time_limit, up=up, repair=repair)
-    return result_of(compute(options, bar_factory=progress))
+    computed = compute(options, bar_factory=progress)
+    import warnings
+
+    for warning in getattr(computed.loaded, "warnings", ()):  # a repair that lost part of the model
+        warnings.warn(warning, UserWarning, stacklevel=2)
+    return result_of(computed)
 
 
 def result_of(computed: Any) -> Result:
@@ -209,6 +214,14 @@ def puzzle_file(folder: Path) -> Path:
     if not folder.exists():
         raise BadInputError(f"{folder}: no such folder (give a folder written by 'interlock make')")
     file = folder / "puzzle.json" if folder.is_dir() else folder
+    if folder.is_dir():
+        from .safe_paths import LeavesFolderError, inside
+
+        try:
+            inside(folder, "puzzle.json")
+        except LeavesFolderError:
+            raise BadInputError(f"{folder}: its puzzle.json is a link to a file outside the folder; give a folder "
+                                f"written by 'interlock make'") from None
     if not file.is_file():
         raise BadInputError(f"{folder}: no puzzle.json here (give a folder written by 'interlock make')")
     if file.stat().st_size == 0:

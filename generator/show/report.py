@@ -8,6 +8,7 @@ shared types. The report holds no timestamp; only the timings change from run to
 
 from __future__ import annotations
 
+import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TypedDict
@@ -16,6 +17,7 @@ import numpy as np
 
 from ..errors import OutputError
 from ..puzzle import Puzzle, VoxelGrid
+from ..text_safe import markdown, printable
 
 
 class InputSummary(TypedDict, total=False):
@@ -155,7 +157,7 @@ def fill_ratio(grid: Mapping) -> float | None:
 
 
 def _cell(value) -> str:
-    return str(value).replace("|", "\\|").replace("\n", " ")
+    return re.sub(r"(?<!\\)\|", r"\\|", str(value)).replace("\n", " ")
 
 
 def _md_table(header: Sequence[str], rows: Sequence[Sequence], align: str) -> list[str]:
@@ -197,7 +199,7 @@ def report_markdown(summary: Mapping, out_dir: Path = Path(".")) -> str:
     out_dir = Path(out_dir)
     source = summary.get("input") or {}
     title = summary.get("title") or (Path(source["file"]).stem if source.get("file") else "puzzle")
-    lines = [f"# Interlock puzzle: {title}", ""]
+    lines = [f"# Interlock puzzle: {markdown(title)}", ""]
     puzzle = summary.get("puzzle") or {}
     if puzzle:
         bits = [f"{k} {puzzle[k]}" for k in ("pieces", "key", "seed") if k in puzzle]
@@ -210,7 +212,7 @@ def report_markdown(summary: Mapping, out_dir: Path = Path(".")) -> str:
     if summary.get("first_print"):
         lines += first_print_markdown(summary)
     if source:
-        rows = [("file", f"`{source['file']}`")] if "file" in source else []
+        rows = [("file", markdown(source["file"]))] if "file" in source else []
         if "sha256" in source:
             rows.append(("sha256", f"`{source['sha256']}`"))
         if "bytes" in source:
@@ -222,7 +224,7 @@ def report_markdown(summary: Mapping, out_dir: Path = Path(".")) -> str:
         if "up" in source:
             rows.append(("up", f"{source['up']} of the file points up (+z)"))
         repairs = source.get("repairs")
-        rows.append(("repairs", "; ".join(repairs) if repairs else "none"))
+        rows.append(("repairs", markdown("; ".join(repairs)) if repairs else "none"))
         lines += ["## Input", ""] + _md_table(["", "value"], rows, "ll") + [""]
     grid = summary.get("grid") or {}
     if grid:
@@ -241,7 +243,7 @@ def report_markdown(summary: Mapping, out_dir: Path = Path(".")) -> str:
         if ratio is not None:
             rows.append(("fill ratio", f"{ratio:.3f} (voxel volume / mesh volume)"))
         if grid.get("notes"):
-            rows.append(("notes", "; ".join(grid["notes"])))
+            rows.append(("notes", markdown("; ".join(grid["notes"]))))
         lines += ["## Voxel grid", ""] + _md_table(["", "value"], rows, "ll") + [""]
     pieces = summary.get("pieces") or []
     if pieces:
@@ -253,8 +255,8 @@ def report_markdown(summary: Mapping, out_dir: Path = Path(".")) -> str:
         passed = sum(1 for c in checks if c.get("ok"))
         lines += ["## Verification", "", f"{passed} of {len(checks)} checks passed.", ""]
         for c in checks:
-            detail = f": {c['detail']}" if c.get("detail") else ""
-            lines.append(f"- **{'PASS' if c.get('ok') else 'FAIL'}** {c['name']}{detail}")
+            detail = f": {markdown(c['detail'])}" if c.get("detail") else ""
+            lines.append(f"- **{'PASS' if c.get('ok') else 'FAIL'}** {markdown(c['name'])}{detail}")
         lines.append("")
     timings = summary.get("timings") or {}
     if timings:
@@ -420,5 +422,5 @@ def summary_table(summary: Mapping) -> str:
         stages = ", ".join(f"{name} {float(t):.2f}" for name, t in timings.items())
         lines.append(f"time: {sum(float(t) for t in timings.values()):.1f} s ({stages})")
     if summary.get("out_dir"):
-        lines.append(f"wrote: {summary['out_dir']}")
+        lines.append(f"wrote: {printable(summary['out_dir'])}")
     return "\n".join(lines)
