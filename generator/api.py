@@ -103,6 +103,7 @@ def make(model: str | Path | trimesh.Trimesh | None = None, *, pieces: int = _de
          seed: int = _default("seed"), beta: float = _default("beta"),
          key_direction: str = _default("key_direction"), time_limit: float = _default("time_limit"),
          surface: str = _default("surface"), min_wall: float = _default("min_wall"),
+         up: str = _default("up"), repair: bool = _default("repair"),
          progress: Callable[..., Any] | None = None) -> Result:
     """Compute a verified recursive interlocking puzzle in memory; nothing is written.
 
@@ -132,12 +133,21 @@ def make(model: str | Path | trimesh.Trimesh | None = None, *, pieces: int = _de
         ``"voxel"`` (pieces are unions of cubes) or ``"smooth"`` (pieces keep the model's surface outside).
     min_wall : float
         Smooth surface: the thinnest wall in mm behind a cut.
+    up : str
+        The model axis that points up: ``+x -x +y -y +z -z`` (many scans and game models are ``+y``). The
+        model is turned by a proper rotation so this axis becomes +z before scaling and voxelizing.
+    repair : bool
+        Rebuild a surface that is open or not manifold (a typical scan) with MeshFix: holes closed,
+        non-manifold edges and self-intersections removed; what changed is in ``summary["input"]["repair"]``.
+        A surface that cannot be made one closed solid is still refused.
     progress : callable, optional
         Makes progress bars, e.g. ``tqdm.tqdm``.
 
     Returns
     -------
     Result
+        ``summary["warnings"]`` lists printability warnings (cells too small to print well, a single-voxel
+        piece, a piece holding most of the model, a model size that suggests wrong units), one line each.
 
     Raises
     ------
@@ -152,8 +162,14 @@ def make(model: str | Path | trimesh.Trimesh | None = None, *, pieces: int = _de
         raise BadInputError("give voxels or pitch (cells along the longest side, or the cell edge in mm)")
     options = MakeOptions(model=model, pieces=pieces, voxels=voxels if pitch is None else None, pitch=pitch,
                           clearance=clearance, size=size, seed=seed, beta=beta, key_direction=key_direction,
-                          time_limit=time_limit, surface=surface, min_wall=min_wall)
-    return result_of(compute(options, bar_factory=progress))
+                          time_limit=time_limit, up=up, repair=repair, surface=surface,
+                          min_wall=min_wall)
+    computed = compute(options, bar_factory=progress)
+    import warnings
+
+    for warning in getattr(computed.loaded, "warnings", ()):  # a repair that lost part of the model
+        warnings.warn(warning, UserWarning, stacklevel=2)
+    return result_of(computed)
 
 
 def result_of(computed: Any) -> Result:
@@ -204,6 +220,14 @@ def puzzle_file(folder: Path) -> Path:
     if not folder.exists():
         raise BadInputError(f"{folder}: no such folder (give a folder written by 'interlock make')")
     file = folder / "puzzle.json" if folder.is_dir() else folder
+    if folder.is_dir():
+        from .safe_paths import LeavesFolderError, inside
+
+        try:
+            inside(folder, "puzzle.json")
+        except LeavesFolderError:
+            raise BadInputError(f"{folder}: its puzzle.json is a link to a file outside the folder; give a folder "
+                                f"written by 'interlock make'") from None
     if not file.is_file():
         raise BadInputError(f"{folder}: no puzzle.json here (give a folder written by 'interlock make')")
     if file.stat().st_size == 0:
@@ -237,7 +261,8 @@ def verify(folder: str | Path) -> Report:
     folder = Path(folder)
     record = read_puzzle_json(puzzle_file(folder))
     checks = verify_directory(folder)
-    checks.append(volumes_check(record))
+    if record.raw.get("surface") != "smooth":  # smooth pieces are cut by the model: verify_directory checks them
+        checks.append(volumes_check(record))
     return Report(folder=folder, checks=checks)
 
 

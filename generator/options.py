@@ -25,6 +25,10 @@ MAX_PIECES = 2000
 MAX_VOXELS_ALONG_SIDE = 400
 #: Piece surfaces: cubes only, or the model's own surface outside (issue 15).
 SURFACES = ("voxel", "smooth")
+#: Lengths (``size``, ``pitch``) outside this range in mm are refused: beyond it float64 geometry loses the
+#: precision the clearance needs, or overflows (volumes of 1e300 mm models are infinite).
+MIN_LENGTH_MM = 1e-6
+MAX_LENGTH_MM = 1e7
 
 
 @dataclass
@@ -58,6 +62,11 @@ class MakeOptions:
         are cut along the grid inside (:mod:`interlock.pipeline_smooth`).
     min_wall : float
         Smooth surface only: the thinnest wall in mm a piece may have behind a cut.
+    up : str
+        The model axis that points up (``+x -x +y -y +z -z``); the model is turned so it becomes +z before
+        scaling and voxelizing (many scans and game models are y-up).
+    repair : bool
+        Rebuild a surface that is open or not manifold (a scan) with MeshFix before the checks.
     """
 
     model: str | Path | "trimesh.Trimesh" | None = None
@@ -72,6 +81,8 @@ class MakeOptions:
     time_limit: float = 120.0
     surface: str = "voxel"
     min_wall: float = 0.8
+    up: str = "+z"
+    repair: bool = False
 
 
 @dataclass
@@ -125,6 +136,9 @@ def check_make_options(options: MakeOptions) -> None:
         if not _finite(options.pitch) or options.pitch <= 0:
             raise BadInputError(f"{param('pitch', format(options.pitch, 'g'))} must be a positive number of "
                                 f"millimetres")
+        if not MIN_LENGTH_MM <= options.pitch <= MAX_LENGTH_MM:
+            raise BadInputError(f"{param('pitch', format(options.pitch, 'g'))} mm is outside {MIN_LENGTH_MM:g} to "
+                                f"{MAX_LENGTH_MM:g} mm; give a cell edge in that range")
     elif options.voxels is None or options.voxels < 1:
         raise BadInputError(f"{param('voxels', options.voxels)} must be at least 1 (cells along the longest side)")
     elif options.voxels > MAX_VOXELS_ALONG_SIDE:
@@ -135,6 +149,9 @@ def check_make_options(options: MakeOptions) -> None:
                             f"millimetres (0.05 to 0.15 is usual for FDM)")
     if options.size is not None and (not _finite(options.size) or options.size <= 0):
         raise BadInputError(f"{param('size', format(options.size, 'g'))} must be a positive number of millimetres")
+    if options.size is not None and not MIN_LENGTH_MM <= options.size <= MAX_LENGTH_MM:
+        raise BadInputError(f"{param('size', format(options.size, 'g'))} mm is outside {MIN_LENGTH_MM:g} to "
+                            f"{MAX_LENGTH_MM:g} mm; give a size in that range")
     if not _finite(options.beta) or options.beta <= 0:
         raise BadInputError(f"{param('beta', format(options.beta, 'g'))} must be positive (1 to 6 is sensible)")
     from .puzzle import DIRECTION_NAMES
@@ -142,6 +159,9 @@ def check_make_options(options: MakeOptions) -> None:
     if options.key_direction not in DIRECTION_NAMES:
         raise BadInputError(f"{param('key_direction', repr(options.key_direction))}: use one of "
                             f"{' '.join(DIRECTION_NAMES)}")
+    if options.up not in DIRECTION_NAMES:
+        raise BadInputError(f"{param('up', repr(options.up))}: use one of {' '.join(DIRECTION_NAMES)} (the model "
+                            f"axis that points up)")
     if not _finite(options.time_limit) or options.time_limit <= 0:
         raise BadInputError(f"{param('time_limit', format(options.time_limit, 'g'))} must be a positive number "
                             f"of seconds")
@@ -153,9 +173,13 @@ def check_make_options(options: MakeOptions) -> None:
         raise BadInputError(f"{param('min_wall', format(options.min_wall, 'g'))} must be a positive number of "
                             f"millimetres (0.8 is usual)")
     if options.pitch is not None and options.clearance >= options.pitch / 4:
+        from .advice import MIN_CELL_MM
+
+        better = max(MIN_CELL_MM, 8 * options.clearance)
         raise BadInputError(f"{param('clearance', format(options.clearance, 'g'))} mm is not below a quarter of "
-                            f"{param('pitch')} {options.pitch:g} mm; use a {param('pitch')} above "
-                            f"{4 * options.clearance:g} or a {param('clearance')} below {options.pitch / 4:g}")
+                            f"{param('pitch')} {options.pitch:g} mm; use e.g. {param('pitch', format(better, 'g'))} "
+                            f"(cells of {MIN_CELL_MM:g} mm or more print well) or a {param('clearance')} below "
+                            f"{options.pitch / 4:g}")
 
 
 def check_write_options(options: WriteOptions) -> None:
@@ -187,11 +211,15 @@ def check_clearance(clearance: float, pitch: float, extents, label: str | None =
         With a ``size`` that would make the clearance fit.
     """
     if clearance >= pitch / 4:
+        from .advice import cells_along, printable_size
+
         longest = float(max(extents))
-        suggestion = longest * (4 * clearance / pitch) * 1.25
+        cells = cells_along(longest, pitch)
+        # a size whose cells print well (interlock.advice), and at least one where the clearance fits
+        suggestion = max(printable_size(cells), int(math.ceil(cells * 8 * clearance / 10.0)) * 10)
         raise BadInputError(
             f"{label + ': ' if label else ''}{param('clearance', format(clearance, 'g'))} mm is not below a "
             f"quarter of the voxel pitch {pitch:.4g} mm: the model is only {longest:.4g} mm long (units may not "
-            f"be mm); scale it with e.g. {param('size', format(suggestion, '.0f'))} or use a smaller "
-            f"{param('clearance')}")
+            f"be mm); scale it with e.g. {param('size', suggestion)} (cells of {suggestion / cells:.3g} mm) or "
+            f"use a smaller {param('clearance')}")
 

@@ -7,9 +7,9 @@ hand over to :func:`compute_smooth` (after loading the model and checking the op
 soundness rule), :mod:`interlock.solids.smooth` (the printed pieces), :mod:`interlock.solids.mesh_brep` (STEP
 solids). The output folder is written atomically as in voxel mode and holds, besides a voxel run's files,
 ``source.stl`` (the model as loaded, in puzzle coordinates); ``puzzle.json`` gets ``"surface": "smooth"``,
-``"min_wall"`` and ``"lost_volume"``. Formats that only describe voxel pieces (xmpuzzle, puzzlecad) and the
-CAD scripts (scad, freecad: their smooth templates are built separately) are not written in smooth mode, and
-the summary says so.
+``"min_wall"`` and ``"lost_volume"``; ``puzzle.scad`` and the FreeCAD macro cut the pieces from
+``source.stl`` live (``ExportJob.smooth_source``). Formats that only describe voxel pieces (xmpuzzle,
+puzzlecad) are not written in smooth mode, and the summary says so.
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ __all__ = ["SMOOTH_FORMATS", "SOURCE_STL", "SmoothComputed", "check_min_wall", "
            "write_source_stl"]
 
 #: Formats a smooth run writes (others asked for are skipped and named in the summary).
-SMOOTH_FORMATS = ("stl", "step", "3mf")
+SMOOTH_FORMATS = ("stl", "step", "scad", "3mf", "freecad", "fcstd")
 #: The model as loaded, in puzzle coordinates.
 SOURCE_STL = "source.stl"
 
@@ -218,7 +218,8 @@ def write_smooth(computed, destination: Path, options, bar_factory: Callable | N
         with watch.stage("export stl"):
             write_source_stl(loaded.mesh, work / SOURCE_STL)
         job = SmoothExportJob(puzzle=puzzle, clearance=computed.options.clearance, folder=work, meshes=smooth.meshes,
-                              plate=options.plate, stage=watch.stage, bar_factory=bar_factory)
+                              plate=options.plate, stage=watch.stage, bar_factory=bar_factory,
+                              smooth_source=SOURCE_STL)
         for _ in write_formats(job, formats):
             pass
         if "step" in formats:
