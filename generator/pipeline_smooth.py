@@ -168,7 +168,8 @@ def compute_smooth(options, loaded, watch, bar_factory: Callable | None = None):
     with watch.stage("solids"):
         bar = _bar(bar_factory, options.pieces, "smooth pieces")
         pieces = build_smooth_pieces(solid, result.puzzle.labels, cover.core, pitch, cover.origin, options.clearance,
-                                     options.min_wall, cell_volume=cell_volume, progress=lambda: bar.update())
+                                     options.min_wall, cell_volume=cell_volume, progress=lambda: bar.update(),
+                                     cover=cover.cover)
         bar.close()
     puzzle = dataclasses.replace(result.puzzle, labels=pieces.labels)
     result = dataclasses.replace(result, puzzle=puzzle)

@@ -12,6 +12,9 @@ import numpy as np
 
 #: The most cells a grid may have (voxelizer and puzzle.json reader alike).
 MAX_CELLS = 2**24
+#: Smooth puzzles: a cell owned by no piece counts as holding model material (and the pieces around it are
+#: eroded against it as against another piece) when the model fills more than this share of it.
+MATERIAL_SHARE = 1e-6
 
 
 @dataclass(frozen=True)

@@ -6,8 +6,9 @@ the origin, all of them cover cells; the cells on the rounded edges are shell ce
 LABELS is a 4-piece recursive interlocking puzzle (found once by the voxel partitioner, seed 6, and written
 out here) whose labelling restricted to the core cells still interlocks at every stage.
 
-Each printed piece is P' = S ∩ (union of its cells) - (union of every other piece's cells grown by the
-clearance), built cube by cube with manifold3d, independently of :mod:`interlock.core.verify_geometry`.
+Each printed piece is P' = S ∩ (union of its cells) - (union of every other piece's cells, and of every cell
+owned by none that holds model material, grown by the clearance), built cube by cube with manifold3d,
+independently of :mod:`interlock.core.verify_geometry`.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ import manifold3d
 import numpy as np
 import trimesh
 
-from interlock.puzzle import DisassemblyStep, Puzzle, piece_filename
+from interlock.puzzle import MATERIAL_SHARE, DisassemblyStep, Puzzle, piece_filename
 from interlock.puzzle_file import puzzle_document, write_puzzle_json
 
 PITCH = 10.0
@@ -48,10 +49,16 @@ def _cube(cell, grow: float = 0.0) -> manifold3d.Manifold:
     return manifold3d.Manifold.cube([PITCH + 2 * grow] * 3).translate(lo.tolist())
 
 
-def printed_piece(s: manifold3d.Manifold, labels: np.ndarray, piece: int, clearance: float) -> manifold3d.Manifold:
-    """P' of one piece, by the contract's definition (no fragment is dropped in this fixture)."""
+def printed_piece(s: manifold3d.Manifold, labels: np.ndarray, piece: int, clearance: float,
+                  erode_unowned: bool = True) -> manifold3d.Manifold:
+    """P' of one piece, by the contract's definition (no fragment is dropped in this fixture).
+
+    ``erode_unowned=False`` builds the older rule (eroded against other pieces' cells only) for the test that
+    shows why it is not enough."""
     own = manifold3d.Manifold.batch_boolean([_cube(c) for c in np.argwhere(labels == piece)], manifold3d.OpType.Add)
-    others = [_cube(c, clearance) for c in np.argwhere((labels > 0) & (labels != piece))]
+    unowned = [c for c in np.argwhere(labels == 0)
+               if erode_unowned and (s ^ _cube(c)).volume() > MATERIAL_SHARE * PITCH**3]
+    others = [_cube(c, clearance) for c in [*np.argwhere((labels > 0) & (labels != piece)), *unowned]]
     body = s ^ own
     if others:
         body = body - manifold3d.Manifold.batch_boolean(others, manifold3d.OpType.Add)
@@ -63,10 +70,12 @@ def to_trimesh(m: manifold3d.Manifold) -> trimesh.Trimesh:
     return trimesh.Trimesh(np.asarray(mesh.vert_properties)[:, :3], np.asarray(mesh.tri_verts), process=False)
 
 
-def piece_meshes(clearance: float = CLEARANCE, labels: np.ndarray | None = None) -> dict[int, trimesh.Trimesh]:
+def piece_meshes(clearance: float = CLEARANCE, labels: np.ndarray | None = None,
+                 erode_unowned: bool = True) -> dict[int, trimesh.Trimesh]:
     s = model()
     labels = LABELS if labels is None else labels
-    return {p: to_trimesh(printed_piece(s, labels, p, clearance)) for p in range(1, int(labels.max()) + 1)}
+    return {p: to_trimesh(printed_piece(s, labels, p, clearance, erode_unowned))
+            for p in range(1, int(labels.max()) + 1)}
 
 
 def puzzle() -> Puzzle:

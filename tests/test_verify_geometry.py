@@ -214,17 +214,26 @@ def test_a_dropped_cell_is_fine_for_cover_and_coverage_when_its_volume_is_report
     assert 0 < lost < sf.PITCH**3
     meshes = sf.piece_meshes(labels=labels)
     honest = sf.write_folder(tmp_path / "honest", meshes, labels=labels, lost_volume=lost)
-    failed = _failed(verify_directory(honest))
-    # Pieces meeting diagonally across the dropped cell keep only sqrt(2) x clearance there (the contract erodes
-    # against other pieces' cells only): the gaps check says so, nothing else fails.
-    assert list(failed) == ["gaps"]
-    assert "apart, less than 2 x clearance = 0.4 mm (sqrt(2) x clearance" in failed["gaps"]
-    gap = float(failed["gaps"].split(" mm apart")[0].split()[-1])
-    assert gap == pytest.approx(np.sqrt(2) * sf.CLEARANCE, abs=1e-5)
+    assert not _failed(verify_directory(honest))
     silent = sf.write_folder(tmp_path / "silent", meshes, labels=labels, lost_volume=0.0)
     failed = _failed(verify_directory(silent))
-    assert set(failed) == {"cover", "coverage", "gaps"}
+    assert set(failed) == {"cover", "coverage"}
     assert "lies in no owned cell, but puzzle.json reports 0 mm^3 lost" in failed["cover"]
+
+
+def test_pieces_not_eroded_against_a_dropped_cell_are_too_close(tmp_path):
+    """Eroded against the other pieces' cells only, two pieces meeting diagonally beside a dropped cell keep
+    sqrt(2) x clearance: the gaps check (and inside cells) catch it."""
+    labels = sf.LABELS.copy()
+    corner = (3, 3, 2)
+    box = manifold3d.Manifold.cube([sf.PITCH] * 3).translate((sf.PITCH * np.array(corner, dtype=float)).tolist())
+    lost = (sf.model() ^ box).volume()
+    labels[corner] = 0
+    meshes = sf.piece_meshes(labels=labels, erode_unowned=False)
+    failed = _failed(verify_directory(sf.write_folder(tmp_path / "old", meshes, labels=labels, lost_volume=lost)))
+    assert {"gaps", "inside cells"} <= set(failed)
+    gap = float(failed["gaps"].split(" mm apart")[0].split()[-1])
+    assert gap == pytest.approx(np.sqrt(2) * sf.CLEARANCE, abs=1e-5)
 
 
 def test_a_wrong_lost_volume_fails_coverage(tmp_path, meshes):

@@ -26,7 +26,9 @@ Checks (each one :class:`~interlock.core.verify.Check`; volumes in mm^3, lengths
     ``vol(P - S) <= tol(P)`` for every piece.
 ``inside cells``
     ``vol(P - R(P)) <= tol(P)``: the voxel labels really describe the piece, and its faces towards other
-    pieces are eroded by at least ``clearance``. A mirrored, rotated, moved or substituted piece sticks out
+    pieces are eroded by at least ``clearance``. ``R(P)`` is the piece's cells minus, grown by ``clearance``,
+    the cells of the other pieces and the cells owned by none that hold model material (dropped cells,
+    ``vol(S ∩ cell) > MATERIAL_SHARE * pitch^3``). A mirrored, rotated, moved or substituted piece sticks out
     of its region (or of the model) and fails here.
 ``cover``
     ``vol(S - union of all owned cells) <= tol(S) + lost_volume``: the owned cells cover the model but for
@@ -38,14 +40,10 @@ Checks (each one :class:`~interlock.core.verify.Check`; volumes in mm^3, lengths
     the tolerances. Reported with the balance ``vol(S) = sum vol(P') + gaps + fragments + uncovered``.
 ``gaps``
     every pair of pieces whose cells are neighbours (26-neighbourhood) or whose bounding boxes come within
-    ``2 * clearance`` is at least
-    ``2 * clearance - gap_tol`` apart (manifold3d ``min_gap``). Under the definitions the gap is exactly
-    ``2 * clearance`` across a face shared by two pieces, but only ``sqrt(2) * clearance`` where two pieces'
-    cells meet along an edge (or at a corner) and a cell beside that edge is owned by no piece while the
-    model has material next to it in both (a cell dropped for a thin wall, or a model face on a grid plane):
-    each side is eroded by ``clearance`` in the max-norm only. This check then fails, as the brief asks
-    (every pair at least ``2 * clearance`` apart), and says so; eroding against dropped cells as if another
-    piece owned them would restore ``2 * clearance``.
+    ``2 * clearance`` is at least ``2 * clearance - gap_tol`` apart (manifold3d ``min_gap``). Under the
+    definitions the gap is exactly ``2 * clearance`` across a face shared by two pieces and at least that
+    where two pieces' cells meet along an edge or at a corner beside a dropped cell (both sides are eroded
+    against it too); beside a cell that holds no model material the model's own surface keeps them apart.
 ``slides``
     each disassembly step moves its piece to infinity without collision. The swept volume of ``P`` along
     ``d`` is exact: ``sweep(P) = P ∪ {x + t d: x on a triangle of P facing +d, t >= 0}`` (a point of the
@@ -92,7 +90,7 @@ import scipy.sparse
 from scipy import ndimage
 from scipy.sparse.csgraph import connected_components
 
-from ..puzzle import DIRECTION_VECTORS, DisassemblyStep
+from ..puzzle import DIRECTION_VECTORS, MATERIAL_SHARE, DisassemblyStep
 from ..puzzle_file import PuzzleRecord
 from .verify import Check, stages_interlocking_check
 
@@ -102,6 +100,7 @@ __all__ = [
     "load_solid",
     "cells_solid",
     "piece_region",
+    "unowned_material_cells",
     "sweep_solids",
     "verify_smooth",
     "GEOMETRY_CHECKS",
@@ -182,19 +181,37 @@ def cells_solid(cells: np.ndarray, pitch: float, origin: Sequence[float], grow: 
 
 
 def piece_region(labels: np.ndarray, piece: int, pitch: float, origin: Sequence[float],
-                 clearance: float) -> manifold3d.Manifold:
-    """``R(P)``: the piece's cells minus every other piece's cells grown by ``clearance``.
+                 clearance: float, unowned_material: np.ndarray | None = None) -> manifold3d.Manifold:
+    """``R(P)``: the piece's cells minus, grown by ``clearance``, every cell owned by another piece and every
+    cell of ``unowned_material`` (owned by none but holding model material).
 
-    Only the other pieces' cells among the 26 neighbours of the piece's cells can reach it (``clearance``
-    is below half the pitch).
+    Only cells among the 26 neighbours of the piece's cells can reach it (``clearance`` is below half the
+    pitch).
     """
     labels = np.asarray(labels)
     mine = labels == piece
-    near = ndimage.binary_dilation(mine, structure=np.ones((3, 3, 3), dtype=bool)) & (labels > 0) & ~mine
+    others = (labels > 0) if unowned_material is None else ((labels > 0) | unowned_material)
+    near = ndimage.binary_dilation(mine, structure=np.ones((3, 3, 3), dtype=bool)) & others & ~mine
     own = cells_solid(np.argwhere(mine), pitch, origin)
     if not near.any():
         return own
     return own - cells_solid(np.argwhere(near), pitch, origin, grow=clearance)
+
+
+def unowned_material_cells(model: manifold3d.Manifold, labels: np.ndarray, pitch: float,
+                           origin: Sequence[float]) -> np.ndarray:
+    """The cells next to an owned cell (26-neighbourhood) that no piece owns but that hold model material:
+    ``vol(S ∩ cell) > MATERIAL_SHARE * pitch^3`` (:data:`interlock.puzzle.MATERIAL_SHARE`). Boolean mask."""
+    labels = np.asarray(labels)
+    owned = labels > 0
+    candidates = ndimage.binary_dilation(owned, structure=np.ones((3, 3, 3), dtype=bool)) & ~owned
+    out = np.zeros(labels.shape, dtype=bool)
+    origin = np.asarray(origin, dtype=np.float64)
+    for cell in np.argwhere(candidates):
+        box = manifold3d.Manifold.cube([pitch] * 3).translate(tuple(float(v) for v in origin + pitch * cell))
+        if (model ^ box).volume() > MATERIAL_SHARE * pitch**3:
+            out[tuple(cell)] = True
+    return out
 
 
 # --------------------------------------------------------------------------------------------------
@@ -379,13 +396,14 @@ def verify_smooth(record: PuzzleRecord, folder: Path) -> list[Check]:
         return area * extent * 2.0**-22 + floor
 
     # inside model, inside cells, coverage: per piece
+    unowned = unowned_material_cells(model, labels, pitch, origin)
     outside, uncelled, unfilled = [], [], []
     worst_out = worst_cell = worst_fill = 0.0
     lost = 0.0
     region_total = 0.0
     for pid, piece in pieces.items():
         t = tol(piece.area)
-        region = piece_region(labels, pid, pitch, origin, clearance)
+        region = piece_region(labels, pid, pitch, origin, clearance, unowned)
         expected = model ^ region
         # P - (S ∩ R) holds both P - S and P - R: compute those only when it is not empty
         v_out = v_cell = 0.0
@@ -467,8 +485,8 @@ def verify_smooth(record: PuzzleRecord, folder: Path) -> list[Check]:
             gap = pa.solid.min_gap(pb.solid, 4 * clearance)
             smallest = min(smallest, gap)
             if gap < need:
-                why = (" (sqrt(2) x clearance: the erosion of the contract leaves this where two pieces meet "
-                       "diagonally across a cell no piece owns)" if abs(gap - math.sqrt(2) * clearance) <= gap_tol
+                why = (" (sqrt(2) x clearance: eroded in the max-norm only where they meet diagonally, e.g. not "
+                       "against a dropped cell beside them)" if abs(gap - math.sqrt(2) * clearance) <= gap_tol
                        else "")
                 close.append(f"pieces {a} and {b} are {gap:.6g} mm apart, less than 2 x clearance = "
                              f"{2 * clearance:g} mm{why}")

@@ -2,9 +2,13 @@
 another piece (the smooth-surface contract), one connected solid with no wall thinner than ``min_wall`` at its
 cuts.
 
-Printed piece P' = (S ∩ union of P's cell boxes) minus the union, over the cells owned by another piece that
-touch P (26-neighbourhood), of their boxes grown by ``clearance`` on all sides. Faces shared with another piece
-are then eroded by exactly ``clearance`` (gap 2·clearance); the model's own surface is kept as it is. The boxes
+Printed piece P' = (S ∩ union of P's cell boxes) minus the union, over the cells that touch P
+(26-neighbourhood) and are owned by another piece or hold model material but are owned by none (dropped cells,
+:data:`interlock.puzzle.MATERIAL_SHARE`), of their boxes grown by ``clearance`` on all sides. Faces shared with
+another piece are then eroded by exactly ``clearance`` (gap 2·clearance); the model's own surface is kept as it
+is. Eroding against dropped cells too keeps 2·clearance where two pieces meet along an edge or a corner beside
+a dropped cell (against the other piece alone, each side would be eroded in the max-norm only, leaving
+sqrt(2)·clearance there). The boxes
 are merged into runs along z (a run of cells of one owner is one box; grown, a run of cells is the grown box of
 the run). S ∩ (P's cells) is computed once per piece; a rebuild after dropped cells subtracts their boxes from
 it and the grown boxes of the neighbours again ((S ∩ A) − B == S ∩ (A − B)), so S itself, the big mesh, is
@@ -39,7 +43,7 @@ import trimesh
 from scipy import ndimage
 
 from ..errors import UnreachableError, param
-from ..puzzle import piece_stem
+from ..puzzle import MATERIAL_SHARE, piece_stem
 
 __all__ = ["MIN_WALL_PASSES", "SmoothPieces", "build_smooth_pieces", "clip_cells", "piece_body", "thin_cut_cells",
            "to_trimesh"]
@@ -96,18 +100,21 @@ def clip_cells(solid: manifold3d.Manifold, cells: np.ndarray, pitch: float, orig
 
 def piece_body(solid: manifold3d.Manifold, labels: np.ndarray, piece: int, pitch: float, origin: np.ndarray,
                clearance: float, anchor: np.ndarray | None = None,
-               clipped: manifold3d.Manifold | None = None) -> tuple[manifold3d.Manifold, float]:
+               clipped: manifold3d.Manifold | None = None,
+               unowned_material: np.ndarray | None = None) -> tuple[manifold3d.Manifold, float]:
     """P' of ``piece`` (module docstring) as one connected Manifold, and the volume of the fragments dropped.
 
     ``anchor`` is a point (mm) whose body is kept; None keeps the largest body. ``clipped`` is S ∩ the piece's
-    cells when already known (:func:`clip_cells`). Returns an empty Manifold when the piece owns no material.
+    cells when already known (:func:`clip_cells`). ``unowned_material`` marks the cells owned by no piece that
+    hold model material (the piece is eroded against them too). Returns an empty Manifold when the piece owns
+    no material.
     """
     origin = np.asarray(origin, dtype=float)
     own = labels == piece
     if clipped is None:
         clipped = clip_cells(solid, own, pitch, origin)
     near = ndimage.binary_dilation(own, structure=_BLOCK)
-    others = near & (labels > 0) & ~own
+    others = near & ~own & ((labels > 0) if unowned_material is None else ((labels > 0) | unowned_material))
     cut = _boxes(_runs(others), pitch, origin, clearance)
     body = manifold3d.Manifold.batch_boolean([clipped, *cut], manifold3d.OpType.Subtract) if cut else clipped
     parts = body.decompose()
@@ -200,12 +207,13 @@ def _cut_off(labels: np.ndarray, core: np.ndarray, pieces: set[int]) -> np.ndarr
 
 def build_smooth_pieces(solid: manifold3d.Manifold, labels: np.ndarray, core: np.ndarray, pitch: float,
                         origin: np.ndarray, clearance: float, min_wall: float,
-                        cell_volume=None, progress=None) -> SmoothPieces:
+                        cell_volume=None, progress=None, cover: np.ndarray | None = None) -> SmoothPieces:
     """Every printed piece of a smooth puzzle, with thin-walled shell cells dropped (module docstring).
 
     Parameters: ``solid`` the model S as a Manifold; ``labels`` the owned cover cells 1..K; ``core`` the cells
     wholly inside S; ``cell_volume(cells)`` the model volume in each (n, 3) cell (for the lost volume);
-    ``progress()`` is called once per piece built. Raises UnreachableError (exit 3) naming the piece and cell
+    ``progress()`` is called once per piece built; ``cover`` (the cover cells) with ``cell_volume`` tells which
+    unowned cells hold model material (the pieces are eroded against them). Raises UnreachableError (exit 3) naming the piece and cell
     when a piece cannot keep ``min_wall`` or owns no material.
     """
     labels = np.array(labels, dtype=np.int32, copy=True)
@@ -220,9 +228,21 @@ def build_smooth_pieces(solid: manifold3d.Manifold, labels: np.ndarray, core: np
     todo = set(range(1, count + 1))
     dropped: list[tuple[int, int, int]] = []
     clipped = {p: clip_cells(solid, labels == p, pitch, origin) for p in range(1, count + 1)}
+    unowned = np.zeros(labels.shape, dtype=bool)
+
+    def note_unowned(cells: np.ndarray) -> None:
+        """Mark the cells of ``cells`` (n, 3) that hold model material."""
+        if cell_volume is None or not len(cells):
+            return
+        held = cell_volume(cells) > MATERIAL_SHARE * pitch**3
+        unowned[tuple(cells[held].T)] = True
+
+    if cover is not None:
+        note_unowned(np.argwhere(cover & (labels == 0)))
     for round_ in range(MIN_WALL_PASSES + 1):
         for p in sorted(todo):
-            bodies[p], fragments[p] = piece_body(solid, labels, p, pitch, origin, clearance, anchors[p], clipped[p])
+            bodies[p], fragments[p] = piece_body(solid, labels, p, pitch, origin, clearance, anchors[p], clipped[p],
+                                                 unowned)
             if progress is not None:
                 progress()
             if bodies[p].is_empty() or bodies[p].volume() <= 0:
@@ -254,6 +274,7 @@ def build_smooth_pieces(solid: manifold3d.Manifold, labels: np.ndarray, core: np
             gone = _boxes(_runs(mask & (labels == p)), pitch, origin, 0.0)
             clipped[p] = manifold3d.Manifold.batch_boolean([clipped[p], *gone], manifold3d.OpType.Subtract)
         labels[mask] = 0
+        note_unowned(np.argwhere(mask))
     dropped_arr = np.array(sorted(dropped), dtype=np.int64).reshape(-1, 3)
     wall_volume = float(cell_volume(dropped_arr).sum()) if cell_volume is not None and len(dropped_arr) else 0.0
     meshes = {p: to_trimesh(bodies[p]) for p in range(1, count + 1)}
