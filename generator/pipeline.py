@@ -89,7 +89,7 @@ def check_destination(destination: Path, force: bool, model: Path | None = None)
 
 #: Names interlock writes at the top of an output folder, and inside its ``pieces/`` folder. A folder holding
 #: anything else (a user's notes, another subfolder, a link) is not an earlier output and is never replaced.
-_OUTPUT_NAME = re.compile(r"(puzzle\.json|report\.md|viewer\.html|[A-Za-z0-9_-]+\.(png|gif|step|scad|3mf|py|FCStd|"
+_OUTPUT_NAME = re.compile(r"(puzzle\.json|puzzle\.params\.json|report\.md|viewer\.html|[A-Za-z0-9_-]+\.(png|gif|step|scad|3mf|py|FCStd|"
                           r"xmpuzzle|stl))")
 _PIECE_NAME = re.compile(r"piece-[0-9]+\.(stl|step)")
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import re
 import shutil
 import subprocess
@@ -225,3 +226,40 @@ def test_pieces_too_large_for_the_plate_leave_the_plate_part_empty(tmp_path):
 def test_clearance_out_of_range_is_rejected(tmp_path):
     with pytest.raises(BadInputError):
         write_scad(three_piece_cube(), 6.0, tmp_path)
+
+
+def test_customizer_annotations_tabs_and_hidden_arrays(tmp_path):
+    """OpenSCAD's Customizer: two tabs, a dropdown for part, sliders for piece, clearance and bevel, the
+    generated arrays under [Hidden] (nothing after it shows as a setting)."""
+    puzzle = three_piece_cube()
+    text = write_scad(puzzle, CLEARANCE, tmp_path)[0].read_text()
+    settings = text[:text.index("/* [Hidden] */")]
+    assert settings.index("/* [Fit] */") < settings.index("/* [Show] */")
+    assert re.search(r'^part = "assembled"; // \[assembled, exploded, plate, piece\]$', settings, re.M)
+    assert re.search(rf"^piece = 1; // \[1:1:{puzzle.piece_count}\]$", settings, re.M)
+    slider = re.search(r"^clearance = ([0-9.]+); // \[([0-9.]+):([0-9.]+):([0-9.]+)\]$", settings, re.M)
+    assert slider and float(slider.group(1)) == CLEARANCE
+    assert 0 < float(slider.group(2)) <= CLEARANCE < float(slider.group(4)) < puzzle.pitch / 4
+    assert re.search(r"^bevel = 0; // \[0:", settings, re.M)
+    for generated in ("piece_colors", "piece_directions", "piece_bboxes", "plate_layout", "origin"):
+        assert not re.search(rf"^{generated} =", settings, re.M)
+        assert re.search(rf"^{generated} =", text, re.M)
+
+
+@pytest.mark.external
+def test_openscad_applies_the_parameter_sets(tmp_path):
+    """`openscad -p puzzle.params.json -P NAME` sets the clearance of that set: the piece has the exact
+    eroded volume at that clearance."""
+    require_program("openscad")
+    puzzle = three_piece_cube()
+    scad, params = write_scad(puzzle, CLEARANCE, tmp_path)
+    sets = json.loads(params.read_text())["parameterSets"]
+    assert set(sets) == {"as-made", "fdm", "resin"} and sets["as-made"]["clearance"] == f"{CLEARANCE:g}"
+    for name in ("fdm", "resin"):
+        out = tmp_path / f"{name}.stl"
+        done = subprocess.run(["openscad", "-p", str(params), "-P", name, "-D", 'part="piece"', "-D", "piece=2",
+                               "-o", str(out), str(scad)], capture_output=True, text=True, timeout=300)
+        assert done.returncode == 0, done.stderr[-500:]
+        mesh = trimesh.load(out, force="mesh")
+        expected = eroded_volume(puzzle.piece_voxels(2), puzzle.pitch, float(sets[name]["clearance"]))
+        assert mesh.volume == pytest.approx(expected, rel=1e-4)

@@ -18,6 +18,9 @@ The template lives in ``cad_templates/``; :func:`template_path` finds it.
 
 from __future__ import annotations
 
+import json
+import math
+
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -292,6 +295,9 @@ def scad_source(puzzle: Puzzle, clearance: float, layout: PlateLayout | None = N
         "PITCH": _num(puzzle.pitch),
         "CLEARANCE": _num(clearance),
         "EXPLODE": _num(round(extent, 3)),
+        "EXPLODE_MAX": _num(round(3 * extent)),
+        **customizer_ranges(puzzle.pitch),
+        "PLATE_SLIDER_MAX": str(max(layout.plate_count, 1)),
         "ORIGIN": _vec(np.asarray(puzzle.origin, dtype=np.float64)),
         "PIECE_COUNT": str(count),
         "PLATE_COUNT": str(layout.plate_count),
@@ -306,19 +312,45 @@ def scad_source(puzzle: Puzzle, clearance: float, layout: PlateLayout | None = N
     return render_template("puzzle.scad.in", values)
 
 
+def customizer_ranges(pitch: float) -> dict[str, str]:
+    """The Customizer slider steps and maxima of ``clearance`` and ``bevel`` for a pitch (template values).
+
+    The clearance slider ends below a quarter of the pitch (the generator's own limit, so the pieces keep
+    their shape); the bevel slider at a quarter of the pitch.
+    """
+    step = 10.0 ** math.floor(math.log10(pitch / 1000.0))  # about a thousandth of the pitch, a power of ten
+    step = max(step, 0.001)
+    top = math.floor((pitch / 4) / step - 1) * step
+    return {"CLEARANCE_STEP": _num(step), "CLEARANCE_MAX": _num(round(top, 6)),
+            "BEVEL_MAX": _num(round(math.floor((pitch / 4) / step) * step, 6))}
+
+
+def parameter_sets(pitch: float, clearance: float) -> dict:
+    """OpenSCAD parameter sets for ``openscad -p puzzle.params.json -P NAME``: the clearance as made, a usual
+    FDM and a usual resin clearance (each only where it stays below a quarter of the pitch)."""
+    sets = {"as-made": {"clearance": _num(clearance)}}
+    for name, value in (("fdm", 0.15), ("resin", 0.05)):
+        if value < pitch / 4:
+            sets[name] = {"clearance": _num(value)}
+    return {"parameterSets": sets, "fileFormatVersion": "1"}
+
+
 def write_scad(puzzle: Puzzle, clearance: float, out_dir: Path | str,
                layout: PlateLayout | None = None, smooth: SmoothSurface | None = None) -> list[Path]:
-    """Write ``puzzle.scad`` into ``out_dir`` and return ``[path]``.
+    """Write ``puzzle.scad`` and its OpenSCAD parameter sets ``puzzle.params.json`` into ``out_dir``; returns
+    both paths.
 
     ``layout`` is the print-plate layout to embed (pass the one used for ``plate.3mf``); it is computed with
     the default plate when omitted (and left empty when a piece does not fit on that plate). ``smooth``
     makes the smooth file (see :func:`scad_source`); ``smooth.source`` must be in ``out_dir``.
     """
     out = Path(out_dir) / "puzzle.scad"
+    params = Path(out_dir) / "puzzle.params.json"
     text = scad_source(puzzle, clearance, layout, smooth=smooth)
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(text, encoding="utf-8")
+        params.write_text(json.dumps(parameter_sets(puzzle.pitch, clearance), indent=2) + "\n", encoding="utf-8")
     except OSError as err:
         raise OutputError(f"cannot write {out}: {err.strerror or err}") from err
-    return [out]
+    return [out, params]
