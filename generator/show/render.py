@@ -10,8 +10,15 @@ wrongly) needs seconds. Two renders of the same scene gave identical pixels, so 
 reproducible: fixed image sizes, a fixed parallel-projection camera fitted to the geometry, fixed
 lights, no randomness. Captions and labels are drawn afterwards with Pillow's bundled font.
 
-Geometry is added to the scene once per picture set; frames only move actors (``actor.position``)
-and toggle their visibility, which keeps the disassembly GIF cheap.
+Cost (design notes). Each scene is one off-screen window with every piece's actors added once
+(raw VTK actors: pyvista's ``add_mesh`` costs tens of milliseconds a call); pictures only move actors
+and toggle their visibility. Nothing is drawn twice: a slide's last GIF frame is also its storyboard
+tile (the GIF has the tiles' shape), the two stills share a scene, the piece tiles share one scene per
+run of pieces, the two source panels share one. A long puzzle's slides get fewer frames
+(:func:`slide_frames_for`; at least two, so every removal is still seen, in order), so the number of
+rendered frames grows with the steps but not six-fold. The work is cut into parts of fixed size
+(:data:`RENDER_PART_STEPS`) that run on every core through :func:`interlock.parallel.map_ordered`;
+a part's pixels depend only on its own scene, so any number of processes writes the same bytes.
 
 Layout rules (shared with the viewer, see :func:`explode_offsets`): each piece slides along its
 removal direction; the last piece never moves.
@@ -37,9 +44,16 @@ from ..puzzle import DisassemblyStep, Puzzle, VoxelGrid, direction_vector
 VIEW_DIRECTION = np.array([1.0, -1.6, 1.1]) / np.linalg.norm([1.0, -1.6, 1.1])
 STILL_SIZE = (960, 720)
 TILE_SIZE = (320, 280)
-GIF_SIZE = (480, 360)
-#: Disassembly GIF timing: frames per slide, frames held after each slide, ms per frame.
+#: The GIF's frames have the tiles' shape, so a slide's last frame is also its storyboard tile.
+GIF_SIZE = (480, 420)
+#: Disassembly GIF timing: frames per slide (at most), frames held after each slide, ms per frame.
 GIF_SLIDE_FRAMES = 6
+#: About how many frames all slides together get before a slide gets fewer than GIF_SLIDE_FRAMES
+#: (see :func:`slide_frames_for`): 6 per slide up to 12 steps, 3 at 24, 2 from 36 on.
+GIF_SLIDE_BUDGET = 72
+#: Piece tiles and animation steps are drawn in runs of this many, each run in its own scene (and
+#: process, see :func:`render_all`); fixed, so the pictures do not depend on the number of processes.
+RENDER_PART_STEPS = 25
 GIF_HOLD_FRAMES = 2
 GIF_FRAME_MS = 90
 BACKGROUND = (1.0, 1.0, 1.0)
@@ -52,6 +66,9 @@ KEY_LINE_WIDTH = 6.0
 LIGHTS = (((-0.6, 1.0, 1.4), 0.92), ((1.0, -0.3, 0.6), 0.42), ((0.0, 0.0, 1.0), 0.25))
 
 Progress = Callable[[str, int, int], None]
+
+#: Whether this process has opened an OpenGL window: after that it must not fork workers that draw.
+_GL_OPENED = False
 
 
 def _pyvista():
@@ -138,6 +155,9 @@ class _Piece:
     color: tuple[float, float, float]
     voxels: int
     direction: str | None
+    #: Sharp edges (see :func:`_feature_edges`): their points and (n, 2) point index pairs.
+    edge_points: np.ndarray | None = None
+    edge_pairs: np.ndarray | None = None
 
     @property
     def bounds(self) -> np.ndarray:
@@ -150,17 +170,43 @@ def _polydata(mesh: trimesh.Trimesh):
     return pv.PolyData(np.asarray(mesh.vertices, dtype=float), faces)
 
 
-def _feature_edges(mesh: trimesh.Trimesh, angle_deg: float = EDGE_ANGLE_DEG):
-    """Sharp edges (dihedral angle above ``angle_deg``) as line segments: the voxel outlines,
-    without the triangulation's diagonals."""
-    pv = _pyvista()
+def _feature_edges(mesh: trimesh.Trimesh, angle_deg: float = EDGE_ANGLE_DEG) -> tuple[np.ndarray, np.ndarray]:
+    """Sharp edges (dihedral angle above ``angle_deg``) as (points, (n, 2) index pairs): the voxel
+    outlines, without the triangulation's diagonals. Plain numpy, so it is computed once per piece."""
     merged = mesh.copy()
     merged.merge_vertices()  # STL readers give three vertices per face: no adjacency without this
     sharp = merged.face_adjacency_edges[merged.face_adjacency_angles > np.radians(angle_deg)]
-    if len(sharp) == 0:
-        return None
-    lines = np.hstack([np.full((len(sharp), 1), 2), sharp]).astype(np.int64).ravel()
-    return pv.PolyData(np.asarray(merged.vertices, dtype=float), lines=lines)
+    return np.asarray(merged.vertices, dtype=float), np.asarray(sharp, dtype=np.int64).reshape(-1, 2)
+
+
+def _lines(points: np.ndarray, pairs: np.ndarray):
+    pv = _pyvista()
+    lines = np.hstack([np.full((len(pairs), 1), 2), pairs]).astype(np.int64).ravel()
+    return pv.PolyData(points, lines=lines)
+
+
+def _actor(dataset, color, ambient: float = 0.28, diffuse: float = 0.72, line_width: float | None = None):
+    """A VTK actor for ``dataset`` in one flat colour (no scalars), built without pyvista's add_mesh
+    (which costs tens of milliseconds per call, and a scene holds two actors per piece)."""
+    from vtkmodules.vtkRenderingCore import vtkActor, vtkPolyDataMapper
+
+    mapper = vtkPolyDataMapper()
+    mapper.SetInputData(dataset)
+    mapper.ScalarVisibilityOff()
+    mapper.SetResolveCoincidentTopologyToPolygonOffset()
+    actor = vtkActor()
+    actor.SetMapper(mapper)
+    prop = actor.GetProperty()
+    prop.SetColor(*(float(c) for c in color))
+    prop.SetSpecular(0.0)
+    if line_width is None:
+        prop.SetAmbient(ambient)
+        prop.SetDiffuse(diffuse)
+        prop.SetInterpolationToFlat()
+    else:
+        prop.SetLineWidth(line_width)
+        prop.LightingOff()  # outlines in their own colour, whatever the light
+    return actor
 
 
 def _camera_frame(view_direction: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -178,10 +224,13 @@ def _corners(bounds: np.ndarray) -> np.ndarray:
 
 
 class _Scene:
-    """One off-screen VTK window with every piece (and its edges) added once."""
+    """One off-screen VTK window with every given piece (and its edges) added once; pictures only
+    move actors and toggle their visibility."""
 
     def __init__(self, size: tuple[int, int], pieces: list[_Piece], key: int | None = None):
         pv = _pyvista()
+        global _GL_OPENED
+        _GL_OPENED = True
         self.size = size
         self.plotter = pv.Plotter(off_screen=True, window_size=list(size), lighting="none")
         self.plotter.set_background(BACKGROUND)
@@ -191,18 +240,18 @@ class _Scene:
         for position, intensity in LIGHTS:
             self.plotter.add_light(pv.Light(position=position, focal_point=(0, 0, 0), light_type="camera light",
                                             intensity=intensity))
+        renderer = self.plotter.renderer
         self.actors: dict[int, list] = {}
         for piece in pieces:
-            actors = [self.plotter.add_mesh(_polydata(piece.mesh), color=piece.color, ambient=0.28, diffuse=0.72,
-                                            specular=0.0, smooth_shading=False, reset_camera=False)]
-            edges = _feature_edges(piece.mesh)
-            if edges is not None:
+            actors = [_actor(_polydata(piece.mesh), piece.color)]
+            if piece.edge_pairs is None:
+                piece.edge_points, piece.edge_pairs = _feature_edges(piece.mesh)
+            if len(piece.edge_pairs):
                 is_key = piece.pid == key
-                actors.append(self.plotter.add_mesh(edges, color=KEY_MARK if is_key else EDGE_COLOR,
-                                                    line_width=KEY_LINE_WIDTH if is_key else EDGE_LINE_WIDTH,
-                                                    reset_camera=False))
+                actors.append(_actor(_lines(piece.edge_points, piece.edge_pairs), KEY_MARK if is_key else EDGE_COLOR,
+                                     line_width=KEY_LINE_WIDTH if is_key else EDGE_LINE_WIDTH))
             for actor in actors:
-                actor.mapper.SetResolveCoincidentTopologyToPolygonOffset()
+                renderer.AddActor(actor)
             self.actors[piece.pid] = actors
         self.extra: list = []
         self.back, self.right, self.up = _camera_frame(VIEW_DIRECTION)
@@ -222,9 +271,10 @@ class _Scene:
     def set_state(self, offsets: Mapping[int, np.ndarray] | None = None, visible: set[int] | None = None) -> None:
         for pid, actors in self.actors.items():
             offset = (0.0, 0.0, 0.0) if offsets is None else tuple(float(v) for v in offsets.get(pid, (0, 0, 0)))
+            shown = visible is None or pid in visible
             for actor in actors:
-                actor.position = offset
-                actor.visibility = visible is None or pid in visible
+                actor.SetPosition(*offset)
+                actor.SetVisibility(shown)
 
     def needed_scale(self, points: np.ndarray, margin: float = 0.08) -> float:
         """The parallel scale (half the view height, mm) that frames ``points`` with ``margin``."""
@@ -264,8 +314,6 @@ class _Scene:
 
     def close(self) -> None:
         self.plotter.close()
-
-
 # --------------------------------------------------------------------------------------------
 # 2D overlays
 
@@ -337,7 +385,10 @@ def _pieces(meshes: Mapping[int, trimesh.Trimesh], puzzle: Puzzle) -> list[_Piec
     ids = sorted(int(p) for p in meshes)
     colors = piece_colors(max(ids + [puzzle.piece_count]))
     counts = np.bincount(puzzle.labels.ravel(), minlength=max(ids) + 1)
-    return [_Piece(pid, meshes[pid], colors[pid - 1], int(counts[pid]), puzzle.direction_of(pid)) for pid in ids]
+    pieces = [_Piece(pid, meshes[pid], colors[pid - 1], int(counts[pid]), puzzle.direction_of(pid)) for pid in ids]
+    for piece in pieces:  # once, before any fork, so every scene shares them
+        piece.edge_points, piece.edge_pairs = _feature_edges(piece.mesh)
+    return pieces
 
 
 def _points(pieces: list[_Piece], offsets: Mapping[int, np.ndarray] | None = None,
@@ -348,13 +399,21 @@ def _points(pieces: list[_Piece], offsets: Mapping[int, np.ndarray] | None = Non
                       for p in pieces if only is None or p.pid in only])
 
 
+def _needed_scale(points: np.ndarray, size: tuple[int, int], margin: float = 0.08) -> float:
+    """The parallel scale (half the view height, mm) that frames ``points`` in a ``size`` picture."""
+    _, right, up = _camera_frame(VIEW_DIRECTION)
+    x, y = points @ right, points @ up
+    half_h = max(float(np.ptp(y)) / 2, float(np.ptp(x)) / 2 / (size[0] / size[1]), 1e-6)
+    return half_h / (1.0 - 2 * margin)
+
+
 def _top_point(mesh: trimesh.Trimesh, back: np.ndarray) -> np.ndarray:
     """The vertex of ``mesh`` nearest the camera: a label there is rarely hidden."""
     vertices = np.asarray(mesh.vertices)
     return vertices[int(np.argmax(vertices @ back))]
 
 
-def render_assembled(scene: _Scene, pieces: list[_Piece], key: int, path: Path) -> Path:
+def render_assembled(scene: _Scene, pieces: list[_Piece], key: int) -> Image.Image:
     """The whole puzzle, each piece in its colour, the key outlined and labelled, and a legend."""
     scene.set_state()
     scene.fit(_points(pieces))
@@ -364,10 +423,10 @@ def render_assembled(scene: _Scene, pieces: list[_Piece], key: int, path: Path) 
     if key in by_id:
         _label(draw, scene.project(_top_point(by_id[key].mesh, scene.back)), f"{key} key", by_id[key].color)
     _caption(image, f"Assembled: {len(pieces)} pieces")
-    return _save_png(_legend(image, pieces, key), path)
+    return _legend(image, pieces, key)
 
 
-def render_exploded(scene: _Scene, pieces: list[_Piece], puzzle: Puzzle, path: Path) -> Path:
+def render_exploded(scene: _Scene, pieces: list[_Piece], puzzle: Puzzle) -> Image.Image:
     """Every piece moved out along its removal direction (see :func:`explode_offsets`), numbered."""
     bounds = {p.pid: p.bounds for p in pieces}
     offsets = explode_offsets(bounds, puzzle)
@@ -379,7 +438,7 @@ def render_exploded(scene: _Scene, pieces: list[_Piece], puzzle: Puzzle, path: P
         center = (piece.bounds[0] + piece.bounds[1]) / 2 + offsets[piece.pid]
         _label(draw, scene.project(center), str(piece.pid), piece.color, size=15)
     _caption(image, "Exploded along the removal directions (the last piece stays)")
-    return _save_png(_legend(image, pieces, puzzle.key), path)
+    return _legend(image, pieces, puzzle.key)
 
 
 def _arrow(bounds: np.ndarray, direction: str, length: float):
@@ -393,36 +452,53 @@ def _arrow(bounds: np.ndarray, direction: str, length: float):
     return pv.Arrow(start=start, direction=d, scale=length, tip_length=0.35, tip_radius=0.12, shaft_radius=0.04)
 
 
+def _tile_frames(pieces: list[_Piece]) -> tuple[float, dict[int, np.ndarray]]:
+    """The arrow length of every piece tile and the points each tile frames (piece and arrow)."""
+    length = 0.45 * max(float(np.max(np.ptp(p.bounds, axis=0))) for p in pieces)
+    frames = {}
+    for p in pieces:
+        points = _points([p])
+        if p.direction:
+            points = np.vstack([points, _arrow(p.bounds, p.direction, length).points])
+        frames[p.pid] = points
+    return length, frames
+
+
+def piece_tiles(pieces: list[_Piece], key: int, scale: float, length: float,
+                frames: Mapping[int, np.ndarray]) -> list[Image.Image]:
+    """One captioned tile per piece of ``pieces``, each alone at the common ``scale``, with its
+    removal arrow: one scene, every piece added once and shown in turn."""
+    scene = _Scene(TILE_SIZE, pieces, key=key)
+    tiles = []
+    try:
+        for piece in pieces:
+            scene.set_state(visible={piece.pid})
+            if piece.direction:
+                scene.add(_arrow(piece.bounds, piece.direction, length), color=(0.2, 0.2, 0.22), ambient=0.4,
+                          diffuse=0.6)
+            scene.fit(frames[piece.pid], scale=scale)
+            image = scene.shot()
+            scene.clear_extra()
+            label = f"{piece.pid}{' key' if piece.pid == key else ''}  {piece.voxels} vox  " + \
+                    (f"slides {piece.direction}" if piece.direction else "stays")
+            canvas = Image.new("RGB", (TILE_SIZE[0], TILE_SIZE[1] + 30), (255, 255, 255))
+            canvas.paste(image, (0, 0))
+            draw = ImageDraw.Draw(canvas)
+            rgb = tuple(int(round(c * 255)) for c in piece.color)
+            draw.rectangle((8, TILE_SIZE[1] + 6, 26, TILE_SIZE[1] + 24), fill=rgb, outline=(30, 30, 30))
+            draw.text((34, TILE_SIZE[1] + 6), label, fill=(20, 20, 20), font=_font(16))
+            tiles.append(canvas)
+    finally:
+        scene.close()
+    return tiles
+
+
 def render_pieces(pieces: list[_Piece], key: int, path: Path, columns: int = 5) -> Path:
     """Contact sheet: every piece alone at one common scale, with its removal arrow and a caption
     (number, voxel count, direction)."""
-    size = max(float(np.max(np.ptp(p.bounds, axis=0))) for p in pieces)
-    arrows = {p.pid: _arrow(p.bounds, p.direction, 0.45 * size) if p.direction else None for p in pieces}
-    frames = {p.pid: _points([p]) if arrows[p.pid] is None else np.vstack([_points([p]), arrows[p.pid].points])
-              for p in pieces}
-    tiles = []
-    scale = None
-    for piece in pieces:
-        scene = _Scene(TILE_SIZE, [piece], key=key)
-        try:
-            if scale is None:
-                scale = max(scene.needed_scale(points, margin=0.1) for points in frames.values())
-            if arrows[piece.pid] is not None:
-                scene.add(arrows[piece.pid], color=(0.2, 0.2, 0.22), ambient=0.4, diffuse=0.6)
-            scene.fit(frames[piece.pid], scale=scale)
-            image = scene.shot()
-        finally:
-            scene.close()
-        label = f"{piece.pid}{' key' if piece.pid == key else ''}  {piece.voxels} vox  " + \
-                (f"slides {piece.direction}" if piece.direction else "stays")
-        canvas = Image.new("RGB", (TILE_SIZE[0], TILE_SIZE[1] + 30), (255, 255, 255))
-        canvas.paste(image, (0, 0))
-        draw = ImageDraw.Draw(canvas)
-        rgb = tuple(int(round(c * 255)) for c in piece.color)
-        draw.rectangle((8, TILE_SIZE[1] + 6, 26, TILE_SIZE[1] + 24), fill=rgb, outline=(30, 30, 30))
-        draw.text((34, TILE_SIZE[1] + 6), label, fill=(20, 20, 20), font=_font(16))
-        tiles.append(canvas)
-    return _save_png(_grid_sheet(tiles, columns), path)
+    length, frames = _tile_frames(pieces)
+    scale = max(_needed_scale(points, TILE_SIZE, margin=0.1) for points in frames.values())
+    return _save_png(_grid_sheet(piece_tiles(pieces, key, scale, length, frames), columns), path)
 
 
 def _ease(t: float) -> float:
@@ -441,33 +517,89 @@ def _step_text(n: int, total: int, step: DisassemblyStep, key: int) -> str:
     return f"step {n}/{total}: piece {step.piece}{' (key)' if step.piece == key else ''} slides {step.direction}"
 
 
-def disassembly_frames(pieces: list[_Piece], puzzle: Puzzle, size: tuple[int, int] = GIF_SIZE,
-                       slide_frames: int = GIF_SLIDE_FRAMES, hold_frames: int = GIF_HOLD_FRAMES) -> list[Image.Image]:
-    """The animation, one fixed camera: the assembly, then in puzzle order each piece slides out
-    (eased) until it clears what is left, and leaves the scene."""
+def slide_frames_for(steps: int, most: int = GIF_SLIDE_FRAMES, budget: int = GIF_SLIDE_BUDGET) -> int:
+    """Rendered frames per slide in the disassembly GIF: ``most`` for a short puzzle, fewer as the
+    steps grow so all slides together take about ``budget`` frames, never fewer than two (half-way
+    and out), so every removal is still seen moving, in order."""
+    return max(2, min(most, budget // max(1, steps)))
+
+
+@dataclass(frozen=True)
+class _Animation:
+    """What every part of the disassembly animation shares: steps, slides, camera, frame counts."""
+
+    steps: list[DisassemblyStep]
+    slides: dict[int, np.ndarray]
+    frame_points: np.ndarray
+    slide_frames: int
+    hold_frames: int
+
+
+def _animation(pieces: list[_Piece], puzzle: Puzzle, slide_frames: int | None = None,
+               hold_frames: int = GIF_HOLD_FRAMES) -> _Animation:
     steps, slides = _steps(pieces, puzzle)
     by_id = {p.pid: p for p in pieces}
     frame_points = np.vstack([_points(pieces)] + [_points([by_id[s.piece]], slides) for s in steps])
+    frames = slide_frames_for(len(steps)) if slide_frames is None else max(1, int(slide_frames))
+    return _Animation(steps, slides, frame_points, frames, hold_frames)
+
+
+def _storyboard_tile(image: Image.Image, text: str) -> Image.Image:
+    tile = image if image.size == TILE_SIZE else image.resize(TILE_SIZE, Image.Resampling.LANCZOS)
+    return _caption(tile, text, size=15)
+
+
+def animation_part(pieces: list[_Piece], puzzle: Puzzle, animation: _Animation, first: int, stop: int,
+                   size: tuple[int, int] = GIF_SIZE) -> tuple[list[Image.Image], list[Image.Image]]:
+    """Steps ``first <= n < stop`` (0-based) of the disassembly, in one scene with a fixed camera:
+    (GIF frames, storyboard tiles). Step 0's part opens with the assembly, the last part ends with
+    what stays. Each slide's last frame (the piece out, earlier pieces gone) is also its storyboard
+    tile, so no state is rendered twice; parts are independent, so they may run in any process."""
+    steps, slides = animation.steps, animation.slides
     scene = _Scene(size, pieces, key=puzzle.key)
     frames: list[Image.Image] = []
+    tiles: list[Image.Image] = []
+    hold = animation.hold_frames
     try:
-        scene.fit(frame_points, margin=0.05)
-        visible = set(by_id)
-        scene.set_state(visible=visible)
-        frames += [_caption(scene.shot(), f"{len(pieces)} pieces", size=16)] * (hold_frames + 3)
-        for n, step in enumerate(steps, start=1):
-            text = _step_text(n, len(steps), step, puzzle.key)
-            for f in range(1, slide_frames + 1):
-                scene.set_state({step.piece: slides[step.piece] * _ease(f / slide_frames)}, visible)
-                frames.append(_caption(scene.shot(), text, size=16))
-            frames += [frames[-1]] * hold_frames
+        scene.fit(animation.frame_points, margin=0.05)
+        visible = {p.pid for p in pieces} - {s.piece for s in steps[:first]}
+        if first == 0:
+            scene.set_state(visible=visible)
+            image = scene.shot()
+            tiles.append(_storyboard_tile(image.copy(), "assembled"))
+            frames += [_caption(image, f"{len(pieces)} pieces", size=16)] * (hold + 3)
+        for n in range(first, stop):
+            step = steps[n]
+            text = _step_text(n + 1, len(steps), step, puzzle.key)
+            for f in range(1, animation.slide_frames + 1):
+                scene.set_state({step.piece: slides[step.piece] * _ease(f / animation.slide_frames)}, visible)
+                image = scene.shot()
+                if f == animation.slide_frames:
+                    tiles.append(_storyboard_tile(
+                        image.copy(), f"{n + 1}: piece {step.piece}{' key' if step.piece == puzzle.key else ''} "
+                                      f"slides {step.direction}"))
+                frames.append(_caption(image, text, size=16))
+            frames += [frames[-1]] * hold
             visible = visible - {step.piece}
-        scene.set_state(visible=visible)
-        stays = ", ".join(str(p) for p in sorted(visible))
-        frames += [_caption(scene.shot(), f"piece {stays} stays: taken apart", size=16)] * (hold_frames + 5)
+        if stop == len(steps):
+            scene.set_state(visible=visible)
+            stays = ", ".join(str(p) for p in sorted(visible))
+            image = scene.shot()
+            if visible:
+                tiles.append(_storyboard_tile(image.copy(), f"piece {stays} stays"))
+            frames += [_caption(image, f"piece {stays} stays: taken apart", size=16)] * (hold + 5)
     finally:
         scene.close()
-    return frames
+    return frames, tiles
+
+
+def disassembly_frames(pieces: list[_Piece], puzzle: Puzzle, size: tuple[int, int] = GIF_SIZE,
+                       slide_frames: int | None = None, hold_frames: int = GIF_HOLD_FRAMES) -> list[Image.Image]:
+    """The animation, one fixed camera: the assembly, then in puzzle order each piece slides out
+    (eased, :func:`slide_frames_for` frames unless ``slide_frames`` is given) until it clears what
+    is left, and leaves the scene."""
+    animation = _animation(pieces, puzzle, slide_frames, hold_frames)
+    return animation_part(pieces, puzzle, animation, 0, len(animation.steps), size)[0]
 
 
 def gif_palette(colors: list[tuple[float, float, float]]) -> Image.Image:
@@ -491,39 +623,23 @@ def gif_palette(colors: list[tuple[float, float, float]]) -> Image.Image:
     return image
 
 
+def _quantized(frames: list[Image.Image], palette: Image.Image) -> list[Image.Image]:
+    """Frames on ``palette``; a repeated frame (the same object) is quantized once."""
+    done: dict[int, Image.Image] = {}
+    return [done.setdefault(id(f), f.quantize(palette=palette, dither=Image.Dither.NONE)) for f in frames]
+
+
 def write_gif(frames: list[Image.Image], path: Path, colors: list[tuple[float, float, float]],
               frame_ms: int = GIF_FRAME_MS) -> Path:
-    """An endlessly looping GIF of ``frames`` on the fixed palette of :func:`gif_palette`."""
-    palette = gif_palette(colors)
-    indexed = [f.quantize(palette=palette, dither=Image.Dither.NONE) for f in frames]
-    indexed[0].save(path, format="GIF", save_all=True, append_images=indexed[1:], duration=frame_ms, loop=0,
-                    optimize=False, disposal=1)
-    return path
+    """An endlessly looping GIF of the RGB ``frames`` on the fixed palette of :func:`gif_palette`."""
+    return _write_indexed_gif(_quantized(frames, gif_palette(colors)), path, frame_ms)
 
 
 def render_storyboard(pieces: list[_Piece], puzzle: Puzzle, path: Path, columns: int = 4) -> Path:
     """One tile per disassembly step (the piece at the end of its slide, earlier pieces gone), the
-    assembly first and the last piece alone at the end; one scale for every tile."""
-    steps, slides = _steps(pieces, puzzle)
-    states: list[tuple[str, dict[int, np.ndarray], set[int]]] = []
-    visible = {p.pid for p in pieces}
-    states.append(("assembled", {}, set(visible)))
-    for n, step in enumerate(steps, start=1):
-        states.append((f"{n}: piece {step.piece}{' key' if step.piece == puzzle.key else ''} slides {step.direction}",
-                       {step.piece: slides[step.piece]}, set(visible)))
-        visible = visible - {step.piece}
-    if visible:
-        states.append((f"piece {', '.join(str(p) for p in sorted(visible))} stays", {}, set(visible)))
-    scene = _Scene(TILE_SIZE, pieces, key=puzzle.key)
-    tiles = []
-    try:
-        scale = max(scene.needed_scale(_points(pieces, offsets, shown), margin=0.1) for _, offsets, shown in states)
-        for text, offsets, shown in states:
-            scene.set_state(offsets, shown)
-            scene.fit(_points(pieces, offsets, shown), scale=scale)
-            tiles.append(_caption(scene.shot(), text, size=15))
-    finally:
-        scene.close()
+    assembly first and the last piece alone at the end; the GIF's camera for every tile."""
+    animation = _animation(pieces, puzzle, slide_frames=1, hold_frames=0)
+    tiles = animation_part(pieces, puzzle, animation, 0, len(animation.steps), GIF_SIZE)[1]
     return _save_png(_grid_sheet(tiles, columns), path)
 
 
@@ -534,9 +650,17 @@ def _voxel_dataset(filled: np.ndarray, pitch: float, origin: np.ndarray):
     return image.threshold(0.5, scalars="filled")
 
 
-def render_source(source_mesh: trimesh.Trimesh | None, grid: VoxelGrid | None, puzzle: Puzzle, path: Path) -> Path:
+def _source_surface(mesh: trimesh.Trimesh):
+    """The input as VTK polydata with normals split at EDGE_ANGLE_DEG: every planar face is shaded
+    flat (its triangles share one normal), curved surfaces smoothly, sharp edges stay sharp."""
+    return _polydata(mesh).compute_normals(cell_normals=False, point_normals=True, split_vertices=True,
+                                           feature_angle=EDGE_ANGLE_DEG, consistent_normals=False,
+                                           auto_orient_normals=False)
+
+
+def source_image(source_mesh: trimesh.Trimesh | None, grid: VoxelGrid | None, puzzle: Puzzle) -> Image.Image:
     """The input mesh (grey) beside its voxelization, same camera and scale; the voxels alone
-    when there is no mesh."""
+    when there is no mesh. One scene: the mesh is drawn, then swapped for the voxels."""
     filled = grid.filled if grid is not None else puzzle.labels > 0
     pitch = grid.pitch if grid is not None else puzzle.pitch
     origin = np.asarray(grid.origin if grid is not None else puzzle.origin, dtype=float)
@@ -547,20 +671,18 @@ def render_source(source_mesh: trimesh.Trimesh | None, grid: VoxelGrid | None, p
         points = np.vstack([points, np.asarray(source_mesh.vertices, dtype=float)])
     size = (STILL_SIZE[0] // 2 + 80, STILL_SIZE[1] - 120)
     panels = []
-    if source_mesh is not None:
-        scene = _Scene(size, [])
-        try:
-            scene.add(_polydata(source_mesh), color=NEUTRAL, ambient=0.3, diffuse=0.7, smooth_shading=True)
-            scene.fit(points)
-            panels.append(_caption(scene.shot(), f"input: {len(source_mesh.faces)} triangles, "
-                                                 f"{abs(source_mesh.volume):.0f} mm^3", size=16))
-        finally:
-            scene.close()
     scene = _Scene(size, [])
     try:
+        scene.fit(points)
+        if source_mesh is not None:
+            surface = _actor(_source_surface(source_mesh), NEUTRAL, ambient=0.3, diffuse=0.7)
+            surface.GetProperty().SetInterpolationToGouraud()  # the split normals, not one per triangle
+            scene.plotter.renderer.AddActor(surface)
+            panels.append(_caption(scene.shot(), f"input: {len(source_mesh.faces)} triangles, "
+                                                 f"{abs(source_mesh.volume):.0f} mm^3", size=16))
+            scene.plotter.renderer.RemoveActor(surface)
         scene.add(voxels, color=(0.55, 0.68, 0.85), ambient=0.3, diffuse=0.7, show_edges=True,
                   edge_color=EDGE_COLOR, line_width=2.0)
-        scene.fit(points)
         nx, ny, nz = filled.shape
         panels.append(_caption(scene.shot(), f"voxels: {int(filled.sum())} ({nx}x{ny}x{nz}, pitch {pitch:g} mm)",
                                size=16))
@@ -569,50 +691,102 @@ def render_source(source_mesh: trimesh.Trimesh | None, grid: VoxelGrid | None, p
     sheet = Image.new("RGB", (size[0] * len(panels), size[1]), (255, 255, 255))
     for n, panel in enumerate(panels):
         sheet.paste(panel, (n * size[0], 0))
-    return _save_png(sheet, path)
+    return sheet
+
+
+def render_source(source_mesh: trimesh.Trimesh | None, grid: VoxelGrid | None, puzzle: Puzzle, path: Path) -> Path:
+    """Write :func:`source_image` to ``path`` (PNG)."""
+    return _save_png(source_image(source_mesh, grid, puzzle), path)
+
+
+def _chunks(count: int, size: int) -> list[tuple[int, int]]:
+    return [(a, min(count, a + size)) for a in range(0, count, size)] or [(0, 0)]
 
 
 def render_all(meshes: Mapping[int, trimesh.Trimesh], puzzle: Puzzle, out_dir: Path,
                source_mesh: trimesh.Trimesh | None = None, grid: VoxelGrid | None = None,
-               progress: Progress | None = None) -> list[Path]:
+               progress: Progress | None = None, jobs: int | None = None) -> list[Path]:
     """Write every picture into ``out_dir`` and return their paths, in this order:
 
     ``assembled.png``, ``exploded.png``, ``pieces.png``, ``disassembly.gif``, ``disassembly.png``
     and ``source.png`` (the voxels alone when ``source_mesh`` is None; voxels from the puzzle's
     labels when ``grid`` is None). ``meshes`` maps piece id to its mesh in model coordinates.
     ``progress``, when given, is called as ``progress(file_name, done, total)`` after each file.
+    ``jobs``: processes to draw on (None: every core; see :mod:`interlock.parallel`). The work is
+    cut into the same parts whatever ``jobs`` is (stills; tiles and animation steps in fixed-size
+    runs; the source), each drawn in its own scene, so the files are byte-identical for any ``jobs``.
+    Raises ValueError when ``meshes`` is empty.
     """
+    from ..parallel import map_ordered
+
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     if not meshes:
         raise ValueError("no piece meshes to render")
     pieces = _pieces(meshes, puzzle)
     key = puzzle.key
+    animation = _animation(pieces, puzzle)
+    length, tile_points = _tile_frames(pieces)
+    tile_scale = max(_needed_scale(points, TILE_SIZE, margin=0.1) for points in tile_points.values())
 
-    def stills(path: Path) -> list[Path]:
+    def stills() -> list[Image.Image]:
         scene = _Scene(STILL_SIZE, pieces, key=key)
         try:
-            return [render_assembled(scene, pieces, key, path / "assembled.png"),
-                    render_exploded(scene, pieces, puzzle, path / "exploded.png")]
+            return [render_assembled(scene, pieces, key), render_exploded(scene, pieces, puzzle)]
         finally:
             scene.close()
 
-    jobs: list[tuple[tuple[str, ...], Callable[[], list[Path]]]] = [
-        (("assembled.png", "exploded.png"), lambda: stills(out_dir)),
-        (("pieces.png",), lambda: [render_pieces(pieces, key, out_dir / "pieces.png")]),
-        (("disassembly.gif",), lambda: [write_gif(disassembly_frames(pieces, puzzle), out_dir / "disassembly.gif",
-                                               [p.color for p in pieces])]),
-        (("disassembly.png",), lambda: [render_storyboard(pieces, puzzle, out_dir / "disassembly.png")]),
-        (("source.png",), lambda: [render_source(source_mesh, grid, puzzle, out_dir / "source.png")]),
+    # the animation parts first: they are the longest, so a pool finishes them with the rest
+    parts: list[tuple[str, Callable[[], object]]] = []
+    for first, stop in _chunks(len(animation.steps), RENDER_PART_STEPS):
+        parts.append(("animation", lambda a=first, b=stop: _quantized_part(
+            animation_part(pieces, puzzle, animation, a, b), [p.color for p in pieces])))
+    parts.append(("stills", stills))
+    for first, stop in _chunks(len(pieces), RENDER_PART_STEPS):
+        parts.append(("tiles", lambda a=first, b=stop: piece_tiles(pieces[a:b], key, tile_scale, length, tile_points)))
+    parts.append(("source", lambda: source_image(source_mesh, grid, puzzle)))
+    results = map_ordered(lambda part: part[1](), parts, jobs=1 if _GL_OPENED else jobs,
+                          chunks_per_job=len(parts))
+    gif_frames: list[Image.Image] = []
+    board: list[Image.Image] = []
+    tiles: list[Image.Image] = []
+    assembled = exploded = source = None
+    for (kind, _), result in zip(parts, results):
+        if kind == "animation":
+            gif_frames += result[0]
+            board += result[1]
+        elif kind == "stills":
+            assembled, exploded = result
+        elif kind == "tiles":
+            tiles += result
+        else:
+            source = result
+    writers: list[tuple[str, Callable[[Path], Path]]] = [
+        ("assembled.png", lambda p: _save_png(assembled, p)),
+        ("exploded.png", lambda p: _save_png(exploded, p)),
+        ("pieces.png", lambda p: _save_png(_grid_sheet(tiles, 5), p)),
+        ("disassembly.gif", lambda p: _write_indexed_gif(gif_frames, p)),
+        ("disassembly.png", lambda p: _save_png(_grid_sheet(board, 4), p)),
+        ("source.png", lambda p: _save_png(source, p)),
     ]
-    total = sum(len(names) for names, _ in jobs)
     written: list[Path] = []
-    for names, job in jobs:
-        for path in job():
-            written.append(path)
-            if progress is not None:
-                progress(path.name, len(written), total)
+    for name, write in writers:
+        written.append(write(out_dir / name))
+        if progress is not None:
+            progress(name, len(written), len(writers))
     return written
+
+
+def _quantized_part(part: tuple[list[Image.Image], list[Image.Image]], colors) -> tuple[list, list]:
+    """An animation part with its GIF frames already on the GIF palette (done in the worker)."""
+    frames, tiles = part
+    return _quantized(frames, gif_palette(colors)), tiles
+
+
+def _write_indexed_gif(frames: list[Image.Image], path: Path, frame_ms: int = GIF_FRAME_MS) -> Path:
+    frames[0].save(path, format="GIF", save_all=True, append_images=frames[1:], duration=frame_ms, loop=0,
+                   optimize=False, disposal=1)
+    return path
 
 
 # --------------------------------------------------------------------------------------------
