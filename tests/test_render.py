@@ -20,7 +20,8 @@ def rendered(tmp_path_factory):
     puzzle = toy_puzzle()
     folder = write_puzzle_dir(tmp_path_factory.mktemp("toy"), toy_meshes(puzzle), puzzle)
     calls = []
-    paths = render.render_directory(folder, progress=lambda name, done, total: calls.append((name, done, total)))
+    paths = render.render_directory(folder, progress=lambda name, done, total: calls.append((name, done, total)),
+                                    jobs=2)
     return folder, paths, calls
 
 
@@ -80,6 +81,35 @@ def test_same_input_gives_identical_files(rendered, tmp_path):
     again = render.render_all(meshes, puzzle, tmp_path)
     for path in again:
         assert path.read_bytes() == (folder / path.name).read_bytes(), path.name
+
+
+def test_one_process_gives_the_same_files_as_two(rendered, tmp_path):
+    """The fixture drew on two processes (every part in a worker's scene); one process draws every
+    part in one scene, in order: the bytes must not depend on that."""
+    folder, _, _ = rendered
+    meshes, puzzle, _ = render.load_directory(folder)
+    for path in render.render_all(meshes, puzzle, tmp_path, jobs=1):
+        assert path.read_bytes() == (folder / path.name).read_bytes(), path.name
+
+
+def test_long_puzzles_get_fewer_frames_per_slide_but_every_slide():
+    frames = [render.slide_frames_for(n) for n in (1, 3, 12, 13, 24, 36, 71, 72, 99, 500)]
+    assert frames == [6, 6, 6, 5, 3, 2, 1, 1, 1, 1]
+    # rendered frames grow gently: at most about the budget plus one per step
+    for steps in range(1, 300):
+        assert steps * render.slide_frames_for(steps) <= max(render.GIF_SLIDE_BUDGET, steps)
+
+
+def test_source_mesh_is_shaded_flat_on_planar_faces(tmp_path):
+    """A box drawn as the input shows three flat faces: a handful of grey levels, no gradient."""
+    puzzle = toy_puzzle()
+    box = trimesh.creation.box(extents=puzzle.pitch * np.array(puzzle.labels.shape))
+    box.apply_translation(np.asarray(puzzle.origin) + box.extents / 2)
+    image = render.source_image(box, None, puzzle)
+    panel = np.asarray(image.convert("L"))[40:, : image.width // 2]  # the mesh panel, below its caption
+    levels, counts = np.unique(panel[panel < 250], return_counts=True)
+    assert counts.sum() > 5000  # the box is drawn
+    assert np.sort(counts)[-3:].sum() > 0.9 * counts.sum()  # three faces, each one grey (edges aside)
 
 
 def test_source_panel_shows_mesh_and_voxels(tmp_path):

@@ -10,15 +10,17 @@ wrongly) needs seconds. Two renders of the same scene gave identical pixels, so 
 reproducible: fixed image sizes, a fixed parallel-projection camera fitted to the geometry, fixed
 lights, no randomness. Captions and labels are drawn afterwards with Pillow's bundled font.
 
-Cost (design notes). Each scene is one off-screen window with every piece's actors added once
-(raw VTK actors: pyvista's ``add_mesh`` costs tens of milliseconds a call); pictures only move actors
-and toggle their visibility. Nothing is drawn twice: a slide's last GIF frame is also its storyboard
-tile (the GIF has the tiles' shape), the two stills share a scene, the piece tiles share one scene per
-run of pieces, the two source panels share one. A long puzzle's slides get fewer frames
-(:func:`slide_frames_for`; at least two, so every removal is still seen, in order), so the number of
-rendered frames grows with the steps but not six-fold. The work is cut into parts of fixed size
-(:data:`RENDER_PART_STEPS`) that run on every core through :func:`interlock.parallel.map_ordered`;
-a part's pixels depend only on its own scene, so any number of processes writes the same bytes.
+Cost (design notes). One scene (off-screen window) per process serves every picture of a call: each
+piece's actors are added once (raw VTK actors: pyvista's ``add_mesh`` costs tens of milliseconds a
+call, and a new window costs its context and shader compiles), and pictures only resize the window,
+move actors and toggle their visibility. Nothing is drawn twice: a slide's last GIF frame is also its
+storyboard tile (the GIF has the tiles' shape). A long puzzle's slides get fewer frames
+(:func:`slide_frames_for`; one per slide past 72 steps, so every removal is still seen, in order),
+so the rendered frames grow with the steps but not six-fold. The stills and the source are
+supersampled; GIF frames and piece tiles are not (a third of the cost; outlines at half width).
+The work is cut into parts of fixed size (:data:`RENDER_PART_STEPS`) that run on every core
+through :func:`interlock.parallel.map_ordered`; a picture's pixels depend only on what is shown,
+not on what the window drew before, so any number of processes writes the same bytes.
 
 Layout rules (shared with the viewer, see :func:`explode_offsets`): each piece slides along its
 removal direction; the last piece never moves.
@@ -49,7 +51,7 @@ GIF_SIZE = (480, 420)
 #: Disassembly GIF timing: frames per slide (at most), frames held after each slide, ms per frame.
 GIF_SLIDE_FRAMES = 6
 #: About how many frames all slides together get before a slide gets fewer than GIF_SLIDE_FRAMES
-#: (see :func:`slide_frames_for`): 6 per slide up to 12 steps, 3 at 24, 2 from 36 on.
+#: (see :func:`slide_frames_for`): 6 per slide up to 12 steps, 3 at 24, 2 at 36, 1 from 72 on.
 GIF_SLIDE_BUDGET = 72
 #: Piece tiles and animation steps are drawn in runs of this many, each run in its own scene (and
 #: process, see :func:`render_all`); fixed, so the pictures do not depend on the number of processes.
@@ -76,6 +78,7 @@ def _pyvista():
     if sys.platform.startswith("linux") and not os.environ.get("DISPLAY"):
         os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
     import pyvista as pv
+    import pyvista.plotting  # noqa: F401 - pyvista loads it on first use; this is the expensive part
 
     pv.OFF_SCREEN = True
     return pv
@@ -240,16 +243,20 @@ class _Scene:
         for position, intensity in LIGHTS:
             self.plotter.add_light(pv.Light(position=position, focal_point=(0, 0, 0), light_type="camera light",
                                             intensity=intensity))
+        self.antialias = True
         renderer = self.plotter.renderer
         self.actors: dict[int, list] = {}
+        self.outlines: list[tuple[object, float]] = []  # (edge actor, its width with antialiasing)
         for piece in pieces:
             actors = [_actor(_polydata(piece.mesh), piece.color)]
             if piece.edge_pairs is None:
                 piece.edge_points, piece.edge_pairs = _feature_edges(piece.mesh)
             if len(piece.edge_pairs):
                 is_key = piece.pid == key
+                width = KEY_LINE_WIDTH if is_key else EDGE_LINE_WIDTH
                 actors.append(_actor(_lines(piece.edge_points, piece.edge_pairs), KEY_MARK if is_key else EDGE_COLOR,
-                                     line_width=KEY_LINE_WIDTH if is_key else EDGE_LINE_WIDTH))
+                                     line_width=width))
+                self.outlines.append((actors[-1], width))
             for actor in actors:
                 renderer.AddActor(actor)
             self.actors[piece.pid] = actors
@@ -257,6 +264,24 @@ class _Scene:
         self.back, self.right, self.up = _camera_frame(VIEW_DIRECTION)
         self.focal = np.zeros(3)
         self.scale = 1.0
+
+    def configure(self, size: tuple[int, int], antialias: bool) -> None:
+        """Resize the window and switch supersampling, keeping the context (and its compiled shaders).
+
+        Without supersampling the outlines are drawn at half their width, which is how wide they
+        look with it (VTK's SSAA renders at twice the size and scales down).
+        """
+        if tuple(size) != tuple(self.size):
+            self.plotter.window_size = list(size)
+            self.size = tuple(size)
+        if antialias != self.antialias:
+            if antialias:
+                self.plotter.enable_anti_aliasing("ssaa")
+            else:
+                self.plotter.disable_anti_aliasing()
+            self.antialias = antialias
+            for actor, width in self.outlines:
+                actor.GetProperty().SetLineWidth(width if antialias else max(1.0, width / 2))
 
     def add(self, dataset, **kwargs):
         actor = self.plotter.add_mesh(dataset, reset_camera=False, **kwargs)
@@ -465,10 +490,13 @@ def _tile_frames(pieces: list[_Piece]) -> tuple[float, dict[int, np.ndarray]]:
 
 
 def piece_tiles(pieces: list[_Piece], key: int, scale: float, length: float,
-                frames: Mapping[int, np.ndarray]) -> list[Image.Image]:
+                frames: Mapping[int, np.ndarray], scene: _Scene | None = None) -> list[Image.Image]:
     """One captioned tile per piece of ``pieces``, each alone at the common ``scale``, with its
-    removal arrow: one scene, every piece added once and shown in turn."""
-    scene = _Scene(TILE_SIZE, pieces, key=key)
+    removal arrow: one scene (``scene``, which must hold these pieces, or a new one), every piece
+    added once and shown in turn."""
+    own = scene is None
+    scene = _Scene(TILE_SIZE, pieces, key=key) if own else scene
+    scene.configure(TILE_SIZE, antialias=False)
     tiles = []
     try:
         for piece in pieces:
@@ -489,7 +517,8 @@ def piece_tiles(pieces: list[_Piece], key: int, scale: float, length: float,
             draw.text((34, TILE_SIZE[1] + 6), label, fill=(20, 20, 20), font=_font(16))
             tiles.append(canvas)
     finally:
-        scene.close()
+        if own:
+            scene.close()
     return tiles
 
 
@@ -519,9 +548,9 @@ def _step_text(n: int, total: int, step: DisassemblyStep, key: int) -> str:
 
 def slide_frames_for(steps: int, most: int = GIF_SLIDE_FRAMES, budget: int = GIF_SLIDE_BUDGET) -> int:
     """Rendered frames per slide in the disassembly GIF: ``most`` for a short puzzle, fewer as the
-    steps grow so all slides together take about ``budget`` frames, never fewer than two (half-way
-    and out), so every removal is still seen moving, in order."""
-    return max(2, min(most, budget // max(1, steps)))
+    steps grow so all slides together take about ``budget`` frames; past ``budget`` steps one frame
+    per slide (the piece out, held for GIF_HOLD_FRAMES more), so every removal is still seen, in order."""
+    return max(1, min(most, budget // max(1, steps)))
 
 
 @dataclass(frozen=True)
@@ -550,13 +579,18 @@ def _storyboard_tile(image: Image.Image, text: str) -> Image.Image:
 
 
 def animation_part(pieces: list[_Piece], puzzle: Puzzle, animation: _Animation, first: int, stop: int,
-                   size: tuple[int, int] = GIF_SIZE) -> tuple[list[Image.Image], list[Image.Image]]:
+                   size: tuple[int, int] = GIF_SIZE,
+                   scene: _Scene | None = None) -> tuple[list[Image.Image], list[Image.Image]]:
     """Steps ``first <= n < stop`` (0-based) of the disassembly, in one scene with a fixed camera:
     (GIF frames, storyboard tiles). Step 0's part opens with the assembly, the last part ends with
     what stays. Each slide's last frame (the piece out, earlier pieces gone) is also its storyboard
-    tile, so no state is rendered twice; parts are independent, so they may run in any process."""
+    tile, so no state is rendered twice; parts are independent, so they may run in any process.
+    ``scene`` (holding every piece) is reused when given. Frames are drawn without supersampling (the
+    GIF has 256 colours; the storyboard tiles are scaled down from them, which smooths them)."""
     steps, slides = animation.steps, animation.slides
-    scene = _Scene(size, pieces, key=puzzle.key)
+    own = scene is None
+    scene = _Scene(size, pieces, key=puzzle.key) if own else scene
+    scene.configure(size, antialias=False)
     frames: list[Image.Image] = []
     tiles: list[Image.Image] = []
     hold = animation.hold_frames
@@ -589,7 +623,8 @@ def animation_part(pieces: list[_Piece], puzzle: Puzzle, animation: _Animation, 
                 tiles.append(_storyboard_tile(image.copy(), f"piece {stays} stays"))
             frames += [_caption(image, f"piece {stays} stays: taken apart", size=16)] * (hold + 5)
     finally:
-        scene.close()
+        if own:
+            scene.close()
     return frames, tiles
 
 
@@ -658,9 +693,11 @@ def _source_surface(mesh: trimesh.Trimesh):
                                            auto_orient_normals=False)
 
 
-def source_image(source_mesh: trimesh.Trimesh | None, grid: VoxelGrid | None, puzzle: Puzzle) -> Image.Image:
+def source_image(source_mesh: trimesh.Trimesh | None, grid: VoxelGrid | None, puzzle: Puzzle,
+                 scene: _Scene | None = None) -> Image.Image:
     """The input mesh (grey) beside its voxelization, same camera and scale; the voxels alone
-    when there is no mesh. One scene: the mesh is drawn, then swapped for the voxels."""
+    when there is no mesh. One scene (``scene`` with its pieces hidden, or a new one): the mesh is
+    drawn, then swapped for the voxels."""
     filled = grid.filled if grid is not None else puzzle.labels > 0
     pitch = grid.pitch if grid is not None else puzzle.pitch
     origin = np.asarray(grid.origin if grid is not None else puzzle.origin, dtype=float)
@@ -671,7 +708,10 @@ def source_image(source_mesh: trimesh.Trimesh | None, grid: VoxelGrid | None, pu
         points = np.vstack([points, np.asarray(source_mesh.vertices, dtype=float)])
     size = (STILL_SIZE[0] // 2 + 80, STILL_SIZE[1] - 120)
     panels = []
-    scene = _Scene(size, [])
+    own = scene is None
+    scene = _Scene(size, []) if own else scene
+    scene.configure(size, antialias=True)
+    scene.set_state(visible=set())
     try:
         scene.fit(points)
         if source_mesh is not None:
@@ -686,8 +726,10 @@ def source_image(source_mesh: trimesh.Trimesh | None, grid: VoxelGrid | None, pu
         nx, ny, nz = filled.shape
         panels.append(_caption(scene.shot(), f"voxels: {int(filled.sum())} ({nx}x{ny}x{nz}, pitch {pitch:g} mm)",
                                size=16))
+        scene.clear_extra()
     finally:
-        scene.close()
+        if own:
+            scene.close()
     sheet = Image.new("RGB", (size[0] * len(panels), size[1]), (255, 255, 255))
     for n, panel in enumerate(panels):
         sheet.paste(panel, (n * size[0], 0))
@@ -729,24 +771,38 @@ def render_all(meshes: Mapping[int, trimesh.Trimesh], puzzle: Puzzle, out_dir: P
     length, tile_points = _tile_frames(pieces)
     tile_scale = max(_needed_scale(points, TILE_SIZE, margin=0.1) for points in tile_points.values())
 
+    _pyvista()  # imported (not opened) before any fork, so the workers share the loaded modules
+    scenes: dict[int, _Scene] = {}
+
+    def scene() -> _Scene:
+        """This process's one scene for the whole call: a window with every piece, made on first use."""
+        made = scenes.get(os.getpid())
+        if made is None:
+            made = scenes[os.getpid()] = _Scene(STILL_SIZE, pieces, key=key)
+        return made
+
     def stills() -> list[Image.Image]:
-        scene = _Scene(STILL_SIZE, pieces, key=key)
-        try:
-            return [render_assembled(scene, pieces, key), render_exploded(scene, pieces, puzzle)]
-        finally:
-            scene.close()
+        shared = scene()
+        shared.configure(STILL_SIZE, antialias=True)
+        return [render_assembled(shared, pieces, key), render_exploded(shared, pieces, puzzle)]
 
     # the animation parts first: they are the longest, so a pool finishes them with the rest
     parts: list[tuple[str, Callable[[], object]]] = []
     for first, stop in _chunks(len(animation.steps), RENDER_PART_STEPS):
         parts.append(("animation", lambda a=first, b=stop: _quantized_part(
-            animation_part(pieces, puzzle, animation, a, b), [p.color for p in pieces])))
+            animation_part(pieces, puzzle, animation, a, b, scene=scene()), [p.color for p in pieces])))
     parts.append(("stills", stills))
     for first, stop in _chunks(len(pieces), RENDER_PART_STEPS):
-        parts.append(("tiles", lambda a=first, b=stop: piece_tiles(pieces[a:b], key, tile_scale, length, tile_points)))
-    parts.append(("source", lambda: source_image(source_mesh, grid, puzzle)))
-    results = map_ordered(lambda part: part[1](), parts, jobs=1 if _GL_OPENED else jobs,
-                          chunks_per_job=len(parts))
+        parts.append(("tiles", lambda a=first, b=stop: piece_tiles(pieces[a:b], key, tile_scale, length, tile_points,
+                                                                    scene=scene())))
+    parts.append(("source", lambda: source_image(source_mesh, grid, puzzle, scene=scene())))
+    try:
+        results = map_ordered(lambda part: part[1](), parts, jobs=1 if _GL_OPENED else jobs,
+                              chunks_per_job=len(parts))
+    finally:
+        for made in scenes.values():  # only this process's (a worker's scene ends with the worker)
+            made.close()
+        scenes.clear()
     gif_frames: list[Image.Image] = []
     board: list[Image.Image] = []
     tiles: list[Image.Image] = []
@@ -817,7 +873,8 @@ def load_directory(path: Path) -> tuple[dict[int, trimesh.Trimesh], Puzzle, trim
     return meshes, puzzle, source
 
 
-def render_directory(path: Path, progress: Progress | None = None) -> list[Path]:
-    """``interlock render DIR``: redraw every picture of an output folder from its files."""
+def render_directory(path: Path, progress: Progress | None = None, jobs: int | None = None) -> list[Path]:
+    """``interlock render DIR``: redraw every picture of an output folder from its files (``jobs``
+    as in :func:`render_all`)."""
     meshes, puzzle, source = load_directory(path)
-    return render_all(meshes, puzzle, Path(path), source_mesh=source, progress=progress)
+    return render_all(meshes, puzzle, Path(path), source_mesh=source, progress=progress, jobs=jobs)

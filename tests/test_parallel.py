@@ -1,0 +1,37 @@
+"""interlock.parallel: results in input order, the same as one process, errors passed on."""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+
+from interlock.parallel import default_jobs, map_ordered
+
+
+def test_results_come_back_in_input_order_from_other_processes():
+    items = list(range(40))
+    results = map_ordered(lambda n: (n * n, os.getpid()), items, jobs=2)
+    assert [r[0] for r in results] == [n * n for n in items]
+    assert {r[1] for r in results} - {os.getpid()}  # the work ran in workers
+
+
+def test_one_job_runs_here_and_equals_two():
+    assert map_ordered(lambda n: os.getpid(), [1, 2, 3], jobs=1) == [os.getpid()] * 3
+    assert map_ordered(str, range(7), jobs=1) == map_ordered(str, range(7), jobs=2) == [str(n) for n in range(7)]
+
+
+def test_a_worker_error_is_raised_here():
+    def fail_on_five(n: int) -> int:
+        if n == 5:
+            raise ValueError("five")
+        return n
+
+    with pytest.raises(ValueError, match="five"):
+        map_ordered(fail_on_five, range(10), jobs=2)
+
+
+def test_jobs_must_be_positive():
+    with pytest.raises(ValueError, match="at least 1"):
+        map_ordered(str, [1, 2], jobs=0)
+    assert default_jobs() == max(1, os.cpu_count() or 1)
