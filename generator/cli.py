@@ -125,6 +125,9 @@ def build_parser() -> argparse.ArgumentParser:
     make.add_argument("--out", "-o", type=Path, default=None, help="output folder (default outputs/<model name>)")
     make.add_argument("--force", "-f", action="store_true", help="replace an existing output folder")
     make.add_argument("--no-render", action="store_true", help="skip pictures and the 3D viewer")
+    make.add_argument("--jobs", "-j", type=int, default=write_default("jobs"),
+                      help="processes for the per-piece work: meshes, solids, STEP files, pictures (default: every "
+                           "core); the files are the same for any value")
     make.add_argument("--quiet", "-q", action="store_true", help="print nothing but errors")
     make.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
 
@@ -200,10 +203,11 @@ def _preload_stages(formats: tuple[str, ...], render: bool) -> None:
     data rather than the libraries' code (numpy alone maps ~350 MB of address space)."""
     names = ["interlock.core.default_model", "interlock.core.load", "interlock.core.voxelize",
              "interlock.core.partition", "interlock.core.verify", "interlock.solids.erosion", "interlock.export.stl",
-             "interlock.puzzle_file", "interlock.show.report", "manifold3d", "scipy.sparse.csgraph"]
+             "interlock.puzzle_file", "interlock.show.report", "manifold3d", "scipy.sparse.csgraph",
+             "interlock.core.partition_exact", "interlock.parallel", "concurrent.futures.process"]
     names += preload_modules(formats)
     if render:
-        names += ["interlock.show.render", "interlock.show.viewer", "pyvista"]
+        names += ["interlock.show.render", "interlock.show.viewer", "pyvista", "pyvista.plotting"]
     _import_uninterrupted(names)
 
 
@@ -237,7 +241,7 @@ def _cmd_make(args: argparse.Namespace) -> int:
         pitch=args.pitch, clearance=args.clearance, size=args.size, seed=args.seed, beta=args.beta,
         key_direction=args.key_direction, time_limit=args.time_limit)
     output = WriteOptions(formats=parse_formats(args.formats) if args.formats else default_of(WriteOptions, "formats"),
-                          plate=args.plate, render=not args.no_render, force=args.force)
+                          plate=args.plate, render=not args.no_render, force=args.force, jobs=args.jobs)
     check_make_options(options)
     check_write_options(output)
     if args.max_memory is not None:

@@ -79,12 +79,16 @@ class WriteOptions:
         Draw the pictures and the 3D viewer.
     force : bool
         Replace an existing earlier output folder (never another folder).
+    jobs : int or None
+        Processes for the per-piece work (meshes, solids, STEP files, pictures); None: every core.
+        The files are the same bytes for any value.
     """
 
     formats: tuple[str, ...] = DEFAULT_FORMATS
     plate: tuple[float, float] = (220.0, 220.0)
     render: bool = True
     force: bool = False
+    jobs: int | None = None
 
 
 def default_of(options_class: type, name: str) -> Any:
@@ -156,6 +160,9 @@ def check_write_options(options: WriteOptions) -> None:
     if unknown:
         raise BadInputError(f"{param('formats')}: unknown format {unknown[0]!r}; use a comma list of "
                             f"{', '.join(FORMATS)} or 'all'")
+    if options.jobs is not None and (isinstance(options.jobs, bool) or not isinstance(options.jobs, int)
+                                     or options.jobs < 1):
+        raise BadInputError(f"{param('jobs', options.jobs)} must be a whole number of processes, 1 or more")
     width, depth = options.plate
     if not (_finite(width) and _finite(depth) and min(width, depth) > 0):
         raise BadInputError(f"{param('plate', format(width, 'g'))}x{depth:g} must be positive millimetres, "

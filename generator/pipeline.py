@@ -401,7 +401,7 @@ def write(computed: Computed, destination: Path, options: WriteOptions,
     BadInputError, OutputError
         For bad write options, or a folder that cannot or must not be written.
     """
-    from .export.formats import ExportJob, write_formats
+    from .export.formats import ExportJob, build_per_piece, write_formats
     from .puzzle_file import puzzle_document, write_puzzle_json
     from .solids.erosion import piece_mesh
 
@@ -414,14 +414,9 @@ def write(computed: Computed, destination: Path, options: WriteOptions,
     clearance = computed.options.clearance
     with atomic_output(destination, options.force) as work:
         with watch.stage("solids"):
-            bar = _bar(bar_factory, puzzle.piece_count, "meshes")
-            meshes = {}
-            for piece in range(1, puzzle.piece_count + 1):
-                meshes[piece] = piece_mesh(puzzle.piece_voxels(piece), puzzle.pitch, clearance, puzzle.origin)
-                bar.update()
-            bar.close()
+            meshes = build_per_piece(piece_mesh, puzzle, clearance, bar_factory, "meshes", options.jobs)
         job = ExportJob(puzzle=puzzle, clearance=clearance, folder=work, meshes=meshes, plate=options.plate,
-                        stage=watch.stage, bar_factory=bar_factory)
+                        stage=watch.stage, bar_factory=bar_factory, jobs=options.jobs)
         for _ in write_formats(job, options.formats):
             pass
         source = {"file": loaded.source_file, "sha256": loaded.sha256}
@@ -478,7 +473,7 @@ def _write_pictures_and_report(summary: Summary, work: Path, options: WriteOptio
         with watch.stage("render"):
             bar = _bar(bar_factory, 6, "render", unit="picture")
             images = render_all(meshes, puzzle, work, source_mesh=computed.loaded.mesh, grid=computed.grid,
-                                progress=lambda name, done, total: bar.update())
+                                progress=lambda name, done, total: bar.update(), jobs=options.jobs)
             bar.close()
             write_viewer(meshes, puzzle, work / "viewer.html")
         summary["images"] = [Path(p).name for p in images]

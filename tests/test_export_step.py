@@ -179,3 +179,16 @@ def test_freecad_opens_the_assembly_as_valid_separate_solids(out_dir, puzzle, tm
     for a, b, common, distance in result["pairs"]:
         assert common == pytest.approx(0.0, abs=1e-6), (a, b)
         assert distance == pytest.approx(2 * CLEARANCE, rel=1e-6), (a, b)
+
+
+def test_one_writer_on_two_processes_writes_the_same_bytes(out_dir, puzzle, solids, tmp_path):
+    """write_steps (piece files and the assembly, one file per item, on two processes) gives the
+    bytes of the one-process writers, and writes no p-curves (every face is a plane)."""
+    from interlock.export.step import write_steps
+
+    pieces, assembly = write_steps(solids, tmp_path, puzzle.key, tmp_path / "assembly.step", jobs=2)
+    assert sorted(pieces) == [1, 2, 3, 4] and assembly == tmp_path / "assembly.step"
+    for path in [*pieces.values(), assembly]:
+        assert path.read_bytes() == (out_dir / path.relative_to(tmp_path)).read_bytes(), path.name
+    text = assembly.read_text()
+    assert "PCURVE" not in text and text.count("PLANE(") >= 4 * 6

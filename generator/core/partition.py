@@ -77,7 +77,6 @@ import numpy as np
 from scipy import ndimage
 
 from ..errors import BadInputError, UnreachableError, param
-from .partition_exact import solve_puzzle
 from ..puzzle import DIRECTION_NAMES, DIRECTIONS, DisassemblyStep, Puzzle, VoxelGrid
 
 #: (axis, sign) of each direction index, in the order of DIRECTION_NAMES: +x -x +y -y +z -z.
@@ -618,6 +617,8 @@ class _Partitioner:
         remaining = deadline - time.monotonic()
         if remaining <= 0:
             return None
+        from .partition_exact import solve_puzzle  # imports OR-Tools (~1 s): only when the exact solver runs
+
         result = solve_puzzle(self.filled, count, self.key_direction, budget=EXACT_BUDGET,
                               time_limit=remaining, seed=self.options.seed)
         self.stats["exact"] = result.status

@@ -20,7 +20,7 @@ from ..errors import BadInputError, param
 if TYPE_CHECKING:
     from ..puzzle import Puzzle
 
-__all__ = ["ALL_FORMATS", "DEFAULT_FORMATS", "ExportJob", "FORMATS", "Format", "formats_help", "parse_formats",
+__all__ = ["ALL_FORMATS", "DEFAULT_FORMATS", "ExportJob", "build_per_piece", "FORMATS", "Format", "formats_help", "parse_formats",
            "preload_modules", "write_formats"]
 
 
@@ -46,6 +46,8 @@ class ExportJob:
         ``stage(name)`` returns a context manager that times a stage (for the summary).
     bar_factory : callable or None
         Makes progress bars (tqdm-like), or None.
+    jobs : int or None
+        Processes for per-piece work (None: every core; see :mod:`interlock.parallel`).
     """
 
     puzzle: "Puzzle"
@@ -56,6 +58,7 @@ class ExportJob:
     piece_files: dict[int, dict[str, str]] = field(default_factory=dict)
     stage: Callable[[str], AbstractContextManager] = lambda name: nullcontext()
     bar_factory: Callable[..., Any] | None = None
+    jobs: int | None = None
 
     def __post_init__(self) -> None:
         for piece in range(1, self.puzzle.piece_count + 1):
@@ -72,7 +75,7 @@ class ExportJob:
         from ..solids.brep import piece_solid
 
         with self.stage("solids"):
-            return _per_piece(piece_solid, self.puzzle, self.clearance, self.bar_factory, "solids")
+            return build_per_piece(piece_solid, self.puzzle, self.clearance, self.bar_factory, "solids", self.jobs)
 
     @cached_property
     def layout(self) -> Any:
@@ -83,17 +86,21 @@ class ExportJob:
             return layout_plates(self.meshes, plate=self.plate)
 
 
-def _per_piece(build: Callable, puzzle: "Puzzle", clearance: float, bar_factory, desc: str) -> dict:
-    """``build(cells, pitch, clearance, origin)`` for every piece, with a progress bar."""
+def build_per_piece(build: Callable, puzzle: "Puzzle", clearance: float, bar_factory, desc: str,
+               jobs: int | None = None) -> dict:
+    """``build(cells, pitch, clearance, origin)`` for every piece (id -> result), on up to ``jobs``
+    processes (:func:`interlock.parallel.map_ordered`: the same results as one process), with a
+    progress bar that fills when the pieces are done."""
+    from ..parallel import map_ordered
+
     bar = bar_factory(total=puzzle.piece_count, desc=desc, unit="piece") if bar_factory else None
-    built = {}
-    for piece in range(1, puzzle.piece_count + 1):
-        built[piece] = build(puzzle.piece_voxels(piece), puzzle.pitch, clearance, puzzle.origin)
-        if bar is not None:
-            bar.update()
+    pieces = list(range(1, puzzle.piece_count + 1))
+    results = map_ordered(lambda piece: build(puzzle.piece_voxels(piece), puzzle.pitch, clearance, puzzle.origin),
+                          pieces, jobs=jobs)
     if bar is not None:
+        bar.update(len(pieces))
         bar.close()
-    return built
+    return dict(zip(pieces, results))
 
 
 def _write_stl(job: ExportJob) -> None:
@@ -103,10 +110,10 @@ def _write_stl(job: ExportJob) -> None:
 
 
 def _write_step(job: ExportJob) -> None:
-    from .step import write_assembly_step, write_piece_steps
+    from .step import write_steps
 
-    job.record("step", write_piece_steps(job.solids, job.folder, job.puzzle.key))
-    write_assembly_step(job.solids, job.folder / "assembly.step", job.puzzle.key)
+    job.record("step", write_steps(job.solids, job.folder, job.puzzle.key, job.folder / "assembly.step",
+                                   jobs=job.jobs)[0])
 
 
 def _write_3mf(job: ExportJob) -> None:

@@ -1,4 +1,14 @@
-"""STEP files of the eroded piece solids: one file per piece and one coloured, named assembly."""
+"""STEP files of the eroded piece solids: one file per piece and one coloured, named assembly.
+
+Cost (design notes, measured on the 100-piece cube 25^3, 2 shared cores): OCCT's STEP writer costs
+about the same per face in a piece file as in the assembly (piece files 21 s, assembly 20 s of CPU
+with parametric curves), so the writing is linear in the faces written; the files are independent, so
+:func:`write_steps` writes them on every core, the assembly as one item beside the pieces (one writer,
+one transfer of each solid into it). Every face is planar, so no p-curves (2D copies of each edge in
+the parameter space of each of its faces) are written (``write.surfacecurve.mode`` 0): readers
+rebuild them exactly from the plane, and leaving them out halves the writing time and makes the
+files 2.7x smaller.
+"""
 
 from __future__ import annotations
 
@@ -14,7 +24,7 @@ from ..errors import OutputError
 from ..puzzle import piece_filename, piece_label
 from .stl import PIECES_DIR
 
-__all__ = ["default_piece_colors", "piece_label", "write_piece_steps", "write_assembly_step"]
+__all__ = ["default_piece_colors", "piece_label", "write_piece_steps", "write_assembly_step", "write_steps"]
 
 #: Fixed header time stamp, so the same solids always give the same bytes.
 _TIMESTAMP = "2000-01-01T00:00:00"
@@ -46,7 +56,7 @@ _NAUO = re.compile(rb"NEXT_ASSEMBLY_USAGE_OCCURRENCE\('\d+'(.*?)\);", re.DOTALL)
 def _step_bytes(shape) -> bytes:
     """The STEP text of a shape or assembly, the same bytes for the same input in any process."""
     buf = io.BytesIO()
-    export_step(shape, buf, timestamp=_TIMESTAMP)
+    export_step(shape, buf, write_pcurves=False, timestamp=_TIMESTAMP)
     counter = iter(range(1, 1 << 31))
 
     def renumber(m: re.Match) -> bytes:
@@ -57,7 +67,10 @@ def _step_bytes(shape) -> bytes:
 
 
 def _write(shape, path: Path) -> None:
-    data = _step_bytes(shape)
+    _write_data(_step_bytes(shape), path)
+
+
+def _write_data(data: bytes, path: Path) -> None:
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_bytes(data)
@@ -65,16 +78,56 @@ def _write(shape, path: Path) -> None:
         raise OutputError(f"cannot write {path}: {err.strerror or err}") from err
 
 
-def write_piece_steps(solids: Mapping[int, Solid], out_dir: Path, key: int) -> dict[int, Path]:
-    """Write ``out_dir/pieces/piece-NN.step``, one named solid per file, in model coordinates. Returns id -> path."""
+def _piece_shape(solids: Mapping[int, Solid], piece: int, key: int) -> Solid:
+    count = max(solids)
+    return _labelled(solids[piece], piece_label(piece, count, key), default_piece_colors(count)[piece])
+
+
+def _assembly_shape(solids: Mapping[int, Solid], key: int,
+                    colors: Mapping[int, tuple[float, float, float]] | None) -> Compound:
     count = max(solids) if solids else 0
-    colors = default_piece_colors(count)
+    palette = dict(default_piece_colors(count))
+    if colors:
+        palette.update(colors)
+    children = [_labelled(solids[p], piece_label(p, count, key), palette.get(p)) for p in sorted(solids)]
+    assembly = Compound(children=children)
+    assembly.label = "interlock puzzle"
+    return assembly
+
+
+def write_steps(solids: Mapping[int, Solid], out_dir: Path, key: int, assembly: Path | None = None,
+                colors: Mapping[int, tuple[float, float, float]] | None = None,
+                jobs: int | None = None) -> tuple[dict[int, Path], Path | None]:
+    """Write the piece files (as :func:`write_piece_steps`) and, when ``assembly`` is a path, the
+    assembly (as :func:`write_assembly_step`), every file on its own on up to ``jobs`` processes
+    (None: every core; see :mod:`interlock.parallel`); the bytes do not depend on ``jobs``.
+
+    Returns (piece id -> path, the assembly path or None). Raises OutputError when a file cannot be
+    written.
+    """
+    from ..parallel import map_ordered
+
+    count = max(solids) if solids else 0
+    pieces = sorted(solids)
+    items: list[int] = ([0] if assembly is not None else []) + pieces  # 0: the assembly, the longest item first
+
+    def step_text(item: int) -> bytes:
+        return _step_bytes(_assembly_shape(solids, key, colors) if item == 0 else _piece_shape(solids, item, key))
+
+    texts = map_ordered(step_text, items, jobs=jobs, chunks_per_job=8)
     paths: dict[int, Path] = {}
-    for piece in sorted(solids):
-        path = Path(out_dir) / PIECES_DIR / piece_filename(piece, count, "step")
-        _write(_labelled(solids[piece], piece_label(piece, count, key), colors[piece]), path)
-        paths[piece] = path
-    return paths
+    for item, data in zip(items, texts):
+        if item == 0:
+            _write_data(data, Path(assembly))
+        else:
+            paths[item] = Path(out_dir) / PIECES_DIR / piece_filename(item, count, "step")
+            _write_data(data, paths[item])
+    return paths, (Path(assembly) if assembly is not None else None)
+
+
+def write_piece_steps(solids: Mapping[int, Solid], out_dir: Path, key: int, jobs: int | None = None) -> dict[int, Path]:
+    """Write ``out_dir/pieces/piece-NN.step``, one named solid per file, in model coordinates. Returns id -> path."""
+    return write_steps(solids, out_dir, key, jobs=jobs)[0]
 
 
 def write_assembly_step(
@@ -87,13 +140,6 @@ def write_assembly_step(
 
     ``colors`` maps piece id -> RGB in 0..1 (default: :func:`default_piece_colors`).
     """
-    count = max(solids) if solids else 0
-    palette = dict(default_piece_colors(count))
-    if colors:
-        palette.update(colors)
-    children = [_labelled(solids[p], piece_label(p, count, key), palette.get(p)) for p in sorted(solids)]
-    assembly = Compound(children=children)
-    assembly.label = "interlock puzzle"
     path = Path(path)
-    _write(assembly, path)
+    _write(_assembly_shape(solids, key, colors), path)
     return path
