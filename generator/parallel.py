@@ -9,8 +9,9 @@ Design notes:
   process does it (no shared counters, no state carried from one item to the next).
 * ``jobs=1``, a single item, or a platform without fork runs the items in this process, the same calls
   in the same order.
-* Workers ignore Ctrl-C and take SIGTERM's default action: the parent alone turns an interrupt into a
-  clean exit, and its pool shuts the workers down as the exception unwinds.
+* Workers ignore Ctrl-C and take SIGTERM's default action: the parent alone turns an interrupt (or a
+  failed item) into an exception; it then cancels the queued items and terminates the workers, so an
+  interrupted run stops at once instead of finishing the queue.
 * Forking after an OpenGL (EGL) context exists is not safe; the renderer forks before it opens any
   window (see :func:`interlock.show.render.render_all`).
 """
@@ -69,9 +70,18 @@ def map_ordered(fn: Callable[[T], R], items: Sequence[T], jobs: int | None = Non
         return [fn(item) for item in items]
     chunk = max(1, -(-len(items) // (workers * max(1, chunks_per_job))))
     _TASK = (fn, items)
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("fork"),
+                               initializer=_worker_init)
     try:
-        with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("fork"),
-                                 initializer=_worker_init) as pool:
-            return list(pool.map(_run, range(len(items)), chunksize=chunk))
+        results = list(pool.map(_run, range(len(items)), chunksize=chunk))
+    except BaseException:
+        # an item failed, or Ctrl-C / SIGTERM: drop the queued items and stop the workers now, rather
+        # than let the pool's normal shutdown run everything still queued
+        pool.shutdown(wait=False, cancel_futures=True)
+        for process in list((getattr(pool, "_processes", None) or {}).values()):
+            process.terminate()
+        raise
     finally:
         _TASK = None
+    pool.shutdown(wait=True)
+    return results

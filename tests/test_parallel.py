@@ -35,3 +35,21 @@ def test_jobs_must_be_positive():
     with pytest.raises(ValueError, match="at least 1"):
         map_ordered(str, [1, 2], jobs=0)
     assert default_jobs() == max(1, os.cpu_count() or 1)
+
+
+def test_a_failure_stops_the_queue_at_once(tmp_path):
+    """After the first failure the queued items are dropped, not run to the end."""
+    import time
+
+    marks = tmp_path
+
+    def work(n: int) -> int:
+        if n == 0:
+            raise RuntimeError("first")
+        time.sleep(0.05)
+        (marks / f"{n}").touch()
+        return n
+
+    with pytest.raises(RuntimeError, match="first"):
+        map_ordered(work, range(200), jobs=2, chunks_per_job=100)
+    assert len(list(marks.iterdir())) < 100
