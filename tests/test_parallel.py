@@ -53,3 +53,14 @@ def test_a_failure_stops_the_queue_at_once(tmp_path):
     with pytest.raises(RuntimeError, match="first"):
         map_ordered(work, range(200), jobs=2, chunks_per_job=100)
     assert len(list(marks.iterdir())) < 100
+
+
+def test_write_options_refuse_a_jobs_below_one():
+    from interlock.errors import BadInputError
+    from interlock.options import WriteOptions, check_write_options
+
+    check_write_options(WriteOptions(jobs=1))
+    check_write_options(WriteOptions(jobs=None))
+    for bad in (0, -2, 1.5, True):
+        with pytest.raises(BadInputError, match="jobs"):
+            check_write_options(WriteOptions(jobs=bad))
