@@ -269,8 +269,10 @@ def model(tmp_path) -> Path:
     (["--plate", "nanx200"], "--plate nanx200 must be positive millimetres, e.g. 220x220"),
     (["--key-direction", "up"], "--key-direction 'up': use one of +x -x +y -y +z -z"),
     (["--max-memory", "0"], "--max-memory 0 must be a positive number of megabytes"),
-    (["--pitch", "2", "--clearance", "0.5"], "--clearance 0.5 mm is not below a quarter of --pitch 2 mm; use a "
-                                             "--pitch above 2 or a --clearance below 0.5"),
+    (["--pitch", "2", "--clearance", "0.5"], "--clearance 0.5 mm is not below a quarter of --pitch 2 mm; use "
+                                             "e.g. --pitch 4 (cells of 3 mm or more print well) or a --clearance "
+                                             "below 0.5"),
+    (["--up", "y"], "--up 'y': use one of +x -x +y -y +z -z (the model axis that points up)"),
     (["--size", "-3"], "--size -3 must be a positive number of millimetres"),
 ])
 def test_absurd_options_are_refused_before_reading_the_model(capsys, tmp_path, argv, message):
@@ -300,6 +302,24 @@ def test_clearance_against_the_quarter_pitch_rule(capsys, tmp_path, model, fract
         code, _, err = run(capsys, "make", model, *SMALL, "--clearance", repr(clearance), "--out", tmp_path / "o")
         assert code == 0, err
         assert json.loads((tmp_path / "o" / "puzzle.json").read_text())["clearance"] == clearance
+
+
+@pytest.mark.parametrize("longest, voxels", [(3.0, 10), (1.0, 6), (0.05, 20)])
+def test_following_the_clearance_hint_gives_printable_cells(capsys, tmp_path, longest, voxels):
+    """A model in the wrong units is refused with a --size; at that size the cells print well and the
+    clearance fits (the hint used to give 0.5 mm cells for a 3-unit torus)."""
+    import re
+
+    from interlock.advice import MIN_CELL_MM
+
+    path = tmp_path / "tiny.stl"
+    trimesh.creation.box(extents=[longest, longest / 2, longest / 3]).export(path)
+    code, line = refused(capsys, tmp_path, path, "--voxels", str(voxels))
+    assert code == 2
+    size = float(re.search(r"--size (\d+)", line).group(1))
+    assert size % 10 == 0
+    assert size / voxels >= MIN_CELL_MM
+    assert 0.1 < size / voxels / 4
 
 
 # ------------------------------------------------------------------------------------------------ verify
@@ -508,3 +528,83 @@ def test_max_memory_option_is_documented():
 def test_debug_shows_the_traceback(tmp_path):
     with pytest.raises(Exception, match="file not found"):
         main(["make", str(tmp_path / "missing.stl"), "--debug"])
+
+
+# -------------------------------------------------------------------------------------------------- help
+
+
+def test_every_command_says_what_it_does_and_what_its_arguments_are(capsys):
+    import argparse
+
+    parser = build_parser()
+    commands = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    assert set(commands.choices) == {"make", "verify", "render", "view", "bench"}
+    for name, sub in commands.choices.items():
+        assert sub.description and len(sub.description) > 40, name
+        for action in sub._actions:
+            assert action.help and action.help != argparse.SUPPRESS or action.dest == "debug", (name, action.dest)
+        code, out, _ = run(capsys, name, "--help")
+        assert code == 0 and sub.description.split()[0] in out
+
+
+def test_help_lists_the_values_of_up_and_key_direction_and_explains_beta(capsys):
+    code, out, _ = run(capsys, "make", "--help")
+    text = " ".join(out.split())
+    assert code == 0
+    for flag in ("--up", "--key-direction"):
+        assert f"{flag} {{+x,-x,+y,-y,+z,-z}}" in text
+    assert "+x -x +y -y +z -z" in text
+    assert "near the outside of what is left" in text and "sharpness" not in text
+    assert "--repair" in text and "MeshFix" in text
+
+
+# ------------------------------------------------------------------------------------------ --repair, --up
+
+
+@pytest.mark.shared
+def test_repair_turns_the_open_bunny_scan_into_a_verified_puzzle(capsys, tmp_path):
+    from conftest import shared_model
+
+    scan = shared_model("nwt_open_bunny_scan.ply")
+    code, line = refused(capsys, tmp_path, scan, "--size", "120")
+    assert code == 2 and "not manifold" in line and "use --repair to repair it with MeshFix" in line
+    out = tmp_path / "bunny"
+    code, stdout, err = run(capsys, "make", scan, "--repair", "--size", "120", "--voxels", "12", "--pieces", "6",
+                            "--no-render", "--formats", "stl", "--out", out, "--json")
+    assert code == 0, err
+    summary = json.loads(stdout)
+    repair = summary["input"]["repair"]
+    assert repair["repaired"] and repair["holes_closed"] >= 1 and repair["non_manifold_edges"] == 150
+    assert repair["area_added_mm2"] != 0 and repair["volume_after_mm3"] > 0
+    assert summary["input"]["repairs"][0].startswith("MeshFix repair: closed ")
+    assert all(check["ok"] for check in summary["verification"])
+    assert run(capsys, "verify", out)[0] == 0
+
+
+@pytest.mark.shared
+def test_repair_of_a_triangle_soup_ends_with_exit_2_and_the_reason(capsys, tmp_path):
+    from conftest import shared_model
+
+    code, line = refused(capsys, tmp_path, shared_model("nwt_triangle_soup.stl"), "--repair")
+    assert code == 2
+    assert line == ("interlock: error: nwt_triangle_soup.stl: --repair could not turn the surface into one closed "
+                    "solid (MeshFix kept 1 of 100 triangles: the file is loose triangles rather than a surface "
+                    "around a volume); model it as a closed solid in a mesh editor")
+
+
+@pytest.mark.shared
+def test_up_y_stands_the_cow_on_its_feet(capsys, tmp_path):
+    """spot the cow is modelled y-up: with --up +y --size 100 the grid's z extent is the cow's height."""
+    from conftest import shared_model
+
+    path = shared_model("wt_organic_spot_cow.obj")
+    raw = trimesh.load(path, force="mesh")
+    height = 100.0 * raw.extents[1] / raw.extents.max()
+    code, stdout, err = run(capsys, "make", path, "--up", "+y", "--size", "100", "--no-render", "--formats", "stl",
+                            "--out", tmp_path / "cow", "--json")
+    assert code == 0, err
+    summary = json.loads(stdout)
+    assert summary["input"]["up"] == "+y"
+    assert summary["input"]["extents_mm"][2] == pytest.approx(height, abs=1e-3)
+    grid = summary["grid"]
+    assert abs(grid["shape"][2] * grid["pitch"] - height) < grid["pitch"]  # z extent of the grid = its height

@@ -48,6 +48,9 @@ class ExportJob:
         Makes progress bars (tqdm-like), or None.
     jobs : int or None
         Processes for per-piece work (None: every core; see :mod:`interlock.parallel`).
+    smooth_source : str or None
+        For a smooth puzzle, the model's file in ``folder`` (``"source.stl"``): ``puzzle.scad`` and the FreeCAD
+        macro then cut each piece from it live (``meshes`` are the printed pieces). None for a voxel puzzle.
     """
 
     puzzle: "Puzzle"
@@ -59,6 +62,7 @@ class ExportJob:
     stage: Callable[[str], AbstractContextManager] = lambda name: nullcontext()
     bar_factory: Callable[..., Any] | None = None
     jobs: int | None = None
+    smooth_source: str | None = None
 
     def __post_init__(self) -> None:
         for piece in range(1, self.puzzle.piece_count + 1):
@@ -122,16 +126,25 @@ def _write_3mf(job: ExportJob) -> None:
     write_plate_3mf(job.meshes, job.layout, job.folder / "plate.3mf")
 
 
+def _smooth(job: ExportJob) -> Any:
+    """The CAD exporters' smooth record of a smooth job, None for a voxel one."""
+    if job.smooth_source is None:
+        return None
+    from .scad import SmoothSurface
+
+    return SmoothSurface(job.smooth_source, job.meshes)
+
+
 def _write_scad(job: ExportJob) -> None:
     from .scad import write_scad
 
-    write_scad(job.puzzle, job.clearance, job.folder, layout=job.layout)
+    write_scad(job.puzzle, job.clearance, job.folder, layout=job.layout, smooth=_smooth(job))
 
 
 def _write_freecad(job: ExportJob) -> None:
     from .freecad import write_freecad_macro
 
-    write_freecad_macro(job.puzzle, job.clearance, job.folder)
+    write_freecad_macro(job.puzzle, job.clearance, job.folder, smooth=_smooth(job))
 
 
 def _write_fcstd(job: ExportJob) -> None:
