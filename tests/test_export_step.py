@@ -192,3 +192,32 @@ def test_one_writer_on_two_processes_writes_the_same_bytes(out_dir, puzzle, soli
         assert path.read_bytes() == (out_dir / path.relative_to(tmp_path)).read_bytes(), path.name
     text = assembly.read_text()
     assert "PCURVE" not in text and text.count("PLANE(") >= 4 * 6
+
+
+def test_colour_blocks_are_put_in_one_order(out_dir):
+    """OCCT orders the per-part colour blocks by shape address (so by process); the writer sorts them by
+    content: the same blocks in another order give the same bytes, and the file keeps every block."""
+    from interlock.export.step import _canonical_styles
+
+    text = (out_dir / "assembly.step").read_bytes()
+    assert _canonical_styles(text) == text  # already canonical
+    begin = text.rfind(b"\n", 0, text.find(b"MECHANICAL_DESIGN_GEOMETRIC_PRESENTATION_REPRESENTATION")) + 1
+    end = text.find(b"ENDSEC;", begin)
+    lines = text[begin:end].splitlines(keepends=True)
+    starts = [n for n, line in enumerate(lines) if b"MECHANICAL_DESIGN_GEOMETRIC" in line] + [len(lines)]
+    assert len(starts) - 1 == 4  # one colour block per piece
+    blocks = [lines[a:b] for a, b in zip(starts, starts[1:])]
+    size = len(blocks[0])
+    assert all(len(b) == size for b in blocks)
+    first = int(lines[0].split(b" ")[0][1:])
+    import re as _re
+
+    def renumber(block, old, new):
+        return [_re.sub(rb"#(\d+)", lambda m: b"#%d" % (int(m.group(1)) - old + new)
+                        if old <= int(m.group(1)) < old + size else m.group(0), line) for line in block]
+
+    swapped = renumber(blocks[1], first + size, first) + renumber(blocks[0], first, first + size) + \
+        [line for block in blocks[2:] for line in block]
+    shuffled = text[:begin] + b"".join(swapped) + text[end:]
+    assert shuffled != text
+    assert _canonical_styles(shuffled) == text

@@ -8,6 +8,10 @@ one transfer of each solid into it). Every face is planar, so no p-curves (2D co
 the parameter space of each of its faces) are written (``write.surfacecurve.mode`` 0): readers
 rebuild them exactly from the plane, and leaving them out halves the writing time and makes the
 files 2.7x smaller.
+
+Byte-identical output: OCCT numbers assembly occurrences with a process-wide counter and orders the colour
+blocks by shape address, so both are rewritten (:func:`_step_bytes`, :func:`_canonical_styles`); the same
+solids then give the same bytes in any process, which is what lets the files be written by workers.
 """
 
 from __future__ import annotations
@@ -63,7 +67,58 @@ def _step_bytes(shape) -> bytes:
         tail = re.sub(rb"\r?\n *", b"", m.group(1))
         return b"NEXT_ASSEMBLY_USAGE_OCCURRENCE('%d'%s);" % (next(counter), tail)
 
-    return _NAUO.sub(renumber, buf.getvalue())
+    return _canonical_styles(_NAUO.sub(renumber, buf.getvalue()))
+
+
+_ENTITY = re.compile(rb"^#(\d+) = ", re.M)
+_REF = re.compile(rb"#(\d+)")
+_STYLES = b"MECHANICAL_DESIGN_GEOMETRIC_PRESENTATION_REPRESENTATION"
+
+
+def _canonical_styles(text: bytes) -> bytes:
+    """The colour section of a STEP text in one order for the same content, in any process.
+
+    OCCT writes the colour styles last, one block per coloured part, each block opened by a
+    MECHANICAL_DESIGN_GEOMETRIC_PRESENTATION_REPRESENTATION and numbered consecutively; the order of the
+    blocks follows a map keyed by shape addresses, so it changes from process to process. Each block refers
+    only to itself and to entities before the colour section, so the blocks are sorted by their content
+    (numbers inside a block taken relative to its start) and renumbered in that order, one entity per line.
+    A text that does not have this shape is returned unchanged.
+    """
+    first = text.find(_STYLES)
+    if first < 0:
+        return text
+    begin = text.rfind(b"\n", 0, first) + 1
+    end = text.find(b"ENDSEC;", begin)
+    starts = [m for m in _ENTITY.finditer(text, begin, end)]
+    if not starts or starts[0].start() != begin:
+        return text
+    entities = [(int(m.group(1)), re.sub(rb"\r?\n *", b"", text[m.start():nxt]).rstrip() + b"\n")
+                for m, nxt in zip(starts, [m.start() for m in starts[1:]] + [end])]
+    ids = [number for number, _ in entities]
+    if ids != list(range(ids[0], ids[0] + len(ids))):
+        return text
+    blocks: list[list[tuple[int, bytes]]] = []
+    for number, body in entities:
+        if _STYLES in body or not blocks:
+            blocks.append([])
+        blocks[-1].append((number, body))
+
+    def shifted(block: list[tuple[int, bytes]], delta: int, mark: bytes = b"#") -> bytes:
+        low, high = block[0][0], block[-1][0]
+
+        def move(m: re.Match) -> bytes:
+            number = int(m.group(1))
+            return mark + b"%d" % (number + delta) if low <= number <= high else m.group(0)
+
+        return b"".join(_REF.sub(move, body) for _, body in block)
+
+    keyed = sorted(blocks, key=lambda block: shifted(block, -block[0][0], b"@"))
+    out, next_id = [], ids[0]
+    for block in keyed:
+        out.append(shifted(block, next_id - block[0][0]))
+        next_id += len(block)
+    return text[:begin] + b"".join(out) + text[end:]
 
 
 def _write(shape, path: Path) -> None:
