@@ -1,4 +1,18 @@
-"""STEP files of the eroded piece solids: one file per piece and one coloured, named assembly."""
+"""STEP files of the eroded piece solids: one file per piece and one coloured, named assembly.
+
+Cost (design notes, measured on the 100-piece cube 25^3, 2 shared cores): OCCT's STEP writer costs
+about the same per face in a piece file as in the assembly (piece files 21 s, assembly 20 s of CPU
+with parametric curves), so the writing is linear in the faces written; the files are independent, so
+:func:`write_steps` writes them on every core, the assembly as one item beside the pieces (one writer,
+one transfer of each solid into it). Every face is planar, so no p-curves (2D copies of each edge in
+the parameter space of each of its faces) are written (``write.surfacecurve.mode`` 0): readers
+rebuild them exactly from the plane, and leaving them out halves the writing time and makes the
+files 2.7x smaller.
+
+Byte-identical output: OCCT numbers assembly occurrences with a process-wide counter and orders the colour
+blocks by shape address, so both are rewritten (:func:`_step_bytes`, :func:`_canonical_styles`); the same
+solids then give the same bytes in any process, which is what lets the files be written by workers.
+"""
 
 from __future__ import annotations
 
@@ -14,7 +28,7 @@ from ..errors import OutputError
 from ..puzzle import piece_filename, piece_label
 from .stl import PIECES_DIR
 
-__all__ = ["default_piece_colors", "piece_label", "write_piece_steps", "write_assembly_step"]
+__all__ = ["default_piece_colors", "piece_label", "write_piece_steps", "write_assembly_step", "write_steps"]
 
 #: Fixed header time stamp, so the same solids always give the same bytes.
 _TIMESTAMP = "2000-01-01T00:00:00"
@@ -46,18 +60,72 @@ _NAUO = re.compile(rb"NEXT_ASSEMBLY_USAGE_OCCURRENCE\('\d+'(.*?)\);", re.DOTALL)
 def _step_bytes(shape) -> bytes:
     """The STEP text of a shape or assembly, the same bytes for the same input in any process."""
     buf = io.BytesIO()
-    export_step(shape, buf, timestamp=_TIMESTAMP)
+    export_step(shape, buf, write_pcurves=False, timestamp=_TIMESTAMP)
     counter = iter(range(1, 1 << 31))
 
     def renumber(m: re.Match) -> bytes:
         tail = re.sub(rb"\r?\n *", b"", m.group(1))
         return b"NEXT_ASSEMBLY_USAGE_OCCURRENCE('%d'%s);" % (next(counter), tail)
 
-    return _NAUO.sub(renumber, buf.getvalue())
+    return _canonical_styles(_NAUO.sub(renumber, buf.getvalue()))
+
+
+_ENTITY = re.compile(rb"^#(\d+) = ", re.M)
+_REF = re.compile(rb"#(\d+)")
+_STYLES = b"MECHANICAL_DESIGN_GEOMETRIC_PRESENTATION_REPRESENTATION"
+
+
+def _canonical_styles(text: bytes) -> bytes:
+    """The colour section of a STEP text in one order for the same content, in any process.
+
+    OCCT writes the colour styles last, one block per coloured part, each block opened by a
+    MECHANICAL_DESIGN_GEOMETRIC_PRESENTATION_REPRESENTATION and numbered consecutively; the order of the
+    blocks follows a map keyed by shape addresses, so it changes from process to process. Each block refers
+    only to itself and to entities before the colour section, so the blocks are sorted by their content
+    (numbers inside a block taken relative to its start) and renumbered in that order, one entity per line.
+    A text that does not have this shape is returned unchanged.
+    """
+    first = text.find(_STYLES)
+    if first < 0:
+        return text
+    begin = text.rfind(b"\n", 0, first) + 1
+    end = text.find(b"ENDSEC;", begin)
+    starts = [m for m in _ENTITY.finditer(text, begin, end)]
+    if not starts or starts[0].start() != begin:
+        return text
+    entities = [(int(m.group(1)), re.sub(rb"\r?\n *", b"", text[m.start():nxt]).rstrip() + b"\n")
+                for m, nxt in zip(starts, [m.start() for m in starts[1:]] + [end])]
+    ids = [number for number, _ in entities]
+    if ids != list(range(ids[0], ids[0] + len(ids))):
+        return text
+    blocks: list[list[tuple[int, bytes]]] = []
+    for number, body in entities:
+        if _STYLES in body or not blocks:
+            blocks.append([])
+        blocks[-1].append((number, body))
+
+    def shifted(block: list[tuple[int, bytes]], delta: int, mark: bytes = b"#") -> bytes:
+        low, high = block[0][0], block[-1][0]
+
+        def move(m: re.Match) -> bytes:
+            number = int(m.group(1))
+            return mark + b"%d" % (number + delta) if low <= number <= high else m.group(0)
+
+        return b"".join(_REF.sub(move, body) for _, body in block)
+
+    keyed = sorted(blocks, key=lambda block: shifted(block, -block[0][0], b"@"))
+    out, next_id = [], ids[0]
+    for block in keyed:
+        out.append(shifted(block, next_id - block[0][0]))
+        next_id += len(block)
+    return text[:begin] + b"".join(out) + text[end:]
 
 
 def _write(shape, path: Path) -> None:
-    data = _step_bytes(shape)
+    _write_data(_step_bytes(shape), path)
+
+
+def _write_data(data: bytes, path: Path) -> None:
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_bytes(data)
@@ -65,16 +133,56 @@ def _write(shape, path: Path) -> None:
         raise OutputError(f"cannot write {path}: {err.strerror or err}") from err
 
 
-def write_piece_steps(solids: Mapping[int, Solid], out_dir: Path, key: int) -> dict[int, Path]:
-    """Write ``out_dir/pieces/piece-NN.step``, one named solid per file, in model coordinates. Returns id -> path."""
+def _piece_shape(solids: Mapping[int, Solid], piece: int, key: int) -> Solid:
+    count = max(solids)
+    return _labelled(solids[piece], piece_label(piece, count, key), default_piece_colors(count)[piece])
+
+
+def _assembly_shape(solids: Mapping[int, Solid], key: int,
+                    colors: Mapping[int, tuple[float, float, float]] | None) -> Compound:
     count = max(solids) if solids else 0
-    colors = default_piece_colors(count)
+    palette = dict(default_piece_colors(count))
+    if colors:
+        palette.update(colors)
+    children = [_labelled(solids[p], piece_label(p, count, key), palette.get(p)) for p in sorted(solids)]
+    assembly = Compound(children=children)
+    assembly.label = "interlock puzzle"
+    return assembly
+
+
+def write_steps(solids: Mapping[int, Solid], out_dir: Path, key: int, assembly: Path | None = None,
+                colors: Mapping[int, tuple[float, float, float]] | None = None,
+                jobs: int | None = None) -> tuple[dict[int, Path], Path | None]:
+    """Write the piece files (as :func:`write_piece_steps`) and, when ``assembly`` is a path, the
+    assembly (as :func:`write_assembly_step`), every file on its own on up to ``jobs`` processes
+    (None: every core; see :mod:`interlock.parallel`); the bytes do not depend on ``jobs``.
+
+    Returns (piece id -> path, the assembly path or None). Raises OutputError when a file cannot be
+    written.
+    """
+    from ..parallel import map_ordered
+
+    count = max(solids) if solids else 0
+    pieces = sorted(solids)
+    items: list[int] = ([0] if assembly is not None else []) + pieces  # 0: the assembly, the longest item first
+
+    def step_text(item: int) -> bytes:
+        return _step_bytes(_assembly_shape(solids, key, colors) if item == 0 else _piece_shape(solids, item, key))
+
+    texts = map_ordered(step_text, items, jobs=jobs, chunks_per_job=8)
     paths: dict[int, Path] = {}
-    for piece in sorted(solids):
-        path = Path(out_dir) / PIECES_DIR / piece_filename(piece, count, "step")
-        _write(_labelled(solids[piece], piece_label(piece, count, key), colors[piece]), path)
-        paths[piece] = path
-    return paths
+    for item, data in zip(items, texts):
+        if item == 0:
+            _write_data(data, Path(assembly))
+        else:
+            paths[item] = Path(out_dir) / PIECES_DIR / piece_filename(item, count, "step")
+            _write_data(data, paths[item])
+    return paths, (Path(assembly) if assembly is not None else None)
+
+
+def write_piece_steps(solids: Mapping[int, Solid], out_dir: Path, key: int, jobs: int | None = None) -> dict[int, Path]:
+    """Write ``out_dir/pieces/piece-NN.step``, one named solid per file, in model coordinates. Returns id -> path."""
+    return write_steps(solids, out_dir, key, jobs=jobs)[0]
 
 
 def write_assembly_step(
@@ -87,13 +195,6 @@ def write_assembly_step(
 
     ``colors`` maps piece id -> RGB in 0..1 (default: :func:`default_piece_colors`).
     """
-    count = max(solids) if solids else 0
-    palette = dict(default_piece_colors(count))
-    if colors:
-        palette.update(colors)
-    children = [_labelled(solids[p], piece_label(p, count, key), palette.get(p)) for p in sorted(solids)]
-    assembly = Compound(children=children)
-    assembly.label = "interlock puzzle"
     path = Path(path)
-    _write(assembly, path)
+    _write(_assembly_shape(solids, key, colors), path)
     return path
