@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import json
+import os
 import shutil
+import subprocess
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -51,3 +55,52 @@ def require_program(name: str) -> str:
     if path is None:
         pytest.skip(f"{name} is not installed (external program test)")
     return path
+
+
+FREECAD_LIB = Path("/usr/lib/freecad-python3/lib")
+SYSTEM_PYTHON = Path("/usr/bin/python3")
+
+FREECAD_SCRIPT = r'''
+import json, os, sys, traceback
+sys.path.append(os.environ["FREECAD_LIB"])
+try:
+    import FreeCAD, FreeCADGui
+    FreeCADGui.setupWithoutGUI()
+    import ImportGui  # Import.insert crashes on assemblies in FreeCAD 0.20 without a GUI; ImportGui does not
+    doc = FreeCAD.newDocument("check")
+    ImportGui.insert(os.environ["INTERLOCK_STEP"], doc.Name, merge=False, useLinkGroup=False)
+    shapes = {}
+    for obj in doc.Objects:
+        if obj.TypeId == "Part::Feature" and obj.Shape.Solids:
+            shape = obj.Shape.copy()
+            shape.Placement = obj.getGlobalPlacement()
+            shapes[obj.Label] = shape
+    labels = sorted(shapes)
+    result = {
+        "pieces": {n: {"solids": len(s.Solids), "valid": s.isValid(), "volume": s.Volume} for n, s in shapes.items()},
+        "pairs": [[a, b, shapes[a].common(shapes[b]).Volume, shapes[a].distToShape(shapes[b])[0]]
+                  for a in labels for b in labels if a < b],
+    }
+    with open(os.environ["INTERLOCK_OUT"], "w") as f:
+        json.dump(result, f)
+except Exception:
+    traceback.print_exc()
+    sys.stderr.flush()
+    os._exit(1)
+os._exit(0)
+'''
+
+
+def freecad_step_report(step: Path, tmp_path: Path) -> dict:
+    """Open a STEP file in FreeCAD (its Debian python module) and return, per solid-bearing object label, the
+    solid count, validity and volume, and for every pair the common volume and distance; skip without FreeCAD."""
+    if not (SYSTEM_PYTHON.is_file() and (FREECAD_LIB / "FreeCAD.so").is_file()):
+        pytest.skip(f"FreeCAD's python module is not installed in {FREECAD_LIB}")
+    script = tmp_path / "check_step.py"
+    script.write_text(FREECAD_SCRIPT)
+    result_path = tmp_path / "freecad-result.json"
+    env = dict(os.environ, FREECAD_LIB=str(FREECAD_LIB), INTERLOCK_STEP=str(step), INTERLOCK_OUT=str(result_path))
+    env.pop("PYTHONPATH", None)
+    run = subprocess.run([str(SYSTEM_PYTHON), str(script)], env=env, capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stderr[-3000:]
+    return json.loads(result_path.read_text())

@@ -21,11 +21,10 @@ from interlock.export.stl import write_piece_stls
 from interlock.puzzle import piece_filename, piece_label
 from interlock.puzzle import DisassemblyStep, Puzzle
 from interlock.solids.brep import puzzle_solids
+from export_fixtures import freecad_step_report
 from test_erosion import three_cube_labels
 
 PITCH, CLEARANCE = 10.0, 0.25
-FREECAD_LIB = Path("/usr/lib/freecad-python3/lib")
-SYSTEM_PYTHON = Path("/usr/bin/python3")
 
 
 @pytest.fixture(scope="module")
@@ -125,50 +124,11 @@ def test_admesh_finds_no_disconnected_facets(out_dir):
         assert int(facets.group(1)) == len(trimesh.load_mesh(path).faces)
 
 
-FREECAD_SCRIPT = r'''
-import json, os, sys, traceback
-sys.path.append(os.environ["FREECAD_LIB"])
-try:
-    import FreeCAD, FreeCADGui
-    FreeCADGui.setupWithoutGUI()
-    import ImportGui  # Import.insert crashes on assemblies in FreeCAD 0.20 without a GUI; ImportGui does not
-    doc = FreeCAD.newDocument("check")
-    ImportGui.insert(os.environ["INTERLOCK_STEP"], doc.Name, merge=False, useLinkGroup=False)
-    shapes = {}
-    for obj in doc.Objects:
-        if obj.TypeId == "Part::Feature" and obj.Shape.Solids:
-            shape = obj.Shape.copy()
-            shape.Placement = obj.getGlobalPlacement()
-            shapes[obj.Label] = shape
-    labels = sorted(shapes)
-    result = {
-        "pieces": {n: {"solids": len(s.Solids), "valid": s.isValid(), "volume": s.Volume} for n, s in shapes.items()},
-        "pairs": [[a, b, shapes[a].common(shapes[b]).Volume, shapes[a].distToShape(shapes[b])[0]]
-                  for a in labels for b in labels if a < b],
-    }
-    with open(os.environ["INTERLOCK_OUT"], "w") as f:
-        json.dump(result, f)
-except Exception:
-    traceback.print_exc()
-    sys.stderr.flush()
-    os._exit(1)
-os._exit(0)
-'''
 
 
 @pytest.mark.external
 def test_freecad_opens_the_assembly_as_valid_separate_solids(out_dir, puzzle, tmp_path):
-    if not (SYSTEM_PYTHON.is_file() and (FREECAD_LIB / "FreeCAD.so").is_file()):
-        pytest.skip(f"FreeCAD's python module is not installed in {FREECAD_LIB}")
-    script = tmp_path / "check_assembly.py"
-    script.write_text(FREECAD_SCRIPT)
-    result_path = tmp_path / "result.json"
-    env = dict(os.environ, FREECAD_LIB=str(FREECAD_LIB), INTERLOCK_STEP=str(out_dir / "assembly.step"),
-               INTERLOCK_OUT=str(result_path))
-    env.pop("PYTHONPATH", None)
-    run = subprocess.run([str(SYSTEM_PYTHON), str(script)], env=env, capture_output=True, text=True, timeout=300)
-    assert run.returncode == 0, run.stderr[-3000:]
-    result = json.loads(result_path.read_text())
+    result = freecad_step_report(out_dir / "assembly.step", tmp_path)
     assert sorted(result["pieces"]) == sorted(piece_label(k, 4, puzzle.key) for k in range(1, 5))
     for k in range(1, 5):
         got = result["pieces"][piece_label(k, 4, puzzle.key)]

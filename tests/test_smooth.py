@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 import trimesh
 from conftest import one_line, run_cli, shared_model
+from export_fixtures import freecad_step_report
 
 import interlock
 from interlock.core.cover import classify_cells, inside_volumes, model_manifold, touched_cells
@@ -19,7 +20,7 @@ from interlock.core.partition import PartitionOptions
 from interlock.core.smooth_partition import assign_shell, checks, smooth_partition
 from interlock.core.verify import verify_puzzle
 from interlock.core.voxelize import grid_shape
-from interlock.puzzle import DIRECTION_VECTORS
+from interlock.puzzle import DIRECTION_VECTORS, piece_label
 from interlock.solids.mesh_brep import mesh_solid
 from interlock.solids.smooth import build_smooth_pieces
 
@@ -265,6 +266,23 @@ def test_pipeline_is_deterministic_and_writes_smooth_outputs(model_files, tmp_pa
     assert b.summary["smooth"]["triangles"] == c.summary["smooth"]["triangles"]
 
 
+@pytest.mark.external
+def test_freecad_opens_the_smooth_step_pieces_as_valid_solids(model_files, tmp_path):
+    """The STEP assembly of a smooth puzzle opens in FreeCAD as one valid solid per piece, with the pieces'
+    volumes, no overlaps, and at least 2 x clearance between every two."""
+    result = _make(model_files["sphere"], tmp_path / "s", formats=("step",))
+    report = freecad_step_report(tmp_path / "s" / "assembly.step", tmp_path)
+    volumes = {piece_label(p["id"], result.puzzle.piece_count, result.puzzle.key): p["volume"]
+               for p in result.summary["pieces"]}
+    assert sorted(report["pieces"]) == sorted(volumes)
+    for label, got in report["pieces"].items():
+        assert got["solids"] == 1 and got["valid"], label
+        assert got["volume"] == pytest.approx(volumes[label], rel=1e-5), label
+    for a, b, common, distance in report["pairs"]:
+        assert common == pytest.approx(0.0, abs=1e-6), (a, b)
+        assert distance >= 2 * 0.1 - 1e-5, (a, b)
+
+
 def test_voxel_output_has_no_surface_key(model_files, tmp_path):
     interlock.make(model_files["sphere"], voxels=8, pieces=4).write(tmp_path / "v", formats=("stl",), render=False)
     assert "surface" not in json.loads((tmp_path / "v" / "puzzle.json").read_text())
@@ -305,3 +323,6 @@ def test_bunny_smooth_puzzles_verify(voxels, pieces, tmp_path):
     for piece in doc["pieces"]:
         mesh = trimesh.load(tmp_path / "b" / piece["files"]["stl"])
         assert mesh.is_watertight and mesh.is_volume
+    report = interlock.verify(tmp_path / "b")  # the printed geometry itself: gaps, slides, blocking graphs
+    assert report.ok, [(c.name, c.detail) for c in report.failed]
+    assert {"gaps", "slides", "interlocking (geometry)", "coverage"} <= {c.name for c in report.checks}
