@@ -51,3 +51,21 @@ def require_program(name: str) -> str:
     if path is None:
         pytest.skip(f"{name} is not installed (external program test)")
     return path
+
+
+def layered_bar(layers: int = 100, pitch: float = 2.0) -> Puzzle:
+    """A ``layers`` x 2 x 2 bar in one piece per layer; each piece also takes one cell of the next layer.
+
+    Piece ``j + 1`` owns layer ``j`` except the cell that piece ``j`` took, plus one cell of layer ``j + 1``
+    (alternately corner (0, 0) and (1, 1) of the 2 x 2 section), so every piece is a non-box solid of 4 cells
+    (5 for the first, 3 for the last) that needs a real fuse. It is NOT an interlocking puzzle: it exists to drive the CAD
+    exporters on many pieces quickly.
+    """
+    labels = np.zeros((layers, 2, 2), dtype=np.int64)
+    for j in range(layers):
+        labels[j] = j + 1
+    for j in range(layers - 1):
+        corner = (0, 0) if j % 2 == 0 else (1, 1)
+        labels[j + 1][corner] = j + 1
+    steps = tuple(DisassemblyStep(p, "+x") for p in range(1, layers))
+    return Puzzle(labels=labels, pitch=pitch, origin=np.zeros(3), disassembly=steps)

@@ -9,11 +9,12 @@ import zipfile
 
 import pytest
 
-from export_fixtures import cup_and_plug, require_program, three_piece_cube
+from export_fixtures import cup_and_plug, layered_bar, require_program, three_piece_cube
 from interlock.export import freecad as export_freecad
 from interlock.solids.erosion import eroded_volume
 from interlock.errors import BadInputError, OutputError
-from interlock.export.freecad import MISSING_FREECAD, build_fcstd, macro_source, write_freecad_macro
+from interlock.export.freecad import (MISSING_FREECAD, build_fcstd, failure_detail, macro_source,
+                                      write_freecad_macro)
 
 CLEARANCE = 0.1
 
@@ -120,6 +121,9 @@ def test_failing_macro_reports_an_error(tmp_path):
     with pytest.raises(OutputError) as err:
         build_fcstd(macro)
     assert "FreeCAD failed to build puzzle.FCStd" in str(err.value)
+    # the reason itself, not FreeCAD's last progress line
+    assert str(err.value) == ("FreeCAD failed to build puzzle.FCStd from puzzle_freecad.py: ValueError: not enough "
+                              "values to unpack (expected 4, got 1)")
     assert not (tmp_path / "puzzle.FCStd").exists()
 
 
@@ -137,3 +141,83 @@ def test_exporter_runs_the_macro_without_extra_arguments(tmp_path, monkeypatch):
     monkeypatch.setattr(export_freecad.subprocess, "run", fake_run)
     assert build_fcstd(macro) == tmp_path / "puzzle.FCStd"
     assert calls == [(["/usr/bin/freecadcmd", str(macro)], str(tmp_path / "puzzle.FCStd"))]
+
+
+# Runs inside freecadcmd: every piece's validity, solid count, volume and Refine flag.
+SURVEY_SCRIPT = r'''
+import json, os, traceback
+try:
+    import FreeCAD
+    doc = FreeCAD.openDocument(os.environ["CHECK_FCSTD"])
+    out = {}
+    for obj in doc.Objects:
+        if obj.Label.startswith("piece-") and " box " not in obj.Label:
+            shape = obj.Shape
+            out[obj.Label] = {"valid": bool(shape.isValid()), "solids": len(shape.Solids), "volume": shape.Volume,
+                              "refine": bool(getattr(obj, "Refine", False))}
+    with open(os.environ["CHECK_OUT"], "w") as f:
+        json.dump(out, f)
+except BaseException:
+    traceback.print_exc()
+    os._exit(1)
+'''
+
+
+def survey(fcstd, tmp_path):
+    program = require_program("freecadcmd")
+    out = tmp_path / "survey.json"
+    script = tmp_path / "survey_fcstd.py"
+    script.write_text(SURVEY_SCRIPT)
+    env = dict(os.environ, CHECK_FCSTD=str(fcstd), CHECK_OUT=str(out))
+    proc = subprocess.run([program, str(script)], env=env, capture_output=True, text=True, timeout=600,
+                          stdin=subprocess.DEVNULL)
+    assert proc.returncode == 0 and out.is_file(), proc.stdout[-2000:] + proc.stderr[-2000:]
+    return json.loads(out.read_text())
+
+
+@pytest.mark.external
+def test_hundred_piece_macro_builds_valid_solids(tmp_path):
+    """100 pieces (three-digit names): every piece one valid solid of the exact eroded volume."""
+    require_program("freecadcmd")
+    puzzle = layered_bar(100)
+    fcstd = build_fcstd(write_freecad_macro(puzzle, CLEARANCE, tmp_path))
+    pieces = survey(fcstd, tmp_path)
+    labels = ["piece-001 (key)"] + [f"piece-{p:03d}" for p in range(2, 101)]
+    assert sorted(pieces) == labels
+    for piece, label in enumerate(labels, start=1):
+        info = pieces[label]
+        assert info["valid"] and info["solids"] == 1 and info["refine"], label
+        expected = eroded_volume(puzzle.piece_voxels(piece), puzzle.pitch, CLEARANCE)
+        assert info["volume"] == pytest.approx(expected, rel=1e-6), label
+
+
+@pytest.mark.external
+def test_piece_whose_refine_fails_is_kept_unrefined(tmp_path):
+    """The fallback path: a refined shape judged invalid is rebuilt without Refine, still exact."""
+    require_program("freecadcmd")
+    puzzle = three_piece_cube()
+    macro = write_freecad_macro(puzzle, CLEARANCE, tmp_path)
+    text = macro.read_text()
+    probe = "body.Refine and not _one_valid_solid(body.Shape)"
+    assert text.count(probe) == 1
+    # pretend FreeCAD's Refine broke piece 2
+    macro.write_text(text.replace(probe, "body.Refine and (body.Label == 'piece-02' or not _one_valid_solid("
+                                         "body.Shape))"))
+    pieces = survey(build_fcstd(macro), tmp_path)
+    assert [pieces[label]["refine"] for label in ("piece-01 (key)", "piece-02", "piece-03")] == [True, False, True]
+    for piece, label in enumerate(("piece-01 (key)", "piece-02", "piece-03"), start=1):
+        info = pieces[label]
+        assert info["valid"] and info["solids"] == 1
+        expected = eroded_volume(puzzle.piece_voxels(piece), puzzle.pitch, CLEARANCE)
+        assert info["volume"] == pytest.approx(expected, rel=1e-6)
+
+
+def test_failure_detail_skips_progress_lines():
+    stdout = "FreeCAD 0.20\nRecompute......\n\t\t(0 %)\t\t(50 %)\r\t\t(100 %)\t\n"
+    stderr = "Traceback (most recent call last):\nRuntimeError: piece-066 did not build\n" \
+             "interlock-error: RuntimeError: piece-066 did not build one valid solid (1 solids, valid=False)\n"
+    assert failure_detail(stdout, stderr, 1) == "RuntimeError: piece-066 did not build one valid solid " \
+                                                "(1 solids, valid=False)"
+    assert failure_detail(stdout, "Exception: boom\n", 1) == "Exception: boom"
+    assert failure_detail(stdout + "saved nothing\n\t(100 %)\n", "", 1) == "saved nothing"
+    assert failure_detail("\t(100 %)\n", "", 7) == "exit status 7"

@@ -5,11 +5,18 @@ clearance, every eroded box is a ``Part::Box`` bound to it by expressions, and e
 ``Part::MultiFuse``. :func:`build_fcstd` runs the macro through ``freecadcmd``. FreeCAD exits 0 even when a
 script raises, so the macro ends with status 1 on any error, and its output path is passed in the
 environment (extra command-line arguments would be opened as documents).
+
+FreeCAD's Refine can make an invalid shape of a correct fuse (FreeCAD 0.20.2, pieces of a 100-piece cube:
+"Unorientable shape"), so the macro checks every refined piece with ``isValid()`` and keeps Refine off
+for a piece whose refined shape is not one valid solid. When the macro fails it writes one line
+``interlock-error: <exception>``; :func:`build_fcstd` shows that line (FreeCAD's own output ends with
+recompute progress such as ``(100 %)``, which says nothing).
 """
 
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import subprocess
 from pathlib import Path
@@ -23,11 +30,14 @@ from .scad import render_template
 from ..show.palette import piece_colors
 from ..puzzle import Puzzle, piece_label, piece_stem
 
-__all__ = ["macro_source", "write_freecad_macro", "build_fcstd", "freecad_command", "MISSING_FREECAD"]
+__all__ = ["macro_source", "write_freecad_macro", "build_fcstd", "failure_detail", "freecad_command", "MISSING_FREECAD"]
 
 MISSING_FREECAD = "FreeCAD is not installed (freecadcmd not found); install it or drop fcstd from --formats"
 #: Environment variable through which the macro learns where to save the document.
 OUTPUT_ENV = "INTERLOCK_FCSTD"
+#: Prefix of the line the macro prints with the reason it failed.
+ERROR_PREFIX = "interlock-error:"
+_PROGRESS = re.compile(r"^[\s(\d%)]*$")
 
 
 def _tuple(values) -> str:
@@ -103,7 +113,23 @@ def build_fcstd(macro_path: Path | str, timeout: float = 600.0) -> Path:
     except subprocess.TimeoutExpired as err:
         raise OutputError(f"FreeCAD did not finish {macro_path.name} within {timeout:g} s") from err
     if proc.returncode != 0 or not out.is_file():
-        lines = [line.strip() for line in (proc.stderr + "\n" + proc.stdout).splitlines() if line.strip()]
-        detail = lines[-1] if lines else f"exit status {proc.returncode}"
+        detail = failure_detail(proc.stdout, proc.stderr, proc.returncode)
         raise OutputError(f"FreeCAD failed to build {out.name} from {macro_path.name}: {detail}")
     return out
+
+
+def failure_detail(stdout: str, stderr: str, returncode: int) -> str:
+    """The reason a FreeCAD run failed, from its output.
+
+    The macro's ``interlock-error:`` line when there is one, else the last line of stderr, else the last
+    stdout line that is not recompute progress (``(37 %)``), else the exit status.
+    """
+    lines = [line.strip() for line in re.split(r"[\r\n]+", stderr + "\n" + stdout)]
+    marked = [line[len(ERROR_PREFIX):].strip() for line in lines if line.startswith(ERROR_PREFIX)]
+    if marked:
+        return marked[-1]
+    for text in (stderr, stdout):
+        useful = [line.strip() for line in re.split(r"[\r\n]+", text) if not _PROGRESS.match(line)]
+        if useful:
+            return useful[-1]
+    return f"exit status {returncode}"
