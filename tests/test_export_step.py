@@ -179,3 +179,20 @@ def test_freecad_opens_the_assembly_as_valid_separate_solids(out_dir, puzzle, tm
     for a, b, common, distance in result["pairs"]:
         assert common == pytest.approx(0.0, abs=1e-6), (a, b)
         assert distance == pytest.approx(2 * CLEARANCE, rel=1e-6), (a, b)
+
+
+def test_header_names_interlock_and_stays_deterministic(out_dir, puzzle, solids, tmp_path, monkeypatch):
+    from interlock import __version__
+
+    text = (out_dir / "assembly.step").read_text()
+    header = text[: text.index("ENDSEC;")]
+    tool = f"interlock {__version__}"
+    assert f"FILE_NAME('interlock puzzle','2000-01-01T00:00:00',('{tool}'),('interlock')," in header
+    assert f"'Open CASCADE STEP processor','{tool}','');" in header
+    assert "'Author'" not in header and "build123d" not in header
+    monkeypatch.setenv("SOURCE_DATE_EPOCH", "1765843200")  # 2025-12-16 00:00 UTC
+    write_assembly_step(solids, tmp_path / "a.step", key=puzzle.key)
+    write_assembly_step(solids, tmp_path / "b.step", key=puzzle.key)
+    again = (tmp_path / "a.step").read_bytes()
+    assert again == (tmp_path / "b.step").read_bytes()
+    assert b"'2025-12-16T00:00:00'" in again[:600]

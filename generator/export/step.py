@@ -1,16 +1,24 @@
-"""STEP files of the eroded piece solids: one file per piece and one coloured, named assembly."""
+"""STEP files of the eroded piece solids: one file per piece and one coloured, named assembly.
+
+Colours are the one palette of :mod:`interlock.show.palette` (the pictures, viewer, 3MF, SCAD and FreeCAD
+use it too). The header's FILE_NAME names interlock and its version as author and originating system; its
+time stamp is fixed (or ``SOURCE_DATE_EPOCH`` when set), so the same solids give the same bytes.
+"""
 
 from __future__ import annotations
 
-import colorsys
 import io
+import os
 import re
+from datetime import datetime, timezone
 from collections.abc import Mapping
 from pathlib import Path
 
 from build123d import Color, Compound, Solid, export_step
 
+from .. import __version__
 from ..errors import OutputError
+from ..show.palette import piece_colors
 from ..puzzle import piece_filename, piece_label
 from .stl import PIECES_DIR
 
@@ -21,12 +29,26 @@ _TIMESTAMP = "2000-01-01T00:00:00"
 
 
 def default_piece_colors(piece_count: int) -> dict[int, tuple[float, float, float]]:
-    """Well-separated RGB colours (0..1) for pieces 1..K: hues spaced by the golden angle."""
-    colors = {}
-    for piece in range(1, piece_count + 1):
-        hue = ((piece - 1) * 0.381966) % 1.0
-        colors[piece] = colorsys.hsv_to_rgb(hue, 0.65, 0.9)
-    return colors
+    """Piece id -> RGB (0..1) for pieces 1..K: :func:`interlock.show.palette.piece_colors` as a mapping."""
+    return {piece: rgb for piece, rgb in enumerate(piece_colors(piece_count), start=1)}
+
+
+def _timestamp() -> str:
+    """The header time stamp: ``SOURCE_DATE_EPOCH`` (reproducible-build convention) when set, else fixed."""
+    epoch = os.environ.get("SOURCE_DATE_EPOCH", "").strip()
+    if epoch.isdigit():
+        return datetime.fromtimestamp(int(epoch), tz=timezone.utc).strftime("%Y-%m-%dT%H:%M:%S")
+    return _TIMESTAMP
+
+
+#: OCCT's FILE_NAME header entity (name, time stamp, author, organization, preprocessor, system, authorization).
+_FILE_NAME = re.compile(rb"FILE_NAME\('((?:[^']|'')*)',.*?\);", re.DOTALL)
+
+
+def _file_name(name: bytes) -> bytes:
+    tool = f"interlock {__version__}".encode()
+    return (b"FILE_NAME('%s','%s',('%s'),('interlock'),\n  'Open CASCADE STEP processor','%s','');"
+            % (name, _timestamp().encode(), tool, tool))
 
 
 def _labelled(solid: Solid, label: str, rgb: tuple[float, float, float] | None) -> Solid:
@@ -47,13 +69,14 @@ def _step_bytes(shape) -> bytes:
     """The STEP text of a shape or assembly, the same bytes for the same input in any process."""
     buf = io.BytesIO()
     export_step(shape, buf, timestamp=_TIMESTAMP)
+    data = _FILE_NAME.sub(lambda m: _file_name(m.group(1)), buf.getvalue(), count=1)
     counter = iter(range(1, 1 << 31))
 
     def renumber(m: re.Match) -> bytes:
         tail = re.sub(rb"\r?\n *", b"", m.group(1))
         return b"NEXT_ASSEMBLY_USAGE_OCCURRENCE('%d'%s);" % (next(counter), tail)
 
-    return _NAUO.sub(renumber, buf.getvalue())
+    return _NAUO.sub(renumber, data)
 
 
 def _write(shape, path: Path) -> None:
