@@ -69,3 +69,41 @@ def layered_bar(layers: int = 100, pitch: float = 2.0) -> Puzzle:
         labels[j + 1][corner] = j + 1
     steps = tuple(DisassemblyStep(p, "+x") for p in range(1, layers))
     return Puzzle(labels=labels, pitch=pitch, origin=np.zeros(3), disassembly=steps)
+
+
+def prusa_slice(path, plate: tuple[float, float], out_dir) -> tuple[str, tuple[float, float, float, float]]:
+    """Slice ``path`` with PrusaSlicer's default configuration on a ``plate`` bed (skip when it is absent).
+
+    Returns PrusaSlicer's output and the (min x, max x, min y, max y) of every extruding move in the G-code,
+    skirt included. Asserts that it exited 0 and printed no warning or error.
+    """
+    import re
+    import subprocess
+    from pathlib import Path
+
+    slicer = require_program("prusa-slicer")
+    w, d = plate
+    gcode = Path(out_dir) / (Path(path).stem + ".gcode")
+    proc = subprocess.run([slicer, "--export-gcode", "--bed-shape", f"0x0,{w:g}x0,{w:g}x{d:g},0x{d:g}",
+                           "-o", str(gcode), str(path)], capture_output=True, text=True, timeout=600,
+                          stdin=subprocess.DEVNULL)
+    log = proc.stdout + proc.stderr
+    assert proc.returncode == 0 and gcode.is_file(), log
+    for word in ("warning", "error", "empty layer", "outside"):
+        assert word not in log.lower(), log
+    xs, ys = [], []
+    x = y = None
+    number = r"(-?\d+(?:\.\d*)?)"
+    for line in gcode.read_text().splitlines():
+        if not line.startswith("G1 "):
+            continue
+        mx, my, me = (re.search(axis + number, line) for axis in (r" X", r" Y", r" E"))
+        if mx:
+            x = float(mx.group(1))
+        if my:
+            y = float(my.group(1))
+        if me and float(me.group(1)) > 0 and (mx or my) and x is not None and y is not None:
+            xs.append(x)
+            ys.append(y)
+    assert xs, "no extrusion in the G-code"
+    return log, (min(xs), max(xs), min(ys), max(ys))

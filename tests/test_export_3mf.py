@@ -11,7 +11,7 @@ import pytest
 import trimesh
 from lxml import etree
 
-from export_fixtures import cup_and_plug, require_program, three_piece_cube
+from export_fixtures import cup_and_plug, prusa_slice, require_program, three_piece_cube
 from interlock.solids.erosion import eroded_volume, piece_mesh
 from interlock.export.threemf import plate_paths, write_plate_3mf
 from interlock.solids.plate import layout_plates
@@ -46,7 +46,7 @@ def test_one_plate_with_named_pieces_on_the_plate(tmp_path):
     meshes = meshes_of(puzzle)
     layout = layout_plates(meshes)
     paths = write_plate_3mf(meshes, layout, tmp_path / "plate.3mf")
-    assert paths == [tmp_path / "plate.3mf"]
+    assert paths == [tmp_path / "plate-1.3mf"]
     objects = read_objects(paths[0])
     assert [name for name, _ in objects] == ["piece-01 (key)", "piece-02", "piece-03"]
     for piece, (name, mesh) in enumerate(objects, start=1):
@@ -68,36 +68,40 @@ def test_bytes_are_reproducible(tmp_path):
     a = write_plate_3mf(meshes, layout, tmp_path / "a" / "plate.3mf")[0].read_bytes()
     b = write_plate_3mf(meshes, layout, tmp_path / "b" / "plate.3mf")[0].read_bytes()
     assert a == b
-    with zipfile.ZipFile(tmp_path / "a" / "plate.3mf") as archive:
+    with zipfile.ZipFile(tmp_path / "a" / "plate-1.3mf") as archive:
         assert {info.date_time for info in archive.infolist()} == {(1980, 1, 1, 0, 0, 0)}
 
 
 def test_several_plates_give_several_files(tmp_path):
     puzzle = three_piece_cube()
     meshes = meshes_of(puzzle)
-    layout = layout_plates(meshes, plate=(32.0, 32.0))
+    layout = layout_plates(meshes, plate=(32.0, 32.0), margin=0.0)
     paths = write_plate_3mf(meshes, layout, tmp_path / "plate.3mf")
     assert paths == plate_paths(tmp_path / "plate.3mf", 3)
-    assert [p.name for p in paths] == ["plate.3mf", "plate-2.3mf", "plate-3.3mf"]
+    assert [p.name for p in paths] == ["plate-1.3mf", "plate-2.3mf", "plate-3.3mf"]
     names = sorted(name for p in paths for name, _ in read_objects(p))
     assert names == ["piece-01 (key)", "piece-02", "piece-03"]
 
 
 @pytest.mark.external
-def test_prusa_slicer_slices_the_plate(tmp_path):
-    slicer = require_program("prusa-slicer")
+def test_prusa_slicer_slices_every_plate_with_the_skirt_on_the_bed(tmp_path):
+    """Default PrusaSlicer settings (1 skirt loop 6 mm out) on a small bed: with the default margin every
+    extruded move of every plate stays on the bed; without a margin the skirt leaves it (the check bites)."""
+    require_program("prusa-slicer")
     puzzle = three_piece_cube()
     meshes = meshes_of(puzzle)
-    layout = layout_plates(meshes)
-    path = write_plate_3mf(meshes, layout, tmp_path / "plate.3mf")[0]
-    gcode = tmp_path / "plate.gcode"
-    proc = subprocess.run([slicer, "--export-gcode", "--bed-shape", "0x0,220x220", "-o", str(gcode), str(path)],
-                          capture_output=True, text=True, timeout=300)
-    log = proc.stdout + proc.stderr
-    assert proc.returncode == 0, log
-    assert gcode.is_file() and gcode.stat().st_size > 1000
-    for word in ("warning", "error", "empty layer"):
-        assert word not in log.lower(), log
+    bed = (70.0, 40.0)
+    layout = layout_plates(meshes, plate=bed, gap=2.0)
+    assert layout.warnings == ()
+    paths = write_plate_3mf(meshes, layout, tmp_path / "plate.3mf")
+    assert [p.name for p in paths] == [f"plate-{i}.3mf" for i in range(1, layout.plate_count + 1)]
+    for path in paths:
+        _, (x0, x1, y0, y1) = prusa_slice(path, bed, tmp_path)
+        assert 0.0 <= x0 and x1 <= bed[0] and 0.0 <= y0 and y1 <= bed[1], (path.name, x0, x1, y0, y1)
+    tight = layout_plates(meshes, plate=bed, gap=2.0, margin=0.0)
+    path = write_plate_3mf(meshes, tight, tmp_path / "tight" / "plate.3mf")[0]
+    _, (x0, x1, y0, y1) = prusa_slice(path, bed, tmp_path / "tight")
+    assert x0 < 0.0 or y0 < 0.0 or x1 > bed[0] or y1 > bed[1]
 
 
 @pytest.mark.external

@@ -41,9 +41,13 @@ _ZIP_TIME = (1980, 1, 1, 0, 0, 0)
 
 
 def plate_paths(path: Path | str, plate_count: int) -> list[Path]:
-    """``plate.3mf``, ``plate-2.3mf``, ``plate-3.3mf``, ... for ``plate_count`` plates starting at ``path``."""
+    """``plate-1.3mf``, ``plate-2.3mf``, ... for ``plate_count`` plates, named after ``path`` (``plate.3mf``).
+
+    Every plate is numbered, also the only one, so the names do not change with the plate count. (PrusaSlicer
+    has one bed per project, so each plate is its own file.)
+    """
     path = Path(path)
-    return [path if i == 0 else path.with_name(f"{path.stem}-{i + 1}{path.suffix}") for i in range(plate_count)]
+    return [path.with_name(f"{path.stem}-{i + 1}{path.suffix}") for i in range(plate_count)]
 
 
 def _fmt(value: float) -> str:
@@ -94,7 +98,7 @@ def _write_zip(path: Path, members: list[tuple[str, str]]) -> None:
 
 
 def write_plate_3mf(meshes: Mapping[int, object], layout: PlateLayout, path: Path | str) -> list[Path]:
-    """Write one 3MF per plate (``plate.3mf``, ``plate-2.3mf``, ...) and return the paths written.
+    """Write one 3MF per plate (``plate-1.3mf``, ``plate-2.3mf``, ... beside ``path``) and return the paths.
 
     ``meshes`` maps piece id -> watertight trimesh in model coordinates (the frame the layout was computed
     in); every piece of the layout must have a mesh.
