@@ -39,7 +39,7 @@ example:
   Cuts bunny.stl, scaled to 120 mm along its longest side, into a 12-cell-long voxel grid and then into
   10 pieces that come apart in one order only, the key (piece 1) first, sliding up. Writes
   outputs/bunny/: puzzle.json, pieces/piece-NN.stl and .step, assembly.step, puzzle.scad (pitch and
-  clearance are live variables), puzzle_freecad.py, plate.3mf (ready to slice), pictures, viewer.html
+  clearance are live variables), puzzle_freecad.py, plate-1.3mf (ready to slice), pictures, viewer.html
   and report.md. Without MODEL it uses the built-in demo model.
 """
 
@@ -109,6 +109,8 @@ def build_parser() -> argparse.ArgumentParser:
                       help="comma list of stl,step,scad,3mf,freecad,fcstd,xmpuzzle,puzzlecad or 'all' "
                            "(default stl,step,scad,3mf,freecad)")
     make.add_argument("--plate", type=_plate, default=(220.0, 220.0), help="print plate WxD in mm (default 220x220)")
+    make.add_argument("--plate-margin", type=float, default=None, metavar="MM",  # print-cad
+                      help="free border kept on every side of the plate, so a skirt stays on the bed (default 8)")
     make.add_argument("--out", "-o", type=Path, default=None, help="output folder (default outputs/<model name>)")
     make.add_argument("--force", "-f", action="store_true", help="replace an existing output folder")
     make.add_argument("--no-render", action="store_true", help="skip pictures and the 3D viewer")
@@ -231,7 +233,7 @@ def _cmd_make(args: argparse.Namespace) -> int:
         pitch=args.pitch, clearance=args.clearance, size=args.size, seed=args.seed, beta=args.beta,
         key_direction=args.key_direction, time_limit=args.time_limit,
         formats=parse_formats(args.formats) if args.formats else DEFAULT_FORMATS,
-        plate=args.plate, render=not args.no_render, force=args.force, max_memory_mb=args.max_memory)
+        plate=args.plate, plate_margin=MakeOptions.plate_margin if args.plate_margin is None else args.plate_margin, render=not args.no_render, force=args.force, max_memory_mb=args.max_memory)
     if options.max_memory_mb is not None:
         check_options(options)  # refuse bad options before touching the limits
         _preload_stages(options.formats, options.render)

@@ -21,6 +21,7 @@ import numpy as np
 from . import __version__
 from .errors import BadInputError, OutputError, UnreachableError
 from .puzzle import DIRECTION_NAMES, Puzzle, VoxelGrid
+from .solids.plate import DEFAULT_MARGIN  # print-cad
 
 #: Every output format, and the ones written by default.
 ALL_FORMATS = ("stl", "step", "scad", "3mf", "freecad", "fcstd", "xmpuzzle", "puzzlecad")
@@ -46,6 +47,7 @@ class MakeOptions:
     time_limit: float = 120.0
     formats: tuple[str, ...] = DEFAULT_FORMATS
     plate: tuple[float, float] = (220.0, 220.0)
+    plate_margin: float = DEFAULT_MARGIN  # print-cad: free border kept on every side of the bed (mm)
     render: bool = True
     force: bool = False
     max_memory_mb: float | None = None
@@ -58,6 +60,7 @@ class WrittenPieces:
     files: dict[int, dict[str, str]]
     volumes: dict[int, float]
     meshes: dict[int, object]
+    plates: dict | None = None  # print-cad: interlock.solids.plate.layout_summary of the plate layout
 
 
 @dataclass
@@ -113,6 +116,9 @@ def check_options(options: MakeOptions) -> None:
     if not (np.isfinite(options.plate).all() and min(options.plate) > 0):
         raise BadInputError(f"--plate {options.plate[0]:g}x{options.plate[1]:g} must be positive millimetres, "
                             f"e.g. 220x220")
+    if not (np.isfinite(options.plate_margin) and 0 <= options.plate_margin < min(options.plate) / 2):  # print-cad
+        raise BadInputError(f"--plate-margin {options.plate_margin:g} must be 0 or more and less than half the plate "
+                            f"(default {DEFAULT_MARGIN:g} mm)")
     if options.seed < 0:
         raise BadInputError(f"--seed {options.seed} must be 0 or more")
     if options.max_memory_mb is not None and not (np.isfinite(options.max_memory_mb) and options.max_memory_mb > 0):
@@ -464,11 +470,14 @@ def write_outputs(puzzle: Puzzle, grid: VoxelGrid, loaded, options: MakeOptions,
     if "3mf" in formats or "scad" in formats:
         from .solids.plate import layout_plates
         with watch.stage("export 3mf"):
-            layout = layout_plates(meshes, plate=options.plate)
+            layout = layout_plates(meshes, plate=options.plate, margin=options.plate_margin)  # print-cad
+    plates = None
     if "3mf" in formats:
         from .export.threemf import write_plate_3mf
+        from .solids.plate import layout_summary
         with watch.stage("export 3mf"):
-            write_plate_3mf(meshes, layout, work / "plate.3mf")
+            paths = write_plate_3mf(meshes, layout, work / "plate.3mf")
+            plates = layout_summary(layout, [p.relative_to(work).as_posix() for p in paths])  # print-cad
     if "scad" in formats:
         from .export.scad import write_scad
         with watch.stage("export scad"):
@@ -499,7 +508,7 @@ def write_outputs(puzzle: Puzzle, grid: VoxelGrid, loaded, options: MakeOptions,
     }
     document = puzzle_document(puzzle, options.clearance, source, piece_files, volumes, extra=extra)
     write_puzzle_json(work / "puzzle.json", document)
-    return WrittenPieces(files=piece_files, volumes=volumes, meshes=meshes)
+    return WrittenPieces(files=piece_files, volumes=volumes, meshes=meshes, plates=plates)
 
 
 def build_summary(puzzle: Puzzle, grid: VoxelGrid, loaded, options: MakeOptions, checks, watch: Stopwatch,
@@ -544,6 +553,8 @@ def write_summary_files(summary: dict, work: Path, options: MakeOptions, puzzle:
             bar.close()
             write_viewer(meshes, puzzle, work / "viewer.html")
         summary["images"] = [Path(p).name for p in images]
+    if written.plates is not None:  # print-cad
+        summary["plates"] = written.plates
     summary["timings"] = dict(watch.seconds)
     summary["files"] = sorted(p.relative_to(work).as_posix() for p in work.rglob("*") if p.is_file())
     try:

@@ -221,3 +221,11 @@ def test_failure_detail_skips_progress_lines():
     assert failure_detail(stdout, "Exception: boom\n", 1) == "Exception: boom"
     assert failure_detail(stdout + "saved nothing\n\t(100 %)\n", "", 1) == "saved nothing"
     assert failure_detail("\t(100 %)\n", "", 7) == "exit status 7"
+
+
+def test_box_count_sets_the_timeout():
+    from interlock.solids.erosion import eroded_boxes
+
+    puzzle = layered_bar(100)
+    expected = sum(len(eroded_boxes(puzzle.piece_voxels(p)).lo_cell) for p in range(1, 101))
+    assert export_freecad.macro_box_count(macro_source(puzzle, CLEARANCE)) == expected > 100

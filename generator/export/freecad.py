@@ -30,7 +30,7 @@ from .scad import render_template
 from ..show.palette import piece_colors
 from ..puzzle import Puzzle, piece_label, piece_stem
 
-__all__ = ["macro_source", "write_freecad_macro", "build_fcstd", "failure_detail", "freecad_command", "MISSING_FREECAD"]
+__all__ = ["macro_source", "write_freecad_macro", "build_fcstd", "failure_detail", "macro_box_count", "freecad_command", "MISSING_FREECAD"]
 
 MISSING_FREECAD = "FreeCAD is not installed (freecadcmd not found); install it or drop fcstd from --formats"
 #: Environment variable through which the macro learns where to save the document.
@@ -92,13 +92,33 @@ def freecad_command() -> str | None:
     return shutil.which("freecadcmd") or shutil.which("FreeCADCmd")
 
 
-def build_fcstd(macro_path: Path | str, timeout: float = 600.0) -> Path:
+#: Seconds allowed per FreeCAD box on top of :data:`BASE_TIMEOUT`: FreeCAD 0.20 fuses and refines about 25
+#: boxes per CPU second (100-piece cube 25^3: 6456 boxes, 5 CPU minutes), ten times that leaves room for a
+#: slow or busy machine.
+SECONDS_PER_BOX = 0.4
+#: Seconds allowed for FreeCAD to start, save and for a puzzle of a few boxes.
+BASE_TIMEOUT = 600.0
+
+
+def macro_box_count(source: str) -> int:
+    """The number of boxes in a macro's PIECES table (one per line that starts with ``((``)."""
+    return sum(1 for line in source.splitlines() if line.lstrip().startswith("(("))
+
+
+def build_fcstd(macro_path: Path | str, timeout: float | None = None) -> Path:
     """Run the macro through ``freecadcmd`` and return the ``puzzle.FCStd`` saved next to it.
 
+    ``timeout`` (seconds) defaults to :data:`BASE_TIMEOUT` plus :data:`SECONDS_PER_BOX` per box of the macro.
     Raises :class:`BadInputError` when FreeCAD is missing and :class:`OutputError` when the macro fails
-    (with the last line FreeCAD printed).
+    (with the reason it printed, see :func:`failure_detail`) or runs out of time.
     """
     macro_path = Path(macro_path).resolve()
+    if timeout is None:
+        try:
+            boxes = macro_box_count(macro_path.read_text(encoding="utf-8"))
+        except OSError as err:
+            raise OutputError(f"cannot read {macro_path}: {err.strerror or err}") from err
+        timeout = BASE_TIMEOUT + SECONDS_PER_BOX * boxes
     command = freecad_command()
     if command is None:
         raise BadInputError(MISSING_FREECAD)

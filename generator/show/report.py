@@ -128,6 +128,36 @@ def _piece_rows(pieces: Sequence[Mapping]) -> list[list[str]]:
              _direction(p.get("direction")), " ".join(str(n) for n in p.get("neighbours", []))] for p in pieces]
 
 
+def plate_digest(plates: Mapping) -> str:
+    """One line on the print plates: count, files, tallest piece, pieces that need support."""
+    pieces = plates.get("pieces") or []
+    tall = max(pieces, key=lambda p: p["height"]) if pieces else None
+    supported = [p for p in pieces if p["support"] > 0]
+    files = plates.get("files") or []
+    text = f"plates: {plates.get('plates', 0)} of {plates['plate'][0]:g} x {plates['plate'][1]:g} mm"
+    text += f" ({', '.join(files)})" if files else ""
+    if tall is not None:
+        text += f", tallest piece {tall['id']} at {tall['height']:.1f} mm"
+    text += f", {len(supported)} piece(s) need support" if supported else ", no piece needs support"
+    return text
+
+
+def _plate_lines(plates: Mapping | None) -> list[str]:
+    """The report's print-plate section (see interlock.solids.plate.layout_summary for the keys)."""
+    if not plates:
+        return []
+    lines = ["## Print plates", "", plate_digest(plates) + f"; margin {float(plates['margin']):g} mm, "
+             f"gap {float(plates['gap']):g} mm. Each piece rests on its cheapest face: least unsupported area, "
+             "then lowest, then largest contact.", ""]
+    lines += [f"- **warning** {w}" for w in plates.get("warnings") or []]
+    if plates.get("warnings"):
+        lines.append("")
+    rows = [[str(p["id"]), str(p["plate"]), f"{p['height']:.1f}", f"{p['support']:.1f}", f"{p['contact']:.1f}"]
+            for p in plates.get("pieces") or []]
+    lines += _md_table(["piece", "plate", "height mm", "support mm^2", "contact mm^2"], rows, "rrrrr") + [""]
+    return lines
+
+
 def report_markdown(summary: Mapping, out_dir: Path = Path(".")) -> str:
     """The report as Markdown text (see :func:`write_report`)."""
     out_dir = Path(out_dir)
@@ -177,6 +207,7 @@ def report_markdown(summary: Mapping, out_dir: Path = Path(".")) -> str:
         lines += ["## Pieces", "", "Numbered in removal order: piece 1 is the key, the last piece stays.", ""]
         lines += _md_table(["piece", "voxels", "volume mm^3", "direction", "neighbours"], _piece_rows(pieces),
                            "rrrll") + [""]
+    lines += _plate_lines(summary.get("plates"))
     checks = summary.get("verification") or []
     if checks:
         passed = sum(1 for c in checks if c.get("ok"))
@@ -241,6 +272,10 @@ def summary_table(summary: Mapping) -> str:
         ratio = fill_ratio(grid)
         lines.append(f"grid: {'x'.join(str(n) for n in grid['shape'])} cells of {float(grid['pitch']):.4g} mm, "
                      f"{grid.get('voxels')} voxels" + (f", fill {ratio:.3f} of the mesh volume" if ratio else ""))
+    plates = summary.get("plates")
+    if plates:
+        lines.append(plate_digest(plates))
+        lines += [f"warning: {w}" for w in plates.get("warnings") or []]
     timings = summary.get("timings") or {}
     if timings:
         stages = ", ".join(f"{name} {float(t):.2f}" for name, t in timings.items())
