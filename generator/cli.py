@@ -139,6 +139,10 @@ def build_parser() -> argparse.ArgumentParser:
                            formatter_class=argparse.RawDescriptionHelpFormatter, parents=[common])
     bench.add_argument("--quick", action="store_true", help="one small case of each kind (under a minute)")
     bench.add_argument("--out", type=Path, default=Path("outputs/bench"))
+    from .export import coupon  # print-cad: the clearance coupon subcommand (logic in export/coupon.py)
+    coupon.add_arguments(sub.add_parser("coupon", help=coupon.HELP, description=coupon.DESCRIPTION,
+                                        epilog=coupon.EPILOG, parents=[common],
+                                        formatter_class=argparse.RawDescriptionHelpFormatter), _plate)
     return parser
 
 
@@ -371,8 +375,13 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return run_bench(quick=args.quick, out_dir=args.out)
 
 
+def _cmd_coupon(args: argparse.Namespace) -> int:  # print-cad
+    from .export.coupon import run
+    return run(args)
+
+
 COMMANDS = {"make": _cmd_make, "verify": _cmd_verify, "render": _cmd_render, "view": _cmd_view,
-            "bench": _cmd_bench}
+            "bench": _cmd_bench, "coupon": _cmd_coupon}
 
 
 def _one_line(text: object, limit: int = 200) -> str:

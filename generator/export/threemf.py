@@ -20,7 +20,7 @@ from ..show.palette import piece_colors_uint8
 from ..puzzle import piece_label
 from ..solids.plate import PlateLayout
 
-__all__ = ["write_plate_3mf", "plate_paths"]
+__all__ = ["write_plate_3mf", "write_objects_3mf", "plate_paths"]
 
 _CONTENT_TYPES = (
     '<?xml version="1.0" encoding="UTF-8"?>\n'
@@ -97,6 +97,26 @@ def _write_zip(path: Path, members: list[tuple[str, str]]) -> None:
             archive.writestr(info, text.encode("utf-8"))
 
 
+def write_objects_3mf(objects: list[tuple[str, np.ndarray, np.ndarray, np.ndarray]], path: Path | str,
+                      title: str) -> Path:
+    """Write one 3MF of ``(name, vertices (n, 3) mm, faces (m, 3), rgb uint8 (3,))`` objects, as placed.
+
+    Raises :class:`OutputError` when the file cannot be written.
+    """
+    out = Path(path)
+    members = [
+        ("[Content_Types].xml", _CONTENT_TYPES),
+        ("_rels/.rels", _RELS),
+        ("3D/3dmodel.model", _model_xml(objects, title)),
+    ]
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        _write_zip(out, members)
+    except OSError as err:
+        raise OutputError(f"cannot write {out}: {err.strerror or err}") from err
+    return out
+
+
 def write_plate_3mf(meshes: Mapping[int, object], layout: PlateLayout, path: Path | str) -> list[Path]:
     """Write one 3MF per plate (``plate-1.3mf``, ``plate-2.3mf``, ... beside ``path``) and return the paths.
 
@@ -116,15 +136,5 @@ def write_plate_3mf(meshes: Mapping[int, object], layout: PlateLayout, path: Pat
             objects.append((piece_label(placement.piece, count), moved, np.asarray(mesh.faces, dtype=np.int64),
                             colors[placement.piece - 1]))
         title = f"Interlock puzzle, plate {plate_index + 1} of {layout.plate_count}"
-        members = [
-            ("[Content_Types].xml", _CONTENT_TYPES),
-            ("_rels/.rels", _RELS),
-            ("3D/3dmodel.model", _model_xml(objects, title)),
-        ]
-        try:
-            out.parent.mkdir(parents=True, exist_ok=True)
-            _write_zip(out, members)
-        except OSError as err:
-            raise OutputError(f"cannot write {out}: {err.strerror or err}") from err
-        written.append(out)
+        written.append(write_objects_3mf(objects, out, title))
     return written
