@@ -191,3 +191,13 @@ def test_layout_summary_reports_height_and_support():
     for entry in summary["pieces"]:
         placement = layout.placement(entry["id"])
         assert entry["height"] == round(placement.height, 3) and entry["support"] == round(placement.support, 2)
+
+
+def test_support_of_an_overhanging_arm():
+    """An L of three cells standing on its foot: the arm's underside needs support, p (p - 2c) (it reaches back
+    over the foot's inset side by c); lying on its side the L needs none, so that is how it is placed."""
+    mesh = meshes_of(single_piece([(0, 0, 0), (0, 0, 1), (1, 0, 1)]))[1]
+    c, p = CLEARANCE, 10.0
+    assert support_area(mesh, np.array([0, 0, -1])) == pytest.approx(p * (p - 2 * c), rel=1e-9)
+    placement = layout_plates({1: mesh}).placement(1)
+    assert placement.support == 0.0 and placement.height == pytest.approx(p - 2 * c)
