@@ -467,7 +467,7 @@ def write_outputs(puzzle: Puzzle, grid: VoxelGrid, loaded, options: MakeOptions,
                 piece_files[piece]["step"] = path.relative_to(work).as_posix()
             write_assembly_step(solids, work / "assembly.step", puzzle.key)
     layout = None
-    if "3mf" in formats or "scad" in formats:
+    if "3mf" in formats or "scad" in formats or "puzzlecad" in formats:  # print-cad: puzzlecad too
         from .solids.plate import layout_plates
         with watch.stage("export 3mf"):
             layout = layout_plates(meshes, plate=options.plate, margin=options.plate_margin)  # print-cad
@@ -496,7 +496,8 @@ def write_outputs(puzzle: Puzzle, grid: VoxelGrid, loaded, options: MakeOptions,
             if "xmpuzzle" in formats:
                 write_xmpuzzle(puzzle, work / "puzzle.xmpuzzle")
             if "puzzlecad" in formats:
-                write_puzzlecad_scad(puzzle, work / "puzzlecad.scad", clearance=options.clearance)
+                write_puzzlecad_scad(puzzle, work / "puzzlecad.scad", clearance=options.clearance,
+                                     layout=layout)  # print-cad
     source = {"file": loaded.source_file, "sha256": loaded.sha256}
     if loaded.source_file is None:
         source["builtin"] = loaded.name

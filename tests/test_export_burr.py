@@ -103,3 +103,28 @@ def test_puzzlecad_round_trip(name, tmp_path):
 def test_puzzlecad_without_clearance_leaves_inset_default(tmp_path):
     text = write_puzzlecad_scad(three_piece_cube(), tmp_path / "p.scad").read_text()
     assert "// $burr_inset" in text and "\n$burr_inset" not in text
+
+
+def test_puzzlecad_follows_the_plate_layout(tmp_path):
+    from interlock.export.scad import piece_meshes
+    from interlock.solids.plate import layout_plates
+
+    puzzle = three_piece_cube()
+    layout = layout_plates(piece_meshes(puzzle, 0.1), plate=(60.0, 60.0), gap=2.0, margin=8.0)
+    assert layout.plate_count == 2
+    text = write_puzzlecad_scad(puzzle, tmp_path / "p.scad", clearance=0.1, layout=layout).read_text()
+    assert "$plate_width = 44;" in text and "plate = 1;" in text
+    assert "if (plate == 1) plate_1();" in text and "if (plate == 2) plate_2();" in text
+    for plate in range(layout.plate_count):
+        start = text.index(f"module plate_{plate + 1}() burr_plate([")
+        body = text[start:text.index("]);", start)]
+        specs = re.findall(r"\[((?:\"[x.|]*\"(?:, )?)+)\]", body)
+        pieces = layout.on_plate(plate)
+        assert len(specs) == len(pieces)
+        for placement, spec in zip(pieces, specs):
+            cells = decode_puzzlecad(re.findall(r"\"([x.|]*)\"", spec))
+            turned = puzzle.piece_voxels(placement.piece) @ placement.rotation.T
+            assert cells == normalized(turned)
+            # the print orientation: as tall as the layout says (cells times pitch, less 2 c)
+            height = max(z for _, _, z in cells) + 1
+            assert height * puzzle.pitch - 0.2 == pytest.approx(placement.height)

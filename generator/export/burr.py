@@ -6,7 +6,12 @@ every piece once to build the result shape (the assembled puzzle). Loading it in
 re-solve the assembly and search its disassemblies independently.
 
 puzzlecad describes a piece as a list of strings, one per z layer (bottom first); each string holds the rows
-along y joined by ``|`` and each row one character per cell along x (``x`` filled, ``.`` empty).
+along y joined by ``|`` and each row one character per cell along x (``x`` filled, ``.`` empty). The file
+needs the puzzlecad OpenSCAD library (MIT, https://github.com/aaron-siegel/puzzlecad: put ``puzzlecad.scad``
+and its ``puzzlecad/`` folder in an OpenSCAD library folder). Given the print-plate layout, the file holds one
+``burr_plate`` per plate of that layout (``plate = 1;`` picks which is shown), each piece turned into the
+layout's print orientation (an exact rotation of its cells) and ``$plate_width`` set to the plate width less
+the margin; puzzlecad arranges the pieces of each plate in rows itself.
 """
 
 from __future__ import annotations
@@ -28,6 +33,7 @@ __all__ = [
     "write_xmpuzzle",
     "puzzlecad_layers",
     "puzzlecad_source",
+    "rotated_mask",
     "write_puzzlecad_scad",
 ]
 
@@ -105,8 +111,33 @@ def puzzlecad_layers(mask: np.ndarray) -> list[str]:
     ]
 
 
-def puzzlecad_source(puzzle: Puzzle, clearance: float | None = None) -> str:
-    """The puzzlecad file: one ``burr_plate`` with every piece, cropped to its own bounding box."""
+def rotated_mask(cells: np.ndarray, rotation: np.ndarray) -> np.ndarray:
+    """The boolean mask of ``cells`` (n, 3) turned by an integer ``rotation``, cropped to its bounding box."""
+    turned = np.asarray(cells, dtype=np.int64) @ np.asarray(rotation, dtype=np.int64).T
+    turned -= turned.min(axis=0)
+    mask = np.zeros(tuple(turned.max(axis=0) + 1), dtype=bool)
+    mask[tuple(turned.T)] = True
+    return mask
+
+
+def _spec_lines(entries: list[tuple[list[str], str]], indent: str) -> list[str]:
+    """``[ "layer", ... ],  // label`` lines, commas before the comments."""
+    out = []
+    for i, (layers, label) in enumerate(entries):
+        comma = "," if i < len(entries) - 1 else ""
+        out.append(f"{indent}[" + ", ".join(f'"{s}"' for s in layers) + f"]{comma}  // {label}")
+    return out
+
+
+def puzzlecad_source(puzzle: Puzzle, clearance: float | None = None, layout=None) -> str:
+    """The puzzlecad file: every piece cropped to its own bounding box.
+
+    Without ``layout`` one ``burr_plate`` holds every piece as it lies in the model. With a
+    :class:`interlock.solids.plate.PlateLayout` there is one ``burr_plate`` per plate, pieces in their print
+    orientation, ``$plate_width`` = plate width - 2 margin (module notes).
+    """
+    if layout is not None and layout.placements:
+        return _puzzlecad_plates(puzzle, clearance, layout)
     count = puzzle.piece_count
     lines = [
         "// Interlock puzzle for puzzlecad: needs puzzlecad.scad (the puzzlecad library) on the OpenSCAD path.",
@@ -131,8 +162,38 @@ def puzzlecad_source(puzzle: Puzzle, clearance: float | None = None) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_puzzlecad_scad(puzzle: Puzzle, path: Path | str, clearance: float | None = None) -> Path:
-    """Write the puzzlecad ``.scad`` file and return its path."""
+def _puzzlecad_plates(puzzle: Puzzle, clearance: float | None, layout) -> str:
+    count = puzzle.piece_count
+    width = layout.plate_size[0] - 2 * layout.margin
+    lines = [
+        "// Interlock puzzle for puzzlecad: needs the puzzlecad OpenSCAD library (MIT,",
+        "// https://github.com/aaron-siegel/puzzlecad): put puzzlecad.scad and its puzzlecad/ folder in an",
+        "// OpenSCAD library folder (Help > Show Library Folder in OpenSCAD).",
+        f"// Written by interlock {__version__}: {count} pieces in removal order (piece 1 is the key), on "
+        f"{layout.plate_count} plate(s) of {layout.plate_size[0]:g} x {layout.plate_size[1]:g} mm, each piece turned "
+        "to its print orientation.",
+        "// One cell is $burr_scale mm; puzzlecad insets every face by $burr_inset mm (our clearance).",
+        "include <puzzlecad.scad>",
+        "",
+        f"$burr_scale = {puzzle.pitch:g};",
+        f"$burr_inset = {clearance:g};" if clearance is not None else "// $burr_inset = <clearance>;",
+        f"$plate_width = {width:g};  // the plate width less the {layout.margin:g} mm margin on both sides",
+        "",
+        f"plate = 1;  // which plate to render, 1 to {layout.plate_count}",
+        "",
+    ]
+    for plate in range(layout.plate_count):
+        entries = [(puzzlecad_layers(rotated_mask(puzzle.piece_voxels(p.piece), p.rotation)),
+                    piece_label(p.piece, count)) for p in layout.on_plate(plate)]
+        lines.append(f"module plate_{plate + 1}() burr_plate([")
+        lines += _spec_lines(entries, "    ")
+        lines += ["]);", ""]
+    lines += [f"if (plate == {i + 1}) plate_{i + 1}();" for i in range(layout.plate_count)]
+    return "\n".join(lines) + "\n"
+
+
+def write_puzzlecad_scad(puzzle: Puzzle, path: Path | str, clearance: float | None = None, layout=None) -> Path:
+    """Write the puzzlecad ``.scad`` file (see :func:`puzzlecad_source`) and return its path."""
     path = Path(path)
-    _write(path, puzzlecad_source(puzzle, clearance).encode("utf-8"))
+    _write(path, puzzlecad_source(puzzle, clearance, layout).encode("utf-8"))
     return path
