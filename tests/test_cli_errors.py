@@ -267,6 +267,7 @@ def model(tmp_path) -> Path:
     (["--time-limit", "nan"], "--time-limit nan must be a positive number of seconds"),
     (["--time-limit", "0"], "--time-limit 0 must be a positive number of seconds"),
     (["--plate", "nanx200"], "--plate nanx200 must be positive millimetres, e.g. 220x220"),
+    (["--plate-margin", "150"], "--plate-margin 150 must be 0 or more and less than half the plate (default 8 mm)"),
     (["--key-direction", "up"], "--key-direction 'up': use one of +x -x +y -y +z -z"),
     (["--max-memory", "0"], "--max-memory 0 must be a positive number of megabytes"),
     (["--pitch", "2", "--clearance", "0.5"], "--clearance 0.5 mm is not below a quarter of --pitch 2 mm; use a "

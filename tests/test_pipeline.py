@@ -89,8 +89,11 @@ def test_clearance_too_large_for_the_pitch_names_the_size(tmp_path: Path, capsys
 def test_default_model_makes_all_default_formats(tmp_path: Path) -> None:
     result = make_puzzle(MakeOptions(out=tmp_path / "demo", render=False))
     names = {p.name for p in (tmp_path / "demo").iterdir()}
-    assert {"puzzle.json", "assembly.step", "puzzle.scad", "plate.3mf", "puzzle_freecad.py", "pieces",
+    assert {"puzzle.json", "assembly.step", "puzzle.scad", "plate-1.3mf", "puzzle_freecad.py", "pieces",
             "report.md"} <= names
+    plates = result.summary["plates"]  # print plates: files, margin, per-piece height and support
+    assert plates["files"] == ["plate-1.3mf"] and plates["margin"] == 8.0
+    assert [p["id"] for p in plates["pieces"]] == list(range(1, 7)) and all(p["height"] > 0 for p in plates["pieces"])
     assert len(list((tmp_path / "demo" / "pieces").glob("*.step"))) == result.puzzle.piece_count == 6
     assert result.summary["grid"]["voxels"] == int((result.puzzle.labels > 0).sum())
     assert all(v["ok"] for v in result.summary["verification"])
