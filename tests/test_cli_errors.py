@@ -495,7 +495,7 @@ def test_every_help_text_has_an_example():
     parser = build_parser()
     assert "example:\n  interlock make" in parser.format_help()
     sub = next(a for a in parser._actions if a.dest == "command")  # argparse keeps subparsers here
-    assert sorted(sub.choices) == ["bench", "make", "render", "verify", "view"]
+    assert sorted(sub.choices) == ["bench", "coupon", "make", "render", "verify", "view"]
     for name, command in sub.choices.items():
         assert f"example:\n  interlock {name}" in command.format_help(), name
 

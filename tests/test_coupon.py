@@ -7,12 +7,11 @@ import zipfile
 import numpy as np
 import pytest
 import trimesh
-
 from conftest import one_line, run_cli
 from export_fixtures import prusa_slice
+
 from interlock.errors import BadInputError
-from interlock.export.coupon import (DEFAULT_CLEARANCES, DIGITS, EMBOSS, coupon_parts, label_text,
-                                     write_coupon)
+from interlock.export.coupon import DEFAULT_CLEARANCES, DIGITS, EMBOSS, coupon_parts, label_text, write_coupon
 from interlock.solids.erosion import eroded_volume
 
 PITCH = 6.0
@@ -97,4 +96,4 @@ def test_cli_coupon_slices_in_prusa_slicer(capsys, tmp_path):
     code, out, _ = run_cli(capsys, "coupon", "--out", tmp_path / "coupon")
     assert code == 0 and "labels 05 = 0.05 mm" in out
     _, (x0, x1, y0, y1) = prusa_slice(tmp_path / "coupon" / "coupon.3mf", (220.0, 220.0), tmp_path)
-    assert 0 <= x0 and x1 <= 220 and 0 <= y0 and y1 <= 220
+    assert x0 >= 0 and x1 <= 220 and y0 >= 0 and y1 <= 220

@@ -9,11 +9,11 @@ import zipfile
 import numpy as np
 import pytest
 import trimesh
+from export_fixtures import cup_and_plug, prusa_slice, require_program, three_piece_cube
 from lxml import etree
 
-from export_fixtures import cup_and_plug, prusa_slice, require_program, three_piece_cube
-from interlock.solids.erosion import eroded_volume, piece_mesh
 from interlock.export.threemf import plate_paths, write_plate_3mf
+from interlock.solids.erosion import eroded_volume, piece_mesh
 from interlock.solids.plate import layout_plates
 
 CLEARANCE = 0.1
@@ -97,7 +97,7 @@ def test_prusa_slicer_slices_every_plate_with_the_skirt_on_the_bed(tmp_path):
     assert [p.name for p in paths] == [f"plate-{i}.3mf" for i in range(1, layout.plate_count + 1)]
     for path in paths:
         _, (x0, x1, y0, y1) = prusa_slice(path, bed, tmp_path)
-        assert 0.0 <= x0 and x1 <= bed[0] and 0.0 <= y0 and y1 <= bed[1], (path.name, x0, x1, y0, y1)
+        assert x0 >= 0.0 and x1 <= bed[0] and y0 >= 0.0 and y1 <= bed[1], (path.name, x0, x1, y0, y1)
     tight = layout_plates(meshes, plate=bed, gap=2.0, margin=0.0)
     path = write_plate_3mf(meshes, tight, tmp_path / "tight" / "plate.3mf")[0]
     _, (x0, x1, y0, y1) = prusa_slice(path, bed, tmp_path / "tight")

@@ -7,9 +7,9 @@ import re
 
 import numpy as np
 import pytest
+from export_fixtures import SAMPLES, three_piece_cube
 from lxml import etree
 
-from export_fixtures import SAMPLES, three_piece_cube
 from interlock.export.burr import (
     puzzlecad_layers,
     voxel_string,

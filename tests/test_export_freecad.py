@@ -8,13 +8,12 @@ import subprocess
 import zipfile
 
 import pytest
-
 from export_fixtures import cup_and_plug, layered_bar, require_program, three_piece_cube
-from interlock.export import freecad as export_freecad
-from interlock.solids.erosion import eroded_volume
+
 from interlock.errors import BadInputError, OutputError
-from interlock.export.freecad import (MISSING_FREECAD, build_fcstd, failure_detail, macro_source,
-                                      write_freecad_macro)
+from interlock.export import freecad as export_freecad
+from interlock.export.freecad import MISSING_FREECAD, build_fcstd, failure_detail, macro_source, write_freecad_macro
+from interlock.solids.erosion import eroded_volume
 
 CLEARANCE = 0.1
 
@@ -61,7 +60,8 @@ def test_missing_freecad_is_a_clear_error(tmp_path, monkeypatch):
     monkeypatch.setattr(export_freecad, "freecad_command", lambda: None)
     with pytest.raises(BadInputError) as err:
         build_fcstd(macro)
-    assert str(err.value) == MISSING_FREECAD
+    assert err.value.message == MISSING_FREECAD
+    assert err.value.cli_message().endswith("drop fcstd from --formats")
 
 
 def test_clearance_out_of_range_is_rejected(tmp_path):

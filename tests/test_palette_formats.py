@@ -13,8 +13,8 @@ import zipfile
 import numpy as np
 import pytest
 from build123d import import_step
-
 from export_fixtures import three_piece_cube
+
 from interlock.export.freecad import macro_source
 from interlock.export.scad import piece_meshes, scad_source
 from interlock.export.step import default_piece_colors, write_assembly_step, write_piece_steps
@@ -56,9 +56,9 @@ def test_every_format_uses_the_one_palette(written):
     found["piece steps"] = [as_bytes(tuple(import_step(out / "pieces" / piece_filename(p, count, "step")).color))
                             for p in range(1, count + 1)]
 
-    with zipfile.ZipFile(out / "plate.3mf") as archive:
+    with zipfile.ZipFile(out / "plate-1.3mf") as archive:
         model = archive.read("3D/3dmodel.model").decode()
-    found["plate.3mf"] = [as_bytes(hex_to_rgb(h)) for h in re.findall(r'displaycolor="(#[0-9A-F]{6})FF"', model)]
+    found["plate-1.3mf"] = [as_bytes(hex_to_rgb(h)) for h in re.findall(r'displaycolor="(#[0-9A-F]{6})FF"', model)]
 
     scad = scad_source(puzzle, CLEARANCE)
     block = re.search(r"^piece_colors = (\[.*?\]);", scad, re.MULTILINE | re.DOTALL).group(1)

@@ -6,14 +6,12 @@ import itertools
 
 import numpy as np
 import pytest
-
 from export_fixtures import SAMPLES, bar_and_block, three_piece_cube
-from interlock.solids.erosion import piece_mesh
+
 from interlock.errors import BadInputError
-from interlock.puzzle import piece_label
-from interlock.puzzle import DisassemblyStep, Puzzle
-from interlock.solids.plate import (DEFAULT_MARGIN, contact_area, layout_plates, layout_summary, print_cost,
-                                    support_area)
+from interlock.puzzle import Puzzle, piece_label
+from interlock.solids.erosion import piece_mesh
+from interlock.solids.plate import DEFAULT_MARGIN, contact_area, layout_plates, layout_summary, print_cost, support_area
 
 CLEARANCE = 0.15
 AXES = [np.array(v) for v in [(0, 0, -1), (0, 0, 1), (-1, 0, 0), (1, 0, 0), (0, -1, 0), (0, 1, 0)]]

@@ -24,15 +24,15 @@ from pathlib import Path
 import numpy as np
 
 from .. import __version__
-from ..solids.erosion import eroded_boxes
-from ..errors import BadInputError, OutputError
-from .scad import render_template
-from ..show.palette import piece_colors
+from ..errors import BadInputError, OutputError, param
 from ..puzzle import Puzzle, piece_label, piece_stem
+from ..show.palette import piece_colors
+from ..solids.erosion import eroded_boxes
+from .scad import render_template
 
 __all__ = ["macro_source", "write_freecad_macro", "build_fcstd", "failure_detail", "macro_box_count", "freecad_command", "MISSING_FREECAD"]
 
-MISSING_FREECAD = "FreeCAD is not installed (freecadcmd not found); install it or drop fcstd from --formats"
+MISSING_FREECAD = f"FreeCAD is not installed (freecadcmd not found); install it or drop fcstd from {param('formats')}"
 #: Environment variable through which the macro learns where to save the document.
 OUTPUT_ENV = "INTERLOCK_FCSTD"
 #: Prefix of the line the macro prints with the reason it failed.

@@ -10,16 +10,16 @@ from __future__ import annotations
 import io
 import os
 import re
-from datetime import datetime, timezone
 from collections.abc import Mapping
+from datetime import datetime, timezone
 from pathlib import Path
 
 from build123d import Color, Compound, Solid, export_step
 
 from .. import __version__
 from ..errors import OutputError
-from ..show.palette import piece_colors
 from ..puzzle import piece_filename, piece_label
+from ..show.palette import piece_colors
 from .stl import PIECES_DIR
 
 __all__ = ["default_piece_colors", "piece_label", "write_piece_steps", "write_assembly_step"]

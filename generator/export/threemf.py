@@ -9,15 +9,15 @@ the plate, so every slicer sees the same arrangement whatever it does with build
 from __future__ import annotations
 
 import zipfile
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Mapping
 from xml.sax.saxutils import escape, quoteattr
 
 import numpy as np
 
 from ..errors import OutputError
-from ..show.palette import piece_colors_uint8
 from ..puzzle import piece_label
+from ..show.palette import piece_colors_uint8
 from ..solids.plate import PlateLayout
 
 __all__ = ["write_plate_3mf", "write_objects_3mf", "plate_paths"]

@@ -28,8 +28,8 @@ from model coordinates (the frame of the piece meshes) to plate coordinates, whe
 from __future__ import annotations
 
 import itertools
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Mapping
 
 import numpy as np
 
@@ -299,7 +299,7 @@ def layout_plates(
     shelves: list[_Shelf] = []
     plate_top: list[float | None] = []  # per plate: y where the next shelf starts (None: a piece alone)
     spots: dict[int, tuple[int, float, float]] = {}
-    for piece, rot, mins, ext, cost, alone in order:
+    for piece, _, _, ext, _, _ in order:
         w, d = float(ext[0]), float(ext[1])
         shelf = next((s for s in shelves if s.x + w <= inner_w + 1e-9 and d <= s.height + 1e-9), None)
         if shelf is None:
@@ -313,7 +313,7 @@ def layout_plates(
             shelves.append(shelf)
         spots[piece] = (shelf.plate, shelf.x, shelf.y)
         shelf.x += w + gap
-    for piece, rot, mins, ext, cost, alone in prepared:
+    for piece, *_, alone in prepared:
         if alone:
             plate_top.append(None)
             spots[piece] = (len(plate_top) - 1, 0.0, 0.0)
