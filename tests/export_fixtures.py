@@ -74,6 +74,9 @@ def layered_bar(layers: int = 100, pitch: float = 2.0) -> Puzzle:
 def prusa_slice(path, plate: tuple[float, float], out_dir) -> tuple[str, tuple[float, float, float, float]]:
     """Slice ``path`` with PrusaSlicer's default configuration on a ``plate`` bed (skip when it is absent).
 
+    ``--dont-arrange`` keeps the objects where the 3MF puts them, as PrusaSlicer's GUI does when it opens a
+    3MF (its command line would otherwise re-arrange them with its own spacing).
+
     Returns PrusaSlicer's output and the (min x, max x, min y, max y) of every extruding move in the G-code,
     skirt included. Asserts that it exited 0 and printed no warning or error.
     """
@@ -84,7 +87,7 @@ def prusa_slice(path, plate: tuple[float, float], out_dir) -> tuple[str, tuple[f
     slicer = require_program("prusa-slicer")
     w, d = plate
     gcode = Path(out_dir) / (Path(path).stem + ".gcode")
-    proc = subprocess.run([slicer, "--export-gcode", "--bed-shape", f"0x0,{w:g}x0,{w:g}x{d:g},0x{d:g}",
+    proc = subprocess.run([slicer, "--export-gcode", "--dont-arrange", "--bed-shape", f"0x0,{w:g}x0,{w:g}x{d:g},0x{d:g}",
                            "-o", str(gcode), str(path)], capture_output=True, text=True, timeout=600,
                           stdin=subprocess.DEVNULL)
     log = proc.stdout + proc.stderr
