@@ -12,6 +12,7 @@ import argparse
 import json
 import math
 import os
+import re
 import signal
 import sys
 from functools import partial
@@ -22,6 +23,8 @@ from .errors import (EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_OUTPUT, EXIT_UNREACH
                      BadInputError, InterlockError, OutputError, param)
 from .export.formats import ALL_FORMATS, DEFAULT_FORMATS, parse_formats, preload_modules
 from .options import MakeOptions, WriteOptions, default_of
+from .puzzle import DIRECTION_NAMES
+from .text_safe import printable
 
 #: Exit status of an unexpected error (a bug), after sysexits' EX_SOFTWARE.
 EXIT_INTERNAL = 70
@@ -69,7 +72,31 @@ class _Parser(argparse.ArgumentParser):
     """argparse that exits 2 with one line, like every other bad input."""
 
     def error(self, message: str) -> None:  # type: ignore[override]
-        self.exit(2, f"interlock: error: {message} (see --help)\n")
+        self.exit(2, f"interlock: error: {printable(message)} (see --help)\n")
+
+
+#: Options whose values may start with "-" (argparse would take ``-x`` for an unknown option).
+_DASHED_VALUES = {"--key-direction": re.compile(r"[+-][xyzXYZ]")}
+
+
+def _joined_values(argv: list[str]) -> list[str]:
+    """``--key-direction -x`` -> ``--key-direction=-x`` (also for an abbreviated option name), so values
+    that look like options parse as a person types them."""
+    out: list[str] = []
+    index = 0
+    while index < len(argv):
+        token = argv[index]
+        if token == "--":
+            out += argv[index:]
+            break
+        option = next((name for name in _DASHED_VALUES if len(token) > 3 and name.startswith(token)), None)
+        if option is not None and index + 1 < len(argv) and _DASHED_VALUES[option].fullmatch(argv[index + 1]):
+            out.append(f"{token}={argv[index + 1]}")
+            index += 2
+            continue
+        out.append(token)
+        index += 1
+    return out
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -107,10 +134,23 @@ def build_parser() -> argparse.ArgumentParser:
     make.add_argument("--seed", type=int, default=make_default("seed"),
                       help="random seed; same input and seed give the same puzzle")
     make.add_argument("--beta", type=_positive_float, default=make_default("beta"),
-                      help=f"growth sharpness: higher takes thin, hard-to-reach voxels first (default "
-                           f"{make_default('beta'):g})")
+                      help=f"how strictly pieces grow by a rule (default {make_default('beta'):g}; 1 to 6 is "
+                           f"sensible): each piece prefers cells near the outside of what is left and in thin "
+                           f"parts, so the model is peeled from the outside and its core stays solid; a higher "
+                           f"value follows that rule more strictly, a lower one grows the pieces more at random "
+                           f"(try another value, or --seed, when a puzzle cannot be cut)")
     make.add_argument("--key-direction", default=make_default("key_direction"),
-                      help=f"direction the key slides out (default {make_default('key_direction')}, up)")
+                      metavar="{" + ",".join(DIRECTION_NAMES) + "}",
+                      help=f"direction the key (piece 1) slides out: +x -x +y -y +z -z, after --up (default "
+                           f"{make_default('key_direction')}, up)")
+    make.add_argument("--up", default=make_default("up"),
+                      metavar="{" + ",".join(DIRECTION_NAMES) + "}",
+                      help=f"which axis of the model file points up: +x -x +y -y +z -z (default "
+                           f"{make_default('up')}; many scans and game models are +y); the model is turned so "
+                           f"it stands on the plate before it is cut")
+    make.add_argument("--repair", action="store_true",
+                      help="repair a scan: close holes and remove non-manifold edges and self-intersections "
+                           "with MeshFix before cutting (the summary says what changed)")
     make.add_argument("--time-limit", type=_positive_float, default=make_default("time_limit"),
                       help=f"seconds the partition search may take before giving up (default "
                            f"{make_default('time_limit'):g})")
@@ -136,23 +176,36 @@ def build_parser() -> argparse.ArgumentParser:
                                         "independently of how it was made. Exit 0 when all checks pass, else 1.",
                             epilog="example:\n  interlock verify outputs/demo",
                             formatter_class=argparse.RawDescriptionHelpFormatter, parents=[common])
-    verify.add_argument("folder", type=Path)
+    verify.add_argument("folder", type=Path, help="a folder written by 'interlock make' (or its puzzle.json)")
 
     render = sub.add_parser("render", help="redraw the pictures of a puzzle folder",
+                            description="Draw the pictures of a puzzle folder again from its puzzle.json and "
+                                        "piece STL files (assembled, exploded, every piece, the disassembly "
+                                        "steps); prints the path of each picture written.",
                             epilog="example:\n  interlock render outputs/demo",
                             formatter_class=argparse.RawDescriptionHelpFormatter, parents=[common])
-    render.add_argument("folder", type=Path)
+    render.add_argument("folder", type=Path, help="a folder written by 'interlock make'")
 
     view = sub.add_parser("view", help="open the puzzle's 3D viewer in the browser",
+                          description="Open the folder's viewer.html (a self-contained 3D view of the pieces "
+                                      "with an explode slider and the disassembly steps) in the web browser; "
+                                      "writes it first when the folder has none. Prints the page's path.",
                           epilog="example:\n  interlock view outputs/demo",
                           formatter_class=argparse.RawDescriptionHelpFormatter, parents=[common])
-    view.add_argument("folder", type=Path)
+    view.add_argument("folder", type=Path, help="a folder written by 'interlock make'")
 
     bench = sub.add_parser("bench", help="run the benchmark suite",
+                           description="Time the generator against Song et al. 2012 (cube and bunny), the "
+                                       "most pieces reached on small cubes, the model corpus, scaling with "
+                                       "voxels and pieces, the CAD solids and verification; writes "
+                                       "results.json, BENCHMARKS.md and benchmarks.png into --out (runs from a "
+                                       "source checkout only). Exit 1 when a generated puzzle failed "
+                                       "verification.",
                            epilog="example:\n  interlock bench --quick",
                            formatter_class=argparse.RawDescriptionHelpFormatter, parents=[common])
     bench.add_argument("--quick", action="store_true", help="one small case of each kind (under a minute)")
-    bench.add_argument("--out", type=Path, default=Path("outputs/bench"))
+    bench.add_argument("--out", type=Path, default=Path("outputs/bench"),
+                       help="folder for results.json, BENCHMARKS.md and benchmarks.png (default outputs/bench)")
     from .export import coupon  # the clearance coupon subcommand (logic in export/coupon.py)
     coupon.add_arguments(sub.add_parser("coupon", help=coupon.HELP, description=coupon.DESCRIPTION,
                                         epilog=coupon.EPILOG, parents=[common],
@@ -228,6 +281,9 @@ def _limit_memory(megabytes: float) -> None:
         raise BadInputError("--max-memory is not supported on this system (no RLIMIT_AS); leave it out")
     limit = _address_space() + int(megabytes * 2**20)
     _, hard = resource.getrlimit(resource.RLIMIT_AS)
+    if limit >= 2**63 - 1 or (hard == resource.RLIM_INFINITY and limit >= 2**62):
+        raise BadInputError(f"{param('max_memory_mb', format(megabytes, 'g'))} MB is more memory than this system can "
+                            f"address; give a smaller value or leave it out")
     if hard != resource.RLIM_INFINITY and limit > hard:
         raise BadInputError(f"--max-memory {megabytes:g} MB is above this session's hard limit of "
                             f"{hard / 2**20:.0f} MB of address space; give a smaller value")
@@ -242,12 +298,16 @@ def _cmd_make(args: argparse.Namespace) -> int:
         model=args.model, pieces=args.pieces,
         voxels=args.voxels if args.voxels is not None or args.pitch is not None else default_of(MakeOptions, "voxels"),
         pitch=args.pitch, clearance=args.clearance, size=args.size, seed=args.seed, beta=args.beta,
-        key_direction=args.key_direction, time_limit=args.time_limit)
-    output = WriteOptions(formats=parse_formats(args.formats) if args.formats else default_of(WriteOptions, "formats"),
+        key_direction=args.key_direction, time_limit=args.time_limit, up=args.up, repair=args.repair)
+    output = WriteOptions(formats=parse_formats(args.formats) if args.formats is not None
+                          else default_of(WriteOptions, "formats"),
                           plate=args.plate, plate_margin=args.plate_margin, render=not args.no_render,
                           force=args.force)
     check_make_options(options)
     check_write_options(output)
+    early = _early_destination(args)
+    if early is not None:  # before loading anything: "already exists" should not wait for a big mesh
+        check_destination(early, output.force, args.model)
     if args.max_memory is not None:
         if not (math.isfinite(args.max_memory) and args.max_memory > 0):
             raise BadInputError(f"{param('max_memory_mb', format(args.max_memory, 'g'))} must be a positive number "
@@ -258,10 +318,17 @@ def _cmd_make(args: argparse.Namespace) -> int:
     destination: list[Path] = []
 
     def claim_destination(loaded) -> None:
+        for warning in getattr(loaded, "warnings", ()):
+            _error_line(f"interlock: warning: {warning}")
         destination.append(Path(args.out) if args.out is not None else default_out_dir(loaded.name))
         check_destination(destination[0], output.force, args.model)
 
     computed = compute(options, bar_factory=bars, on_loaded=claim_destination)
+    if not args.quiet:
+        from .errors import render
+
+        for warning in computed.warnings:
+            print(f"interlock: warning: {render(warning, cli=True)}", file=sys.stderr)
     summary = write(computed, destination[0], output, bar_factory=bars)
     if args.json:
         print(json.dumps(summary, indent=2, default=str))
@@ -272,20 +339,31 @@ def _cmd_make(args: argparse.Namespace) -> int:
     return 0
 
 
+def _early_destination(args: argparse.Namespace) -> Path | None:
+    """The output folder when it is known before loading the model (``--out``, or the model's file name)."""
+    from .pipeline import default_out_dir
+
+    if args.out is not None:
+        return Path(args.out)
+    if args.model is None:
+        return default_out_dir("demo")
+    name = Path(args.model).stem
+    return default_out_dir(name.encode("utf-8", "surrogateescape").decode("utf-8", "replace")) if name else None
+
+
 def _cmd_verify(args: argparse.Namespace) -> int:
     from .api import verify
 
     folder = args.folder
     report = verify(folder)  # an unreadable puzzle.json is bad input (exit 2), not a failed check
     for check in report.checks:
-        print(f"{'ok  ' if check.ok else 'FAIL'} {check.name}: {check.detail}")
+        print(f"{'ok  ' if check.ok else 'FAIL'} {check.name}: {printable(check.detail)}")
     if report.ok:
         return 0
     failed = report.failed
     first = failed[0] if failed else None
     detail = f"; first: {first.name}: {first.detail}" if first else ""
-    print(f"interlock: verify: {len(failed)} of {len(report.checks)} checks failed for {folder}{detail}",
-          file=sys.stderr)
+    _error_line(f"interlock: verify: {len(failed)} of {len(report.checks)} checks failed for {folder}{detail}")
     return EXIT_VERIFY_FAILED
 
 
@@ -317,7 +395,7 @@ def _cmd_render(args: argparse.Namespace) -> int:
 
     _drawable(args.folder)
     for path in render_directory(args.folder):
-        print(path)
+        print(printable(path))
     return 0
 
 
@@ -330,7 +408,7 @@ def _cmd_view(args: argparse.Namespace) -> int:
     page = folder / "viewer.html"
     if not page.is_file():
         _drawable(folder)  # open_viewer writes the page from puzzle.json and the piece meshes
-    print(open_viewer(folder))
+    print(printable(open_viewer(folder)))
     return 0
 
 
@@ -363,7 +441,28 @@ def _one_line(text: object, limit: int = 200) -> str:
 
 
 def _raise_interrupt(signum, frame) -> None:  # noqa: ARG001 - signal handler signature
+    from .pipeline import note_interrupt
+
+    note_interrupt(signum)
     raise KeyboardInterrupt
+
+
+def _install_interrupt_handlers() -> dict:
+    """SIGINT, SIGTERM and SIGHUP end the run like Ctrl-C, and are recorded (see pipeline.note_interrupt)."""
+    from .pipeline import INTERRUPT_SIGNALS
+
+    previous = {}
+    for name in INTERRUPT_SIGNALS:
+        number = getattr(signal, name, None)
+        if number is None:
+            continue
+        try:
+            if signal.getsignal(number) is signal.SIG_IGN:
+                continue  # e.g. started with nohup: SIGHUP stays ignored
+            previous[number] = signal.signal(number, _raise_interrupt)
+        except (ValueError, OSError):  # not the main thread
+            break
+    return previous
 
 
 def _out_of_memory(args: argparse.Namespace) -> str:
@@ -400,7 +499,7 @@ def main(argv: list[str] | None = None) -> int:
     """Run one command; returns the exit status. Every failure is one ``interlock: ...`` line on stderr."""
     parser = build_parser()
     try:
-        args = parser.parse_args(argv)
+        args = parser.parse_args(_joined_values(sys.argv[1:] if argv is None else list(argv)))
     except SystemExit as done:  # --help, --version, or a usage error already printed on one line
         return done.code if isinstance(done.code, int) else EXIT_BAD_INPUT
     if args.command is None:
@@ -410,51 +509,73 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_BAD_INPUT
     debug = getattr(args, "debug", False)
     _route_library_logs(debug)
-    previous_term = None
+    from .pipeline import clear_interrupts, interrupted
+
+    clear_interrupts()
+    previous = _install_interrupt_handlers()
     try:
-        previous_term = signal.signal(signal.SIGTERM, _raise_interrupt)  # SIGTERM cleans up like Ctrl-C
-    except (ValueError, OSError, AttributeError):  # not the main thread, or no SIGTERM here
-        pass
-    try:
-        if args.command != "bench":
-            _import_uninterrupted(CORE_MODULES)
-        return COMMANDS[args.command](args)
-    except InterlockError as err:
-        if debug:
-            raise
-        print(f"interlock: error: {_one_line(err.cli_message(), 1000)}", file=sys.stderr)
-        return err.exit_code
-    except KeyboardInterrupt:
-        if debug:
-            raise
-        left = "; no partial output was left behind" if args.command == "make" else ""
-        print(f"interlock: interrupted{left}", file=sys.stderr)
-        return EXIT_INTERRUPTED
-    except MemoryError:
-        if debug:
-            raise
-        print(f"interlock: error: {_out_of_memory(args)}", file=sys.stderr)
-        return EXIT_UNREACHABLE
-    except BrokenPipeError:
-        _silence_stdout()
-        print("interlock: error: the output pipe was closed before everything was printed", file=sys.stderr)
-        return EXIT_OUTPUT
-    except OSError as err:
-        if debug:
-            raise
-        where = f"{err.filename}: " if getattr(err, "filename", None) else ""
-        print(f"interlock: error: {where}{err.strerror or _one_line(err)}; check the path, its permissions and "
-              f"the free space", file=sys.stderr)
-        return EXIT_OUTPUT
-    except Exception as err:  # noqa: BLE001 - a bug; still one line unless --debug
-        if debug:
-            raise
-        print(f"interlock: internal error: {type(err).__name__}: {_one_line(err)} (rerun with --debug for the "
-              f"traceback and please report it)", file=sys.stderr)
-        return EXIT_INTERNAL
+        try:
+            if args.command != "bench":
+                _import_uninterrupted(CORE_MODULES)
+            code = COMMANDS[args.command](args)
+            if interrupted():  # a Ctrl-C swallowed by a library after the output was complete
+                raise KeyboardInterrupt
+            return code
+        except BaseException as err:  # noqa: BLE001 - every failure becomes one line and its exit code
+            if isinstance(err, (SystemExit, GeneratorExit)):
+                raise
+            if debug:
+                import traceback
+
+                traceback.print_exc()
+            # An interrupt that a library turned into another error (ImportError: initialization failed)
+            # is still an interrupt.
+            return _report_failure(KeyboardInterrupt() if interrupted() else err, args)
     finally:
-        if previous_term is not None:
-            signal.signal(signal.SIGTERM, previous_term)
+        for number, handler in previous.items():
+            try:
+                signal.signal(number, handler)
+            except (ValueError, OSError, TypeError):
+                pass
+
+
+def _report_failure(err: BaseException, args: argparse.Namespace) -> int:
+    """Print the one line for ``err`` on stderr and return its exit status."""
+    from .pipeline import memory_capped
+
+    if isinstance(err, InterlockError):
+        _error_line(f"interlock: error: {_one_line(err.cli_message(), 1000)}")
+        return err.exit_code
+    if isinstance(err, KeyboardInterrupt):
+        left = "; no partial output was left behind" if args.command == "make" else ""
+        _error_line(f"interlock: interrupted{left}")
+        return EXIT_INTERRUPTED
+    if isinstance(err, MemoryError):
+        _error_line(f"interlock: error: {_out_of_memory(args)}")
+        return EXIT_UNREACHABLE
+    if isinstance(err, BrokenPipeError):
+        _silence_stdout()
+        _error_line("interlock: error: the output pipe was closed before everything was printed")
+        return EXIT_OUTPUT
+    if isinstance(err, OSError):
+        where = f"{err.filename}: " if getattr(err, "filename", None) else ""
+        _error_line(f"interlock: error: {where}{err.strerror or _one_line(err)}; check the path, its permissions "
+                    f"and the free space")
+        return EXIT_OUTPUT
+    if getattr(args, "max_memory", None) is not None and memory_capped():
+        # Under an address-space cap, C libraries report a failed allocation in their own words
+        # ("Failed to write STEP file", ImportError from a library that could not map itself).
+        _error_line(f"interlock: error: {_out_of_memory(args)} (the failure was: {type(err).__name__}: "
+                    f"{_one_line(err, 120)})")
+        return EXIT_UNREACHABLE
+    _error_line(f"interlock: internal error: {type(err).__name__}: {_one_line(err)} (rerun with --debug for the "
+                f"traceback and please report it)")
+    return EXIT_INTERNAL
+
+
+def _error_line(text: str) -> None:
+    """One line on stderr, with terminal control characters (from file names) made visible."""
+    print(printable(text), file=sys.stderr)
 
 
 if __name__ == "__main__":  # pragma: no cover

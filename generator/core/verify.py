@@ -352,9 +352,24 @@ def _interlocking_check(labels: np.ndarray, ids: np.ndarray, steps: Sequence[Dis
                         structural: str | None) -> Check:
     if structural is not None:
         return Check("interlocking", False, f"not checked: {structural}")
+    return stages_interlocking_check(_contact_pairs(labels), ids, steps)
+
+
+def stages_interlocking_check(pairs: Sequence[np.ndarray], ids: np.ndarray, steps: Sequence[DisassemblyStep],
+                              name: str = "interlocking") -> Check:
+    """The DESIA test at every stage of ``steps``, on blocking contacts given as edge lists.
+
+    ``pairs[axis]`` is an ``(e, 2)`` integer array of rows ``(a, b)``: piece ``b`` blocks piece ``a``
+    moving along +axis (axis 0, 1, 2 = x, y, z); ``ids`` are the sorted piece ids and ``steps`` a
+    structurally valid step list (see :func:`verify_puzzle`). Every stage with 3 or more pieces left must
+    be interlocking with the piece removed next as its only movable part, free along its own direction.
+    Returns one Check called ``name``. :mod:`interlock.core.verify_geometry` calls this with contacts
+    measured on the printed meshes.
+    """
+    ids = np.asarray(ids, dtype=np.int64)
     k = len(ids)
-    pairs = _contact_pairs(labels)
-    size = int(labels.max()) + 1
+    pairs = [np.asarray(p, dtype=np.int64).reshape(-1, 2) for p in pairs]
+    size = int(max(ids.max(initial=0), max((int(p.max(initial=0)) for p in pairs), default=0))) + 1
     removed = {int(s.piece) for s in steps}
     stays = [int(p) for p in ids if int(p) not in removed]
     anchor = stays[0] if len(stays) == 1 else None
@@ -375,16 +390,16 @@ def _interlocking_check(labels: np.ndarray, ids: np.ndarray, steps: Sequence[Dis
         present = present[present != key]
     if failures:
         more = f" ({len(failures)} of {checked} stages fail)" if len(failures) > 1 else ""
-        return Check("interlocking", False, failures[0] + more)
+        return Check(name, False, failures[0] + more)
     if checked == 1:
-        return Check("interlocking", True, f"the one stage with 3 or more pieces left ({k} pieces) is "
-                                           f"interlocking, with the piece removed next as its only movable part")
+        return Check(name, True, f"the one stage with 3 or more pieces left ({k} pieces) is "
+                                 f"interlocking, with the piece removed next as its only movable part")
     if checked == 0:
-        return Check("interlocking", True, f"no stage has 3 or more pieces ({k} pieces): nothing interlocks "
-                                           f"and nothing needs to")
-    return Check("interlocking", True, f"all {checked} stages with 3 or more pieces left ({k} down to "
-                                       f"{k - checked + 1}) are interlocking, each with the piece removed "
-                                       f"next as its only movable part")
+        return Check(name, True, f"no stage has 3 or more pieces ({k} pieces): nothing interlocks "
+                                 f"and nothing needs to")
+    return Check(name, True, f"all {checked} stages with 3 or more pieces left ({k} down to "
+                             f"{k - checked + 1}) are interlocking, each with the piece removed "
+                             f"next as its only movable part")
 
 
 def verify_puzzle(labels: np.ndarray, disassembly: Sequence[DisassemblyStep],
@@ -427,22 +442,88 @@ def verify_puzzle(labels: np.ndarray, disassembly: Sequence[DisassemblyStep],
 _FLOAT32_STEP = 2.0**-23
 
 
-def _mesh_check(folder: Path, piece: dict, origin: np.ndarray, pitch: float) -> Check:
+def _manifold(mesh) -> "object | None":
+    """``mesh`` as a manifold3d solid, or None when it is not a closed 2-manifold."""
+    import manifold3d
+
+    solid = manifold3d.Manifold(manifold3d.Mesh(vert_properties=np.asarray(mesh.vertices, dtype=np.float32),
+                                                tri_verts=np.asarray(mesh.faces, dtype=np.uint32)))
+    return None if solid.status() != manifold3d.Error.NoError or solid.is_empty() else solid
+
+
+def _shape_problem(mesh, cells: np.ndarray, pitch: float, clearance: float, origin: np.ndarray,
+                   slack: float, solids: dict | None, pid: int) -> str | None:
+    """Why ``mesh`` is not the piece its voxels and the clearance define, or None.
+
+    The exact piece is :func:`interlock.solids.erosion.piece_mesh` (the voxels' union shrunk by the
+    clearance). The volume of the symmetric difference ``vol(A) + vol(B) - 2 vol(A & B)`` is zero for the
+    same solid and at least the volume of what differs otherwise, so a mirrored or turned piece, or a box
+    of equal volume, fails while float32 rounding of the STL (``slack``) passes.
+    """
+    from ..solids.erosion import piece_mesh
+
+    found = _manifold(mesh)
+    if found is None:
+        return "not a closed 2-manifold solid"
+    expected = _manifold(piece_mesh(cells, pitch, clearance, origin))
+    if expected is None:  # pragma: no cover - piece_mesh always gives a closed solid
+        return "its voxels give no solid to compare with"
+    common = (found ^ expected).volume()
+    difference = found.volume() + expected.volume() - 2.0 * common
+    allowed = max(1e-6 * expected.volume(), 4.0 * slack)
+    if difference > allowed:
+        return (f"its shape differs from the piece its {len(cells)} voxels define at clearance {clearance:g} mm "
+                f"by {difference:.6g} mm^3 (symmetric difference, allowed {allowed:.2g}); was the file replaced?")
+    if solids is not None:
+        solids[pid] = found
+    return None
+
+
+def _gaps_check(solids: dict, labels: np.ndarray, clearance: float, pitch: float) -> Check:
+    """Every two touching pieces stay ``2 * clearance`` apart (manifold3d's ``min_gap``)."""
+    pairs = set()
+    for axis_pairs in _contact_pairs(labels):
+        pairs.update((int(min(a, b)), int(max(a, b))) for a, b in axis_pairs)
+    wanted = 2.0 * clearance
+    tolerance = 1e-4 * pitch
+    worst = None
+    for a, b in sorted(pairs):
+        if a not in solids or b not in solids:
+            continue
+        gap = solids[a].min_gap(solids[b], 2.0 * wanted)
+        if gap < wanted - tolerance and (worst is None or gap < worst[0]):
+            worst = (gap, a, b)
+    if worst is not None:
+        return Check("gaps", False, f"pieces {worst[1]} and {worst[2]} are only {worst[0]:.6g} mm apart, less than "
+                                    f"twice the clearance ({wanted:g} mm)")
+    return Check("gaps", True, f"all {len(pairs)} pairs of touching pieces are at least {wanted:g} mm apart")
+
+
+def _mesh_check(folder: Path, piece: dict, origin: np.ndarray, pitch: float, clearance: float | None = None,
+                solids: dict | None = None) -> Check:
     pid = piece["id"]
     name = piece.get("files", {}).get("stl")
     if name is None:
         return Check("meshes", False, f"piece {pid}: puzzle.json lists no mesh (files.stl)")
     label = f"piece {pid} ({name})"
-    relative = Path(name)
-    target = folder / relative
-    if relative.is_absolute() or ".." in relative.parts:
-        return Check("meshes", False, f"{label}: the path leaves the puzzle folder")
-    if not target.is_file():
-        return Check("meshes", False, f"{label}: file not found")
+    from ..safe_paths import LeavesFolderError, NotRegularFileError, read_inside
+
     try:
+        data = read_inside(folder, name)
+    except LeavesFolderError:
+        return Check("meshes", False, f"{label}: the path leaves the puzzle folder (absolute, '..' or a link)")
+    except NotRegularFileError:
+        return Check("meshes", False, f"{label}: not a regular file")
+    except FileNotFoundError:
+        return Check("meshes", False, f"{label}: file not found")
+    except OSError as err:
+        return Check("meshes", False, f"{label}: cannot be read ({err.strerror or err})")
+    try:
+        import io
+
         import trimesh
 
-        mesh = trimesh.load(str(target), force="mesh")
+        mesh = trimesh.load(io.BytesIO(data), file_type="stl", force="mesh")
     except Exception as err:  # noqa: BLE001 - any loader failure is a failed check, never a crash
         return Check("meshes", False, f"{label}: cannot be loaded ({type(err).__name__}: "
                                       f"{' '.join(str(err).split())[:80]})")
@@ -474,6 +555,11 @@ def _mesh_check(folder: Path, piece: dict, origin: np.ndarray, pitch: float) -> 
         by = float(max(below.max(), above.max()) + room)
         return Check("meshes", False, f"{label}: sticks out of its voxels' box by {by:.6g} mm")
     parts.append("inside its voxels' box")
+    if clearance is not None:
+        problem = _shape_problem(mesh, voxels, pitch, clearance, origin, slack, solids, pid)
+        if problem is not None:
+            return Check("meshes", False, f"{label}: {problem}")
+        parts.append("the shape its voxels define")
     return Check("meshes", True, f"{label}: " + ", ".join(parts))
 
 
@@ -484,6 +570,9 @@ def verify_directory(path: Path) -> list[Check]:
     (``files.stl``): present, loadable, watertight, a valid volume, of the volume recorded in the file
     (to 1e-6 relative, or the float32 rounding of STL coordinates when that is larger), and inside the
     bounding box of the piece's voxels. One Check per item; bad data gives failed checks, not errors.
+    When ``puzzle.json`` says ``"surface": "smooth"`` the geometric checks of
+    :func:`interlock.core.verify_geometry.verify_smooth` follow (the model, the pieces inside it and inside
+    their cells, coverage, gaps, sweeps and interlocking of the printed meshes).
     """
     path = Path(path)
     file = path / "puzzle.json" if path.is_dir() else path
@@ -501,7 +590,20 @@ def verify_directory(path: Path) -> list[Check]:
     if not any("stl" in p.get("files", {}) for p in pieces):
         checks.append(Check("meshes", False, f"none of the {len(pieces)} pieces lists a mesh (files.stl)"))
         return checks
-    checks += [_mesh_check(file.parent, piece, origin, puzzle.pitch) for piece in pieces]
+    # Piece meshes of a voxel puzzle are compared with the exact solids of their voxels; smooth pieces carry the
+    # model's surface, so their printed geometry is checked by its own verifier.
+    smooth = record.raw.get("surface") == "smooth"
+    exact = not smooth and 0 < record.clearance < puzzle.pitch / 2
+    solids: dict = {}
+    meshes = [_mesh_check(file.parent, piece, origin, puzzle.pitch, record.clearance if exact else None, solids)
+              for piece in pieces]
+    checks += meshes
+    if exact and all(c.ok for c in meshes) and len(solids) == len(pieces):
+        checks.append(_gaps_check(solids, puzzle.labels, record.clearance, puzzle.pitch))
+    if smooth:
+        from .verify_geometry import verify_smooth
+
+        checks += verify_smooth(record, file.parent)
     return checks
 
 
