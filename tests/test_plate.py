@@ -199,3 +199,18 @@ def test_support_of_an_overhanging_arm():
     assert support_area(mesh, np.array([0, 0, -1])) == pytest.approx(p * (p - 2 * c), rel=1e-9)
     placement = layout_plates({1: mesh}).placement(1)
     assert placement.support == 0.0 and placement.height == pytest.approx(p - 2 * c)
+
+
+def test_pitch_weighs_height_against_support():
+    """A 3D cross whose +z arm is 3 cells long: standing on the short -z arm needs the least support but is
+    5 cells tall; lying on a side arm is 3 cells tall for about three more cells of support. Support-first
+    (no pitch) stands it up; with the pitch a layer weighs 4 pitches of support and it lies down."""
+    cells = [(1, 1, 1), (0, 1, 1), (2, 1, 1), (1, 0, 1), (1, 2, 1), (1, 1, 0), (1, 1, 2), (1, 1, 3), (1, 1, 4)]
+    mesh = meshes_of(single_piece(cells))[1]
+    c, p = CLEARANCE, 10.0
+    standing = layout_plates({1: mesh}).placement(1)
+    assert standing.height == pytest.approx(5 * p - 2 * c)
+    lying = layout_plates({1: mesh}, pitch=p).placement(1)
+    assert lying.height == pytest.approx(3 * p - 2 * c)
+    assert lying.support > standing.support
+    assert lying.support + 4 * p * lying.height < standing.support + 4 * p * standing.height

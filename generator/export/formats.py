@@ -91,7 +91,7 @@ class ExportJob:
         from ..solids.plate import layout_plates
 
         with self.stage("export 3mf"):
-            return layout_plates(self.meshes, plate=self.plate, margin=self.plate_margin)
+            return layout_plates(self.meshes, plate=self.plate, margin=self.plate_margin, pitch=self.puzzle.pitch)
 
 
 def _per_piece(build: Callable, puzzle: "Puzzle", clearance: float, bar_factory, desc: str) -> dict:
