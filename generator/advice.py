@@ -14,7 +14,7 @@ likely get a print that fails. Each is one line (with :func:`interlock.errors.pa
   scaling; many files are in metres, inches or "units", so the model is far from the intended size.
 
 Supports (:func:`overhangs`): each piece is placed as :func:`interlock.solids.plate.layout_plates` places it
-in ``plate.3mf`` (read only); the faces of the placed piece that face down (normal z below
+on the print plates (read only); the faces of the placed piece that face down (normal z below
 ``-cos 45 deg``) and do not lie on the plate are overhangs. Their area is reported per piece, with whether the
 piece's own material is below them (then supports would have to start on the piece, not only on the plate).
 """
@@ -119,14 +119,14 @@ class Overhang:
 
 
 def overhangs(meshes: Mapping[int, object], layout) -> list[Overhang]:
-    """The overhangs of every piece placed as ``plate.3mf`` places it (see the module docstring).
+    """The overhangs of every piece placed as the print plates place it (see the module docstring).
 
     Parameters
     ----------
     meshes : mapping
         Piece id -> trimesh.Trimesh in model coordinates (the eroded pieces).
     layout : PlateLayout
-        From :func:`interlock.solids.plate.layout_plates` (the layout ``plate.3mf`` uses).
+        From :func:`interlock.solids.plate.layout_plates` (the layout of the plate files).
 
     Returns
     -------

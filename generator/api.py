@@ -56,6 +56,7 @@ class Result:
 
     def write(self, folder: str | Path, formats: Sequence[str] | str = default_of(WriteOptions, "formats"),
               render: bool = True, force: bool = False, plate: tuple[float, float] = default_of(WriteOptions, "plate"),
+              plate_margin: float = default_of(WriteOptions, "plate_margin"),
               progress: Callable[..., Any] | None = None) -> Path:
         """Write the output folder atomically, as ``interlock make`` does.
 
@@ -71,6 +72,8 @@ class Result:
             Replace an earlier output folder.
         plate : (float, float)
             Print plate width and depth in mm.
+        plate_margin : float
+            Free border in mm kept on every side of the plate.
         progress : callable, optional
             Makes progress bars, e.g. ``tqdm.tqdm``.
 
@@ -92,7 +95,8 @@ class Result:
         chosen = parse_formats(formats) if isinstance(formats, str) else with_needed(tuple(formats))
         folder = Path(folder)
         self.summary = write(self._computed, folder,
-                             WriteOptions(formats=chosen, plate=tuple(plate), render=render, force=force),
+                             WriteOptions(formats=chosen, plate=tuple(plate), plate_margin=float(plate_margin),
+                                          render=render, force=force),
                              bar_factory=progress)
         return folder
 

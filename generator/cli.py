@@ -46,7 +46,7 @@ example:
   Cuts bunny.stl, scaled to 120 mm along its longest side, into a 12-cell-long voxel grid and then into
   10 pieces that come apart in one order only, the key (piece 1) first, sliding up. Writes
   outputs/bunny/: puzzle.json, pieces/piece-NN.stl and .step, assembly.step, puzzle.scad (pitch and
-  clearance are live variables), puzzle_freecad.py, plate.3mf (ready to slice), pictures, viewer.html
+  clearance are live variables), puzzle_freecad.py, plate-1.3mf (ready to slice), pictures, viewer.html
   and report.md. Without MODEL it uses the built-in demo model.
 """
 
@@ -167,6 +167,9 @@ def build_parser() -> argparse.ArgumentParser:
     plate = write_default("plate")
     make.add_argument("--plate", type=_plate, default=plate,
                       help=f"print plate WxD in mm (default {plate[0]:g}x{plate[1]:g})")
+    make.add_argument("--plate-margin", type=float, default=write_default("plate_margin"), metavar="MM",
+                      help=f"free border kept on every side of the plate, so a skirt stays on the bed (default "
+                           f"{write_default('plate_margin'):g})")
     make.add_argument("--out", "-o", type=Path, default=None, help="output folder (default outputs/<model name>)")
     make.add_argument("--force", "-f", action="store_true", help="replace an existing output folder")
     make.add_argument("--no-render", action="store_true", help="skip pictures and the 3D viewer")
@@ -211,6 +214,10 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--quick", action="store_true", help="one small case of each kind (under a minute)")
     bench.add_argument("--out", type=Path, default=Path("outputs/bench"),
                        help="folder for results.json, BENCHMARKS.md and benchmarks.png (default outputs/bench)")
+    from .export import coupon  # the clearance coupon subcommand (logic in export/coupon.py)
+    coupon.add_arguments(sub.add_parser("coupon", help=coupon.HELP, description=coupon.DESCRIPTION,
+                                        epilog=coupon.EPILOG, parents=[common],
+                                        formatter_class=argparse.RawDescriptionHelpFormatter), _plate)
     return parser
 
 
@@ -304,7 +311,8 @@ def _cmd_make(args: argparse.Namespace) -> int:
         surface=args.surface, min_wall=args.min_wall)
     output = WriteOptions(formats=parse_formats(args.formats) if args.formats is not None
                           else default_of(WriteOptions, "formats"),
-                          plate=args.plate, render=not args.no_render, force=args.force, jobs=args.jobs)
+                          plate=args.plate, plate_margin=args.plate_margin, render=not args.no_render,
+                          force=args.force, jobs=args.jobs)
     check_make_options(options)
     check_write_options(output)
     early = _early_destination(args)
@@ -428,8 +436,13 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return run_bench(quick=args.quick, out_dir=args.out)
 
 
+def _cmd_coupon(args: argparse.Namespace) -> int:
+    from .export.coupon import run
+    return run(args)
+
+
 COMMANDS = {"make": _cmd_make, "verify": _cmd_verify, "render": _cmd_render, "view": _cmd_view,
-            "bench": _cmd_bench}
+            "bench": _cmd_bench, "coupon": _cmd_coupon}
 
 
 def _one_line(text: object, limit: int = 200) -> str:

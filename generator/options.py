@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, Any
 
 from .errors import BadInputError, param
 from .export.formats import DEFAULT_FORMATS, FORMATS
+from .solids.plate import DEFAULT_MARGIN
 
 if TYPE_CHECKING:
     import trimesh
@@ -95,6 +96,9 @@ class WriteOptions:
         Output formats (see :data:`interlock.export.formats.FORMATS`).
     plate : (float, float)
         Print plate width and depth in mm.
+    plate_margin : float
+        Free border in mm kept on every side of the plate, so a slicer's skirt stays on the bed
+        (:data:`interlock.solids.plate.DEFAULT_MARGIN`).
     render : bool
         Draw the pictures and the 3D viewer.
     force : bool
@@ -106,6 +110,7 @@ class WriteOptions:
 
     formats: tuple[str, ...] = DEFAULT_FORMATS
     plate: tuple[float, float] = (220.0, 220.0)
+    plate_margin: float = DEFAULT_MARGIN
     render: bool = True
     force: bool = False
     jobs: int | None = None
@@ -205,6 +210,10 @@ def check_write_options(options: WriteOptions) -> None:
     if not (_finite(width) and _finite(depth) and min(width, depth) > 0):
         raise BadInputError(f"{param('plate', format(width, 'g'))}x{depth:g} must be positive millimetres, "
                             f"e.g. 220x220")
+    margin = options.plate_margin
+    if not (_finite(margin) and 0 <= margin < min(width, depth) / 2):
+        raise BadInputError(f"{param('plate_margin', format(margin, 'g'))} must be 0 or more and less than half "
+                            f"the plate (default {DEFAULT_MARGIN:g} mm)")
 
 
 def check_clearance(clearance: float, pitch: float, extents, label: str | None = None) -> None:

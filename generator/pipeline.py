@@ -611,7 +611,8 @@ def write(computed: Computed, destination: Path, options: WriteOptions,
         with watch.stage("solids"):
             meshes = build_per_piece(piece_mesh, puzzle, clearance, bar_factory, "meshes", options.jobs)
         job = ExportJob(puzzle=puzzle, clearance=clearance, folder=work, meshes=meshes, plate=options.plate,
-                        stage=watch.stage, bar_factory=bar_factory, jobs=options.jobs)
+                        plate_margin=options.plate_margin, stage=watch.stage, bar_factory=bar_factory,
+                        jobs=options.jobs)
         for _ in write_formats(job, options.formats):
             pass
         source = {"file": loaded.source_file, "sha256": loaded.sha256}
@@ -628,6 +629,8 @@ def write(computed: Computed, destination: Path, options: WriteOptions,
         document = puzzle_document(puzzle, clearance, source, job.piece_files, computed.volumes, extra=extra)
         write_puzzle_json(work / "puzzle.json", document)
         summary = build_summary(computed, watch, destination)
+        if job.plates is not None:
+            summary["plates"] = job.plates
         with watch.stage("solids"):
             summary["first_print"] = first_print(computed, meshes, options, job.layout)
         _write_pictures_and_report(summary, work, options, computed, meshes, watch, bar_factory)
@@ -741,13 +744,16 @@ def build_summary(computed: Computed, watch: Stopwatch, out_dir: Path | None) ->
 
 def first_print(computed: Computed, meshes: dict, options: WriteOptions, layout: Any) -> dict:
     """The facts behind the report's "First print" guide: the file to slice, the overhangs of each piece as
-    ``plate.3mf`` lays it out (:func:`interlock.advice.overhangs`), the plate and the cell size."""
+    the plates lay it out (:func:`interlock.advice.overhangs`), the plate and the cell size."""
     from .advice import overhangs
 
     formats = set(options.formats)
     rows = [{"piece": o.piece, "area_mm2": round(o.area, 1), "over_piece_mm2": round(o.over_piece, 1),
              "height_mm": round(o.height, 2)} for o in overhangs(meshes, layout)]
-    return {"plate_file": "plate.3mf" if "3mf" in formats else None,
+    from .export.threemf import plate_paths
+
+    plates = [path.name for path in plate_paths("plate.3mf", layout.plate_count)] if "3mf" in formats else []
+    return {"plate_file": plates[0] if plates else None, "plate_files": plates,
             "edit_file": "puzzle.scad" if "scad" in formats else ("assembly.step" if "step" in formats else None),
             "plate": list(options.plate), "pitch": float(computed.puzzle.pitch),
             "cells_along": int(max(computed.grid.shape)), "overhangs": rows}

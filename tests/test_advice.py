@@ -103,7 +103,7 @@ def test_the_first_print_guide_is_accurate_for_the_puzzle(tmp_path):
     folder = result.write(tmp_path / "o", formats="stl,3mf,scad", render=False)
     report = (folder / "report.md").read_text()
     section = report.split("## First print", 1)[1].split("\n## ", 1)[0]
-    assert "**Slice `plate.3mf`**" in section and "**Edit `puzzle.scad`**" in section
+    assert "**Slice `plate-1.3mf`**" in section and "**Edit `puzzle.scad`**" in section
     assert "cut with 0.1 mm per face (a 0.2 mm gap)" in section
     first = result.summary["first_print"]
     needing = [o for o in first["overhangs"] if o["area_mm2"] > 0]
@@ -140,7 +140,7 @@ def test_the_readme_file_table_lists_every_file_make_can_write():
     names = set(IMAGE_CAPTIONS) | {"viewer.html", "report.md", "puzzle.json"}
     for fmt in FORMATS.values():
         names |= set(re.findall(r"[\w/-]+\.[A-Za-z0-9]+", fmt.description.split(",")[0]))
-    assert "disassembly.png" in names and "plate.3mf" in names
+    assert "disassembly.png" in names and "plate-1.3mf" in names
     missing = sorted(name for name in names if f"`{name}`" not in table and name not in table)
     assert not missing
 
@@ -150,7 +150,7 @@ def test_the_readme_first_print_section_exists_and_names_its_facts():
 
     text = (Path(__file__).resolve().parent.parent / "README.md").read_text()
     section = text.split("## First print", 1)[1].split("\n## ", 1)[0]
-    for fact in ("plate.3mf", "--up", "--repair", "--size", "--voxels", "--pieces", "0.1 to 0.15 mm for FDM",
+    for fact in ("plate-1.3mf", "--up", "--repair", "--size", "--voxels", "--pieces", "0.1 to 0.15 mm for FDM",
                  "0.05 to 0.08 mm for resin", "disassembly.png", "report.md", f"{MIN_CELL_MM:g} mm",
                  f"{GOOD_CELL_MM:g} mm"):
         assert fact in section, fact

@@ -41,7 +41,7 @@ def test_make_writes_nothing_and_write_gives_the_cli_bytes(tmp_path: Path, box_s
                  "--out", str(tmp_path / "cli"), "--quiet"]) == 0
     capsys.readouterr()
     assert _files(tmp_path / "api") == _files(tmp_path / "cli")
-    for name in ("puzzle.json", "puzzle.scad", "puzzle_freecad.py", "pieces/piece-01.stl", "plate.3mf"):
+    for name in ("puzzle.json", "puzzle.scad", "puzzle_freecad.py", "pieces/piece-01.stl", "plate-1.3mf"):
         assert (tmp_path / "api" / name).read_bytes() == (tmp_path / "cli" / name).read_bytes(), name
 
 

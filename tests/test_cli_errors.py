@@ -268,6 +268,7 @@ def model(tmp_path) -> Path:
     (["--time-limit", "nan"], "--time-limit nan must be a positive number of seconds"),
     (["--time-limit", "0"], "--time-limit 0 must be a positive number of seconds"),
     (["--plate", "nanx200"], "--plate nanx200 must be positive millimetres, e.g. 220x220"),
+    (["--plate-margin", "150"], "--plate-margin 150 must be 0 or more and less than half the plate (default 8 mm)"),
     (["--key-direction", "up"], "--key-direction 'up': use one of +x -x +y -y +z -z"),
     (["--max-memory", "0"], "--max-memory 0 must be a positive number of megabytes"),
     (["--pitch", "2", "--clearance", "0.5"], "--clearance 0.5 mm is not below a quarter of --pitch 2 mm; use "
@@ -515,7 +516,7 @@ def test_every_help_text_has_an_example():
     parser = build_parser()
     assert "example:\n  interlock make" in parser.format_help()
     sub = next(a for a in parser._actions if a.dest == "command")  # argparse keeps subparsers here
-    assert sorted(sub.choices) == ["bench", "make", "render", "verify", "view"]
+    assert sorted(sub.choices) == ["bench", "coupon", "make", "render", "verify", "view"]
     for name, command in sub.choices.items():
         assert f"example:\n  interlock {name}" in command.format_help(), name
 
@@ -541,7 +542,7 @@ def test_every_command_says_what_it_does_and_what_its_arguments_are(capsys):
 
     parser = build_parser()
     commands = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
-    assert set(commands.choices) == {"make", "verify", "render", "view", "bench"}
+    assert set(commands.choices) == {"make", "verify", "render", "view", "bench", "coupon"}
     for name, sub in commands.choices.items():
         assert sub.description and len(sub.description) > 40, name
         for action in sub._actions:

@@ -257,7 +257,7 @@ def test_pipeline_is_deterministic_and_writes_smooth_outputs(model_files, tmp_pa
             assert (tmp_path / "a" / piece["files"][kind]).is_file()
         stl = trimesh.load(tmp_path / "a" / piece["files"]["stl"])
         assert stl.is_watertight and stl.volume == pytest.approx(piece["volume"], rel=1e-4)
-    assert (tmp_path / "a" / "plate.3mf").is_file()
+    assert (tmp_path / "a" / "plate-1.3mf").is_file()
     assert all(c["ok"] for c in a.summary["verification"])
     assert a.summary["smooth"]["lost_volume"] >= 0
     # same seed, same bytes (formats do not change puzzle.json's pieces but do change its files: compare b twice)

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from ..errors import BadInputError, param
+from ..solids.plate import DEFAULT_MARGIN
 
 if TYPE_CHECKING:
     from ..puzzle import Puzzle
@@ -40,6 +41,10 @@ class ExportJob:
         Piece id -> eroded ``trimesh.Trimesh`` in assembled position.
     plate : (float, float)
         Print plate size in mm.
+    plate_margin : float
+        Free border (mm) kept on every side of the plate.
+    plates : dict or None
+        The plate layout digest (:func:`interlock.solids.plate.layout_summary`) once the 3MF files are written.
     piece_files : dict
         Piece id -> {format: path relative to ``folder``}; writers add the files they write per piece.
     stage : callable
@@ -58,6 +63,8 @@ class ExportJob:
     folder: Path
     meshes: dict[int, Any]
     plate: tuple[float, float] = (220.0, 220.0)
+    plate_margin: float = DEFAULT_MARGIN
+    plates: dict | None = None
     piece_files: dict[int, dict[str, str]] = field(default_factory=dict)
     stage: Callable[[str], AbstractContextManager] = lambda name: nullcontext()
     bar_factory: Callable[..., Any] | None = None
@@ -87,7 +94,7 @@ class ExportJob:
         from ..solids.plate import layout_plates
 
         with self.stage("export 3mf"):
-            return layout_plates(self.meshes, plate=self.plate)
+            return layout_plates(self.meshes, plate=self.plate, margin=self.plate_margin, pitch=self.puzzle.pitch)
 
 
 def build_per_piece(build: Callable, puzzle: "Puzzle", clearance: float, bar_factory, desc: str,
@@ -121,9 +128,11 @@ def _write_step(job: ExportJob) -> None:
 
 
 def _write_3mf(job: ExportJob) -> None:
+    from ..solids.plate import layout_summary
     from .threemf import write_plate_3mf
 
-    write_plate_3mf(job.meshes, job.layout, job.folder / "plate.3mf")
+    paths = write_plate_3mf(job.meshes, job.layout, job.folder / "plate.3mf")
+    job.plates = layout_summary(job.layout, [p.relative_to(job.folder).as_posix() for p in paths])
 
 
 def _smooth(job: ExportJob) -> Any:
@@ -162,7 +171,7 @@ def _write_xmpuzzle(job: ExportJob) -> None:
 def _write_puzzlecad(job: ExportJob) -> None:
     from .burr import write_puzzlecad_scad
 
-    write_puzzlecad_scad(job.puzzle, job.folder / "puzzlecad.scad", clearance=job.clearance)
+    write_puzzlecad_scad(job.puzzle, job.folder / "puzzlecad.scad", clearance=job.clearance, layout=job.layout)
 
 
 @dataclass(frozen=True)
@@ -208,7 +217,7 @@ FORMATS: dict[str, Format] = {f.name: f for f in (
            ("interlock.export.step", "interlock.solids.brep"), uses=("solids",)),
     Format("scad", "puzzle.scad, parametric OpenSCAD", _write_scad, "export scad", True,
            ("interlock.solids.plate", "interlock.export.scad"), uses=("layout",)),
-    Format("3mf", "plate.3mf, the pieces laid out for the slicer", _write_3mf, "export 3mf", True,
+    Format("3mf", "plate-1.3mf, plate-2.3mf, ..., the pieces laid out for the slicer", _write_3mf, "export 3mf", True,
            ("interlock.solids.plate", "interlock.export.threemf"), uses=("layout",)),
     Format("freecad", "puzzle_freecad.py, a FreeCAD macro", _write_freecad, "export freecad", True,
            ("interlock.export.freecad",)),
@@ -217,7 +226,7 @@ FORMATS: dict[str, Format] = {f.name: f for f in (
     Format("xmpuzzle", "puzzle.xmpuzzle for BurrTools", _write_xmpuzzle, "export burr", False,
            ("interlock.export.burr",)),
     Format("puzzlecad", "puzzlecad.scad for the puzzlecad library", _write_puzzlecad, "export burr", False,
-           ("interlock.export.burr",)),
+           ("interlock.export.burr", "interlock.solids.plate"), uses=("layout",)),
 )}
 ALL_FORMATS: tuple[str, ...] = tuple(FORMATS)
 DEFAULT_FORMATS: tuple[str, ...] = tuple(name for name, f in FORMATS.items() if f.default)

@@ -6,6 +6,12 @@ clearance, every eroded box is a ``Part::Box`` bound to it by expressions, and e
 script raises, so the macro ends with status 1 on any error, and its output path is passed in the
 environment (extra command-line arguments would be opened as documents).
 
+FreeCAD's Refine can make an invalid shape of a correct fuse (FreeCAD 0.20.2, pieces of a 100-piece cube:
+"Unorientable shape"), so the macro checks every refined piece with ``isValid()`` and keeps Refine off
+for a piece whose refined shape is not one valid solid. When the macro fails it writes one line
+``interlock-error: <exception>``; :func:`build_fcstd` shows that line (FreeCAD's own output ends with
+recompute progress such as ``(100 %)``, which says nothing).
+
 Smooth puzzles (``smooth=SmoothSurface(...)``): the boxes are each piece's cells eroded against the other
 pieces only, and each piece is a ``Part::Common`` of its fused boxes with the model (``source.stl`` beside the
 macro, read with ``Mesh``, sewn by ``Part.Shape.makeShapeFromMesh`` into a solid that must pass ``isValid``), so
@@ -16,6 +22,7 @@ the clearance stays live. The smooth code enters the template only through the `
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import subprocess
 from pathlib import Path
@@ -23,17 +30,20 @@ from pathlib import Path
 import numpy as np
 
 from .. import __version__
-from ..solids.erosion import eroded_boxes, region_boxes
 from ..errors import BadInputError, OutputError, param
-from .scad import SmoothSurface, render_template
-from ..show.palette import piece_colors
 from ..puzzle import Puzzle, piece_label, piece_stem
+from ..show.palette import piece_colors
+from ..solids.erosion import eroded_boxes, region_boxes
+from .scad import SmoothSurface, render_template
 
-__all__ = ["macro_source", "write_freecad_macro", "build_fcstd", "freecad_command", "MISSING_FREECAD"]
+__all__ = ["macro_source", "write_freecad_macro", "build_fcstd", "failure_detail", "macro_box_count", "freecad_command", "MISSING_FREECAD"]
 
 MISSING_FREECAD = f"FreeCAD is not installed (freecadcmd not found); install it or drop fcstd from {param('formats')}"
 #: Environment variable through which the macro learns where to save the document.
 OUTPUT_ENV = "INTERLOCK_FCSTD"
+#: Prefix of the line the macro prints with the reason it failed.
+ERROR_PREFIX = "interlock-error:"
+_PROGRESS = re.compile(r"^[\s(\d%)]*$")
 
 
 def _tuple(values) -> str:
@@ -145,13 +155,33 @@ def freecad_command() -> str | None:
     return shutil.which("freecadcmd") or shutil.which("FreeCADCmd")
 
 
-def build_fcstd(macro_path: Path | str, timeout: float = 600.0) -> Path:
+#: Seconds allowed per FreeCAD box on top of :data:`BASE_TIMEOUT`: FreeCAD 0.20 fuses and refines about 25
+#: boxes per CPU second (100-piece cube 25^3: 6456 boxes, 5 CPU minutes), ten times that leaves room for a
+#: slow or busy machine.
+SECONDS_PER_BOX = 0.4
+#: Seconds allowed for FreeCAD to start, save and for a puzzle of a few boxes.
+BASE_TIMEOUT = 600.0
+
+
+def macro_box_count(source: str) -> int:
+    """The number of boxes in a macro's PIECES table (one per line that starts with ``((``)."""
+    return sum(1 for line in source.splitlines() if line.lstrip().startswith("(("))
+
+
+def build_fcstd(macro_path: Path | str, timeout: float | None = None) -> Path:
     """Run the macro through ``freecadcmd`` and return the ``puzzle.FCStd`` saved next to it.
 
+    ``timeout`` (seconds) defaults to :data:`BASE_TIMEOUT` plus :data:`SECONDS_PER_BOX` per box of the macro.
     Raises :class:`BadInputError` when FreeCAD is missing and :class:`OutputError` when the macro fails
-    (with the last line FreeCAD printed).
+    (with the reason it printed, see :func:`failure_detail`) or runs out of time.
     """
     macro_path = Path(macro_path).resolve()
+    if timeout is None:
+        try:
+            boxes = macro_box_count(macro_path.read_text(encoding="utf-8"))
+        except OSError as err:
+            raise OutputError(f"cannot read {macro_path}: {err.strerror or err}") from err
+        timeout = BASE_TIMEOUT + SECONDS_PER_BOX * boxes
     command = freecad_command()
     if command is None:
         raise BadInputError(MISSING_FREECAD)
@@ -166,7 +196,23 @@ def build_fcstd(macro_path: Path | str, timeout: float = 600.0) -> Path:
     except subprocess.TimeoutExpired as err:
         raise OutputError(f"FreeCAD did not finish {macro_path.name} within {timeout:g} s") from err
     if proc.returncode != 0 or not out.is_file():
-        lines = [line.strip() for line in (proc.stderr + "\n" + proc.stdout).splitlines() if line.strip()]
-        detail = lines[-1] if lines else f"exit status {proc.returncode}"
+        detail = failure_detail(proc.stdout, proc.stderr, proc.returncode)
         raise OutputError(f"FreeCAD failed to build {out.name} from {macro_path.name}: {detail}")
     return out
+
+
+def failure_detail(stdout: str, stderr: str, returncode: int) -> str:
+    """The reason a FreeCAD run failed, from its output.
+
+    The macro's ``interlock-error:`` line when there is one, else the last line of stderr, else the last
+    stdout line that is not recompute progress (``(37 %)``), else the exit status.
+    """
+    lines = [line.strip() for line in re.split(r"[\r\n]+", stderr + "\n" + stdout)]
+    marked = [line[len(ERROR_PREFIX):].strip() for line in lines if line.startswith(ERROR_PREFIX)]
+    if marked:
+        return marked[-1]
+    for text in (stderr, stdout):
+        useful = [line.strip() for line in re.split(r"[\r\n]+", text) if not _PROGRESS.match(line)]
+        if useful:
+            return useful[-1]
+    return f"exit status {returncode}"

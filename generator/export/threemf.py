@@ -9,18 +9,18 @@ the plate, so every slicer sees the same arrangement whatever it does with build
 from __future__ import annotations
 
 import zipfile
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Mapping
 from xml.sax.saxutils import escape, quoteattr
 
 import numpy as np
 
 from ..errors import OutputError
-from ..show.palette import piece_colors_uint8
 from ..puzzle import piece_label
+from ..show.palette import piece_colors_uint8
 from ..solids.plate import PlateLayout
 
-__all__ = ["write_plate_3mf", "plate_paths"]
+__all__ = ["write_plate_3mf", "write_objects_3mf", "plate_paths"]
 
 _CONTENT_TYPES = (
     '<?xml version="1.0" encoding="UTF-8"?>\n'
@@ -41,9 +41,13 @@ _ZIP_TIME = (1980, 1, 1, 0, 0, 0)
 
 
 def plate_paths(path: Path | str, plate_count: int) -> list[Path]:
-    """``plate.3mf``, ``plate-2.3mf``, ``plate-3.3mf``, ... for ``plate_count`` plates starting at ``path``."""
+    """``plate-1.3mf``, ``plate-2.3mf``, ... for ``plate_count`` plates, named after ``path`` (``plate.3mf``).
+
+    Every plate is numbered, also the only one, so the names do not change with the plate count. (PrusaSlicer
+    has one bed per project, so each plate is its own file.)
+    """
     path = Path(path)
-    return [path if i == 0 else path.with_name(f"{path.stem}-{i + 1}{path.suffix}") for i in range(plate_count)]
+    return [path.with_name(f"{path.stem}-{i + 1}{path.suffix}") for i in range(plate_count)]
 
 
 def _fmt(value: float) -> str:
@@ -93,8 +97,28 @@ def _write_zip(path: Path, members: list[tuple[str, str]]) -> None:
             archive.writestr(info, text.encode("utf-8"))
 
 
+def write_objects_3mf(objects: list[tuple[str, np.ndarray, np.ndarray, np.ndarray]], path: Path | str,
+                      title: str) -> Path:
+    """Write one 3MF of ``(name, vertices (n, 3) mm, faces (m, 3), rgb uint8 (3,))`` objects, as placed.
+
+    Raises :class:`OutputError` when the file cannot be written.
+    """
+    out = Path(path)
+    members = [
+        ("[Content_Types].xml", _CONTENT_TYPES),
+        ("_rels/.rels", _RELS),
+        ("3D/3dmodel.model", _model_xml(objects, title)),
+    ]
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        _write_zip(out, members)
+    except OSError as err:
+        raise OutputError(f"cannot write {out}: {err.strerror or err}") from err
+    return out
+
+
 def write_plate_3mf(meshes: Mapping[int, object], layout: PlateLayout, path: Path | str) -> list[Path]:
-    """Write one 3MF per plate (``plate.3mf``, ``plate-2.3mf``, ...) and return the paths written.
+    """Write one 3MF per plate (``plate-1.3mf``, ``plate-2.3mf``, ... beside ``path``) and return the paths.
 
     ``meshes`` maps piece id -> watertight trimesh in model coordinates (the frame the layout was computed
     in); every piece of the layout must have a mesh.
@@ -112,15 +136,5 @@ def write_plate_3mf(meshes: Mapping[int, object], layout: PlateLayout, path: Pat
             objects.append((piece_label(placement.piece, count), moved, np.asarray(mesh.faces, dtype=np.int64),
                             colors[placement.piece - 1]))
         title = f"Interlock puzzle, plate {plate_index + 1} of {layout.plate_count}"
-        members = [
-            ("[Content_Types].xml", _CONTENT_TYPES),
-            ("_rels/.rels", _RELS),
-            ("3D/3dmodel.model", _model_xml(objects, title)),
-        ]
-        try:
-            out.parent.mkdir(parents=True, exist_ok=True)
-            _write_zip(out, members)
-        except OSError as err:
-            raise OutputError(f"cannot write {out}: {err.strerror or err}") from err
-        written.append(out)
+        written.append(write_objects_3mf(objects, out, title))
     return written

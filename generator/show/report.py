@@ -67,7 +67,7 @@ class CheckSummary(TypedDict):
 
 class OverhangSummary(TypedDict):
     piece: int
-    area_mm2: float            # faces facing down above the plate, as plate.3mf lays the piece
+    area_mm2: float            # faces facing down above the plate, as the plate lays the piece
     over_piece_mm2: float      # of which the piece's own material is below
     height_mm: float           # highest such face above the plate
 
@@ -75,7 +75,8 @@ class OverhangSummary(TypedDict):
 class FirstPrintSummary(TypedDict, total=False):
     """The facts behind the report's "First print" guide (``interlock.pipeline.first_print``)."""
 
-    plate_file: str | None     # "plate.3mf" when written
+    plate_file: str | None     # "plate-1.3mf" when written
+    plate_files: list[str]     # every plate file, in order
     edit_file: str | None      # "puzzle.scad" (or "assembly.step")
     plate: list[float]         # width, depth mm
     pitch: float
@@ -100,6 +101,7 @@ class Summary(TypedDict, total=False):
     files: list[str]           # relative to the output folder
     images: list[str]          # embedded in this order
     smooth: dict               # smooth surface only: cells, lost volume, triangles, decimation
+    plates: dict               # print plates: interlock.solids.plate.layout_summary (with 3mf)
 
 
 #: Captions of the pictures ``render_all`` writes; others get their file name.
@@ -195,6 +197,36 @@ def _piece_rows(pieces: Sequence[Mapping]) -> list[list[str]]:
              _direction(p.get("direction")), " ".join(str(n) for n in p.get("neighbours", []))] for p in pieces]
 
 
+def plate_digest(plates: Mapping) -> str:
+    """One line on the print plates: count, files, tallest piece, pieces that need support."""
+    pieces = plates.get("pieces") or []
+    tall = max(pieces, key=lambda p: p["height"]) if pieces else None
+    supported = [p for p in pieces if p["support"] > 0]
+    files = plates.get("files") or []
+    text = f"plates: {plates.get('plates', 0)} of {plates['plate'][0]:g} x {plates['plate'][1]:g} mm"
+    text += f" ({', '.join(files)})" if files else ""
+    if tall is not None:
+        text += f", tallest piece {tall['id']} at {tall['height']:.1f} mm"
+    text += f", {len(supported)} piece(s) need support" if supported else ", no piece needs support"
+    return text
+
+
+def _plate_lines(plates: Mapping | None) -> list[str]:
+    """The report's print-plate section (see interlock.solids.plate.layout_summary for the keys)."""
+    if not plates:
+        return []
+    lines = ["## Print plates", "", plate_digest(plates) + f"; margin {float(plates['margin']):g} mm, "
+             f"gap {float(plates['gap']):g} mm. Each piece rests on its cheapest face: least unsupported area, "
+             "then lowest, then largest contact.", ""]
+    lines += [f"- **warning** {w}" for w in plates.get("warnings") or []]
+    if plates.get("warnings"):
+        lines.append("")
+    rows = [[str(p["id"]), str(p["plate"]), f"{p['height']:.1f}", f"{p['support']:.1f}", f"{p['contact']:.1f}"]
+            for p in plates.get("pieces") or []]
+    lines += _md_table(["piece", "plate", "height mm", "support mm^2", "contact mm^2"], rows, "rrrrr") + [""]
+    return lines
+
+
 def report_markdown(summary: Mapping, out_dir: Path = Path(".")) -> str:
     """The report as Markdown text (see :func:`write_report`)."""
     out_dir = Path(out_dir)
@@ -254,6 +286,7 @@ def report_markdown(summary: Mapping, out_dir: Path = Path(".")) -> str:
         lines += ["## Pieces", "", "Numbered in removal order: piece 1 is the key, the last piece stays.", ""]
         lines += _md_table(["piece", "voxels", "volume mm^3", "direction", "neighbours"], _piece_rows(pieces),
                            "rrrll") + [""]
+    lines += _plate_lines(summary.get("plates"))
     checks = summary.get("verification") or []
     if checks:
         passed = sum(1 for c in checks if c.get("ok"))
@@ -305,9 +338,11 @@ def first_print_markdown(summary: Mapping) -> list[str]:
     plate = guide.get("plate") or []
     if plate_file:
         size = f" ({float(plate[0]):g} x {float(plate[1]):g} mm)" if len(plate) == 2 else ""
-        lines.append(f"- **Slice `{plate_file}`**: every piece lies flat on its largest face on the plate{size}. "
-                     f"The files in `pieces/` are in assembled position (they overlap in a slicer); use one of "
-                     f"them only to reprint a single piece.")
+        more = guide.get("plate_files") or [plate_file]
+        then = f" (then {', '.join(f'`{name}`' for name in more[1:])})" if len(more) > 1 else ""
+        lines.append(f"- **Slice `{plate_file}`**{then}: every piece lies on the face that needs the least support "
+                     f"and height, on the plate{size}. The files in `pieces/` are in assembled position (they "
+                     f"overlap in a slicer); use one of them only to reprint a single piece.")
     else:
         lines.append("- **Slice the files in `pieces/`** one at a time (they are in assembled position and "
                      "overlap if loaded together); add `3mf` to `--formats` for a ready plate.")
@@ -439,6 +474,10 @@ def summary_table(summary: Mapping) -> str:
                      f"{grid.get('voxels')} voxels" + (f", fill {ratio:.3f} of the mesh volume" if ratio else ""))
     if summary.get("smooth"):
         lines.append(smooth_line(summary["smooth"]))
+    plates = summary.get("plates")
+    if plates:
+        lines.append(plate_digest(plates))
+        lines += [f"warning: {w}" for w in plates.get("warnings") or []]
     timings = summary.get("timings") or {}
     if timings:
         stages = ", ".join(f"{name} {float(t):.2f}" for name, t in timings.items())
