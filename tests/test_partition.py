@@ -221,3 +221,28 @@ def test_accessibility_lower_at_corners() -> None:
     single = np.zeros((3, 3, 3), bool)
     single[1, 1, 1] = True
     assert accessibility(single)[1, 1, 1] == 0.0
+
+
+def test_segment_beyond_a_gap_is_joined_to_the_piece_not_to_itself() -> None:
+    """Taking a voxel whose ray along d crosses a gap brings a loose segment; it must be joined to the part
+    already attached (or refused), never "joined" by a path that comes back to the loose segment itself."""
+    from interlock.core.partition import _Geometry, _Growth, _RemainderView
+
+    filled = np.ones((4, 4, 6), dtype=bool)
+    filled[1, 1, 2] = False  # the gap on the seed's column
+    geometry = _Geometry(filled.shape)
+    remainder = geometry.pad(filled)
+    view = _RemainderView(geometry, remainder, accessibility(remainder), DIRECTION_NAMES.index("+z"))
+    growth = _Growth(view, target=20, cap=30, beta=3.0, rng=np.random.default_rng(0))
+    sy, sz = geometry.padded[1], geometry.padded[2]
+    seed = (1 + 1) * sy * sz + (1 + 1) * sz + (0 + 1)
+    added = growth.added_by(seed)
+    assert added is not None
+    mask = np.zeros(geometry.size, dtype=bool)
+    mask[added] = True
+    from scipy import ndimage
+    _, count = ndimage.label(mask.reshape(geometry.padded), structure=ndimage.generate_binary_structure(3, 1))
+    assert count == 1
+    # Everything the seed's ray meets comes along, and the closure is still gap-free along +z.
+    column = {seed + k for k in (0, 1, 3, 4, 5)}
+    assert column <= set(added)

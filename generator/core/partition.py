@@ -322,7 +322,9 @@ class _Growth:
         loose = [u for u in added if u not in attached]
         extra: list[int] = []
         while loose:
-            path = self.short_path(loose[0], group | attached)
+            # Only the attached voxels (and the piece) are targets: a loose segment reaching itself or
+            # another loose segment is not joined to the piece.
+            path = self.short_path(loose[0], attached)
             if path is None:
                 return None
             for w in path:
@@ -344,8 +346,9 @@ class _Growth:
             attached.add(u)
             frontier.extend(w for w in (u + o for o in offsets) if w in group and w not in attached)
 
-    def short_path(self, start: int, taken: set[int], depth: int = 4) -> list[int] | None:
-        """Gap-free voxels joining ``start`` to the piece or to an attached voxel, at most ``depth`` long."""
+    def short_path(self, start: int, attached: set[int], depth: int = 4) -> list[int] | None:
+        """Gap-free voxels joining ``start`` to the piece or to an ``attached`` voxel, at most ``depth`` long
+        (the path excludes ``start`` and the voxel reached)."""
         view = self.view
         offsets = view.geometry.offsets
         parent = {start: -1}
@@ -357,13 +360,13 @@ class _Growth:
                     w = u + o
                     if w in parent:
                         continue
-                    if self.in_piece[w] or (w in taken and w != start and parent[u] != -1):
+                    if self.in_piece[w] or w in attached:
                         path = []
                         while u != start:
                             path.append(u)
                             u = parent[u]
                         return path
-                    if self.allowed(w) and view.gapfree[w] and w not in taken:
+                    if self.allowed(w) and view.gapfree[w]:
                         parent[w] = u
                         nxt.append(w)
             level = nxt
