@@ -226,13 +226,13 @@ def test_accessibility_lower_at_corners() -> None:
 def test_segment_beyond_a_gap_is_joined_to_the_piece_not_to_itself() -> None:
     """Taking a voxel whose ray along d crosses a gap brings a loose segment; it must be joined to the part
     already attached (or refused), never "joined" by a path that comes back to the loose segment itself."""
-    from interlock.core.partition import _Geometry, _Growth, _RemainderView
+    from interlock.core.partition import _Geometry, _Growth, _Rays, _RemainderView
 
     filled = np.ones((4, 4, 6), dtype=bool)
     filled[1, 1, 2] = False  # the gap on the seed's column
     geometry = _Geometry(filled.shape)
     remainder = geometry.pad(filled)
-    view = _RemainderView(geometry, remainder, accessibility(remainder), DIRECTION_NAMES.index("+z"))
+    view = _RemainderView(geometry, _Rays(geometry, remainder), accessibility(remainder), DIRECTION_NAMES.index("+z"))
     growth = _Growth(view, target=20, cap=30, beta=3.0, rng=np.random.default_rng(0))
     sy, sz = geometry.padded[1], geometry.padded[2]
     seed = (1 + 1) * sy * sz + (1 + 1) * sz + (0 + 1)
@@ -246,3 +246,21 @@ def test_segment_beyond_a_gap_is_joined_to_the_piece_not_to_itself() -> None:
     # Everything the seed's ray meets comes along, and the closure is still gap-free along +z.
     column = {seed + k for k in (0, 1, 3, 4, 5)}
     assert column <= set(added)
+
+
+def test_ray_counts_follow_pieces_taken_out_and_put_back() -> None:
+    """The line-by-line ray counts of the partitioner equal a full recomputation after every change."""
+    from interlock.core.partition import _Geometry, _Rays
+
+    rng = np.random.default_rng(3)
+    geometry = _Geometry((7, 5, 6))
+    remainder = geometry.pad(rng.random((7, 5, 6)) < 0.8)
+    rays = _Rays(geometry, remainder)
+    for _ in range(12):
+        cells = rng.choice(np.flatnonzero(geometry.pad(np.ones((7, 5, 6), dtype=bool)).ravel()), 9, replace=False)
+        remainder.ravel()[cells] = rng.random(9) < 0.5
+        rays.update(cells)
+        fresh = _Rays(geometry, remainder.copy())
+        for d in range(6):
+            assert np.array_equal(rays.beyond[d], fresh.beyond[d])
+            assert np.array_equal(rays.run[d], fresh.run[d])

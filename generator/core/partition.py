@@ -190,6 +190,69 @@ def ray_counts(mask: np.ndarray, axis: int, sign: int) -> tuple[np.ndarray, np.n
     return beyond, run
 
 
+class _Rays:
+    """Ray counts of the remainder along all six directions, kept up to date line by line.
+
+    ``beyond[d]`` and ``run[d]`` are the two arrays of :func:`ray_counts` for direction d on the padded grid.
+    Taking a piece out of the remainder (or putting it back) changes them only on the grid lines through its
+    voxels, so :meth:`update` recomputes just those lines: the cost follows the piece, not the grid.
+    """
+
+    def __init__(self, geometry: _Geometry, remainder: np.ndarray):
+        self.geometry = geometry
+        self.remainder = remainder
+        self.beyond: list[np.ndarray] = []
+        self.run: list[np.ndarray] = []
+        for axis, sign in _AXIS_SIGN:
+            beyond, run = ray_counts(remainder, axis, sign)
+            self.beyond.append(beyond)
+            self.run.append(run)
+        # The same arrays seen with each axis last (views, so writes go through), for line updates.
+        self._lines = [
+            (np.moveaxis(remainder, axis, -1),
+             [np.moveaxis(self.beyond[2 * axis + k], axis, -1) for k in (0, 1)],
+             [np.moveaxis(self.run[2 * axis + k], axis, -1) for k in (0, 1)])
+            for axis in range(3)]
+
+    def update(self, cells: np.ndarray) -> None:
+        """Recompute the lines through ``cells`` (flat padded indices) after ``remainder`` changed there."""
+        if cells.size == 0:
+            return
+        padded = self.geometry.padded
+        coords = np.unravel_index(cells, padded)
+        for axis in range(3):
+            a, b = (coords[k] for k in range(3) if k != axis)
+            width = padded[2] if axis != 2 else padded[1]
+            keys = np.unique(a * width + b)
+            i, j = np.divmod(keys, width)
+            lines = self._lines[axis][0][i, j, :]
+            for direction in (2 * axis, 2 * axis + 1):
+                beyond, run = _line_rays(lines, _AXIS_SIGN[direction][1])
+                self._lines[axis][1][direction - 2 * axis][i, j, :] = beyond
+                self._lines[axis][2][direction - 2 * axis][i, j, :] = run
+
+    def gapfree(self, direction: int) -> np.ndarray:
+        """Remainder voxels whose ray along ``direction`` is one contiguous run (boolean, padded shape)."""
+        return self.remainder & (self.beyond[direction] == self.run[direction])
+
+
+def _line_rays(lines: np.ndarray, sign: int) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`ray_counts` for a stack of lines (rows of a 2-D boolean array), along the rows."""
+    oriented = lines if sign > 0 else lines[:, ::-1]
+    length = lines.shape[1]
+    cumulative = np.cumsum(oriented, axis=1, dtype=np.int32)
+    beyond = cumulative[:, -1:] - cumulative
+    index = np.arange(length, dtype=np.int32)
+    empty_at = np.where(oriented, np.int32(length), index)
+    first_empty = np.minimum.accumulate(empty_at[:, ::-1], axis=1)[:, ::-1]
+    after = np.full_like(first_empty, length)
+    after[:, :-1] = first_empty[:, 1:]
+    run = after - index - 1
+    if sign < 0:
+        beyond, run = beyond[:, ::-1], run[:, ::-1]
+    return beyond, run
+
+
 class _Geometry:
     """Flat indexing of the grid padded by one empty cell on every side, so neighbours never wrap."""
 
@@ -229,18 +292,19 @@ class _RemainderView:
     Hot loops read plain Python lists: a per-element numpy read costs more than the work it guards.
     """
 
-    def __init__(self, geometry: _Geometry, remainder: np.ndarray, access: np.ndarray, direction: int):
+    def __init__(self, geometry: _Geometry, rays: _Rays, access: np.ndarray | list[float], direction: int,
+                 in_r: list[bool] | None = None):
+        """``access`` (the growth cost per voxel) and ``in_r`` (the remainder as a flat list) may be given
+        as lists, shared by the views of one remainder."""
         self.geometry = geometry
-        self.remainder = remainder
+        self.remainder = rays.remainder
         self.direction = direction
-        axis, sign = _AXIS_SIGN[direction]
-        beyond, run = ray_counts(remainder, axis, sign)
-        behind, _ = ray_counts(remainder, axis, -sign)
-        self.in_r = remainder.ravel().tolist()
-        self.beyond = beyond.ravel().tolist()
-        self.behind = behind.ravel().tolist()
-        self.gapfree = (beyond == run).ravel().tolist()
-        self.access = access.ravel().tolist()
+        opposite = direction ^ 1
+        self.in_r = rays.remainder.ravel().tolist() if in_r is None else in_r
+        self.beyond = rays.beyond[direction].ravel().tolist()
+        self.behind = rays.beyond[opposite].ravel().tolist()
+        self.gapfree = (rays.beyond[direction] == rays.run[direction]).ravel().tolist()
+        self.access = access if isinstance(access, list) else access.ravel().tolist()
         self.step = geometry.offsets[direction]
 
     def closure(self, voxel: int) -> list[int]:
@@ -642,6 +706,7 @@ class _Partitioner:
         count = self.options.pieces
         pieces: list[tuple[np.ndarray, int]] = []
         remainder = self.filled.copy()
+        rays = _Rays(self.geometry, remainder)
         failures_at: dict[int, int] = {}
         backups = 0
         deepest, stalled = 0, 0
@@ -649,10 +714,9 @@ class _Partitioner:
             if time.monotonic() > deadline:
                 return None
             level = len(pieces)
-            piece = self.extract(remainder, pieces, rng)
+            piece = self.extract(rays, pieces, rng)
             if piece is not None:
-                cells, direction = piece
-                remainder.ravel()[cells] = False
+                # extract leaves the accepted piece taken out of the remainder (and its rays).
                 pieces.append(piece)
                 if len(pieces) > deepest:
                     deepest, stalled = len(pieces), 0
@@ -677,6 +741,7 @@ class _Partitioner:
             for _ in range(undo):
                 cells, _ = pieces.pop()
                 remainder.ravel()[cells] = True
+                rays.update(cells)
             backups += 1
             self.stats["backups"] += 1
             if self.progress is not None:
@@ -686,8 +751,11 @@ class _Partitioner:
         return pieces
 
     # -- one piece --------------------------------------------------------------------------------------
-    def extract(self, remainder: np.ndarray, pieces: list[tuple[np.ndarray, int]],
+    def extract(self, rays: _Rays, pieces: list[tuple[np.ndarray, int]],
                 rng: np.random.Generator) -> tuple[np.ndarray, int] | None:
+        """Grow the next piece in ``rays.remainder``; on success take it out of the remainder (and update
+        ``rays``) and return (cells, direction), else leave both unchanged and return None."""
+        remainder = rays.remainder
         left = self.options.pieces - len(pieces)
         size = int(remainder.sum())
         # Plan the sizes: the pieces left share the remainder evenly, the last one counting as several.
@@ -700,25 +768,29 @@ class _Partitioner:
         if not pieces:
             pool = self.key_seeds(remainder, cost, rng)
         else:
-            pool = [(v, d) for v, d, _ in self.later_seeds(remainder, cost, pieces[-1], rng, target)]
+            pool = [(v, d) for v, d, _ in self.later_seeds(rays, cost, pieces[-1], rng, target)]
         views: dict[int, _RemainderView] = {}
+        shared: tuple[list, list] | None = None
         small = size <= SMALL_REMAINDER
         for seed_voxel, direction in (pool if small else pool[:SEEDS_PER_PIECE]):
             if direction not in views:
-                views[direction] = _RemainderView(self.geometry, remainder, cost, direction)
+                if shared is None:
+                    shared = (cost.ravel().tolist(), remainder.ravel().tolist())
+                views[direction] = _RemainderView(self.geometry, rays, shared[0], direction, shared[1])
             view = views[direction]
             for _ in range(SMALL_GROWTHS if small else GROWTHS_PER_SEED):
                 growth = self.grow(view, seed_voxel, pieces, target, cap, rng)
                 if growth is None:
                     continue
-                cells = self.finish(growth, remainder, pieces, cap)
+                cells = self.finish(growth, rays, pieces)
                 if cells is None:
                     continue
-                if left > 2:
-                    # Look one piece ahead: a piece that leaves the next one no seed is a dead end.
-                    next_target = max(1.0, (size - len(cells)) / (left - 2 + last_weight))
-                    if not self.next_room(remainder, cells, direction, next_target):
-                        continue
+                # finish took the piece out; look one piece ahead: a piece that leaves the next one no
+                # seed is a dead end.
+                if left > 2 and not self.next_seed_exists(rays, (cells, direction)):
+                    remainder.ravel()[cells] = True
+                    rays.update(cells)
+                    continue
                 return cells, direction
         return None
 
@@ -742,14 +814,17 @@ class _Partitioner:
         order = np.concatenate(ranked) if ranked else np.empty(0, dtype=np.int64)
         return [(int(c), d) for c in order]
 
-    def later_seeds(self, remainder: np.ndarray, access: np.ndarray, previous: tuple[np.ndarray, int],
+    def later_seeds(self, rays: _Rays, access: np.ndarray, previous: tuple[np.ndarray, int],
                     rng: np.random.Generator | None, target: float) -> list[tuple[int, int, int]]:
         """Remainder voxels touching the previous piece across a face whose normal d is perpendicular to its
         direction, with nothing of the remainder beyond them along d, as (seed, d, room).
 
         ``room`` is the size of the region the piece could grow in without crossing a gap: the face-connected
         component around the seed of the voxels whose ray along d is one contiguous run. Seeds with room for
-        ``target`` voxels come first, then those blocked on more sides, then low accessibility."""
+        ``target`` voxels come first, then those blocked on more sides, then low accessibility. Rooms are
+        counted by a breadth-first search that stops at ``target`` voxels (only that comparison matters),
+        so the cost follows the pieces, not the grid."""
+        remainder = rays.remainder
         prev_cells, prev_direction = previous
         prev_axis = _AXIS_SIGN[prev_direction][0]
         flat_remainder = remainder.ravel()
@@ -767,16 +842,11 @@ class _Partitioner:
             # (b): the previous piece must keep a remainder neighbour along d.
             if not flat_remainder[prev_cells + offset].any():
                 continue
-            beyond, run = ray_counts(remainder, axis, sign)
-            seeds = np.unique(seeds[beyond.ravel()[seeds] == 0])
+            seeds = np.unique(seeds[rays.beyond[d].ravel()[seeds] == 0])
             if seeds.size == 0:
                 continue
-            gapfree = remainder & (beyond == run)
-            labels, _ = ndimage.label(gapfree, structure=_FACE_STRUCTURE)
-            sizes = np.bincount(labels.ravel())
-            sizes[0] = 0
-            rooms = sizes[labels.ravel()[seeds]]
-            for s, room in zip(seeds.tolist(), rooms.tolist()):
+            rooms = _rooms(self.geometry, rays.gapfree(d), seeds.tolist(), target)
+            for s, room in zip(seeds.tolist(), rooms):
                 # Directions in which the seed alone is already blocked need no blocking path.
                 open_sides = sum(1 for e, o in enumerate(self.geometry.offsets)
                                  if e != d and not flat_remainder[s + o])
@@ -785,12 +855,23 @@ class _Partitioner:
         found.sort()
         return [(s, d, room) for *_, s, d, room in found]
 
-    def next_room(self, remainder: np.ndarray, cells: np.ndarray, direction: int, target: float) -> int:
-        """Look one piece ahead: the most gap-free room a seed of the next piece would have (0: dead end)."""
-        rest = remainder.copy()
-        rest.ravel()[cells] = False
-        seeds = self.later_seeds(rest, np.zeros(rest.shape), (cells, direction), None, target)
-        return max((room for *_, room in seeds), default=0)
+    def next_seed_exists(self, rays: _Rays, previous: tuple[np.ndarray, int]) -> bool:
+        """Look one piece ahead: does the remainder in ``rays`` (the piece ``previous`` already taken out)
+        offer the next piece a seed (see :meth:`later_seeds`)?"""
+        flat_remainder = rays.remainder.ravel()
+        prev_cells, prev_direction = previous
+        prev_axis = _AXIS_SIGN[prev_direction][0]
+        for d, (axis, _) in enumerate(_AXIS_SIGN):
+            if axis == prev_axis:
+                continue
+            offset = self.geometry.offsets[d]
+            if not flat_remainder[prev_cells + offset].any():
+                continue
+            seeds = prev_cells - offset
+            seeds = seeds[flat_remainder[seeds]]
+            if (rays.beyond[d].ravel()[seeds] == 0).any():
+                return True
+        return False
 
     def grow(self, view: _RemainderView, seed_voxel: int, pieces: list[tuple[np.ndarray, int]],
              target: int, cap: int, rng: np.random.Generator) -> _Growth | None:
@@ -820,56 +901,81 @@ class _Partitioner:
         growth.expand()
         return growth
 
-    def finish(self, growth: _Growth, remainder: np.ndarray, pieces: list[tuple[np.ndarray, int]],
-               cap: int) -> np.ndarray | None:
-        """Check the remainder is one piece (absorbing small cut-off pockets) and the piece is valid."""
+    def finish(self, growth: _Growth, rays: _Rays, pieces: list[tuple[np.ndarray, int]]) -> np.ndarray | None:
+        """Take the grown piece out of the remainder (updating ``rays``) when it is valid and return its
+        cells; otherwise leave both unchanged and return None.
+
+        The remainder stays connected by construction (every voxel enters the piece through
+        :meth:`_Growth.try_add`, which keeps the remainder neighbours of the voxel connected), so no global
+        flood fill is needed; :func:`_piece_is_valid` checks the rest from the voxel sets."""
         cells = np.array(sorted(growth.members), dtype=np.int64)
-        rest = remainder.copy()
-        rest.ravel()[cells] = False
-        if not rest.any():
+        remainder = rays.remainder
+        if cells.size >= int(np.count_nonzero(remainder)):
             return None
-        labels, count = ndimage.label(rest, structure=_FACE_STRUCTURE)
-        if count > 1:
-            anchor_labels = {int(labels.ravel()[a]) for a in growth.anchors}
-            sizes = np.bincount(labels.ravel())
-            sizes[0] = 0
-            keep = int(np.argmax(sizes))
-            if anchor_labels - {keep}:
-                return None
-            pockets = np.flatnonzero((labels != keep).ravel() & rest.ravel())
-            if len(cells) + pockets.size > cap + max(2, cap // 4):
-                return None
-            cells = np.union1d(cells, pockets)
-            rest.ravel()[pockets] = False
-        if not _piece_is_valid(self.geometry, cells, rest, pieces, growth.view.direction):
+        remainder.ravel()[cells] = False
+        rays.update(cells)
+        if not _piece_is_valid(self.geometry, cells, rays, pieces, growth.view.direction):
+            remainder.ravel()[cells] = True
+            rays.update(cells)
             return None
         return cells
 
 
-def _piece_is_valid(geometry: _Geometry, cells: np.ndarray, rest: np.ndarray,
-                    pieces: list[tuple[np.ndarray, int]], direction: int) -> bool:
-    """Check (r), (c), (a), (b) and connectivity directly from the voxel sets, whatever the bookkeeping says."""
-    flat_rest = rest.ravel()
+def _rooms(geometry: _Geometry, gapfree: np.ndarray, seeds: list[int], target: float) -> list[int]:
+    """For each seed, the size of its face-connected component of ``gapfree``, counted up to ``target``
+    (a component that reaches ``target`` is reported as that many). One search per component."""
+    free = gapfree.ravel().tobytes()
     offsets = geometry.offsets
-    axis, sign = _AXIS_SIGN[direction]
-    beyond, _ = ray_counts(rest, axis, sign)
-    if beyond.ravel()[cells].any():
+    room: dict[int, int] = {}
+    cap = max(1, int(np.ceil(target)))
+    result = []
+    for s in seeds:
+        if s not in room:
+            seen = {s}
+            queue = deque([s])
+            while queue and len(seen) < cap:
+                u = queue.popleft()
+                for o in offsets:
+                    w = u + o
+                    if free[w] and w not in seen:
+                        seen.add(w)
+                        queue.append(w)
+            size = min(len(seen), cap)
+            for u in seen:
+                room[u] = size
+        result.append(room[s])
+    return result
+
+
+def _piece_is_valid(geometry: _Geometry, cells: np.ndarray, rays: _Rays,
+                    pieces: list[tuple[np.ndarray, int]], direction: int) -> bool:
+    """Check (r), (c), (a), (b) and the piece's connectivity directly from the voxel sets, whatever the
+    growth bookkeeping says; ``rays`` describes the rest, the piece already taken out."""
+    flat_rest = rays.remainder.ravel()
+    offsets = geometry.offsets
+    if rays.beyond[direction].ravel()[cells].any():
         return False
     for e in range(6):
         if e != direction and not flat_rest[cells + offsets[e]].any():
             return False
     if pieces:
         prev_cells = pieces[-1][0]
-        in_prev = np.zeros(geometry.size, dtype=bool)
-        in_prev[prev_cells] = True
-        if not in_prev[cells + offsets[direction]].any():
+        if not np.isin(cells + offsets[direction], prev_cells).any():
             return False
         if not flat_rest[prev_cells + offsets[direction]].any():
             return False
-    piece_mask = np.zeros(geometry.size, dtype=bool)
-    piece_mask[cells] = True
-    _, count = ndimage.label(piece_mask.reshape(geometry.padded), structure=_FACE_STRUCTURE)
-    return count == 1
+    members = set(cells.tolist())
+    start = next(iter(members))
+    reached = {start}
+    stack = [start]
+    while stack:
+        u = stack.pop()
+        for o in offsets:
+            w = u + o
+            if w in members and w not in reached:
+                reached.add(w)
+                stack.append(w)
+    return len(reached) == len(members)
 
 
 def piece_count_bound(filled: np.ndarray) -> tuple[int, str, int]:
