@@ -264,3 +264,12 @@ def test_ray_counts_follow_pieces_taken_out_and_put_back() -> None:
         for d in range(6):
             assert np.array_equal(rays.beyond[d], fresh.beyond[d])
             assert np.array_equal(rays.run[d], fresh.run[d])
+
+
+def test_stats_report_the_piece_size_spread() -> None:
+    shape = cube(6)
+    puzzle = partition(grid(shape), PartitionOptions(pieces=6, seed=1, time_limit=30))
+    sizes = np.bincount(puzzle.labels[shape])[1:].astype(float)
+    assert puzzle.stats["piece_cv"] == round(sizes.std() / sizes.mean(), 3)
+    assert puzzle.stats["piece_min_mean"] == round(sizes.min() / sizes.mean(), 3)
+    assert puzzle.stats["piece_last_mean"] == round(sizes[-1] / sizes.mean(), 3)

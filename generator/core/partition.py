@@ -995,6 +995,16 @@ def piece_count_bound(filled: np.ndarray) -> tuple[int, str, int]:
     return min(bounds, key=lambda bound: bound[0])
 
 
+def piece_size_spread(sizes: list[int]) -> dict[str, float]:
+    """How even the piece sizes (voxels, in disassembly order, the last piece last) are: the coefficient of
+    variation ``piece_cv`` (standard deviation / mean), ``piece_min_mean`` (smallest / mean) and
+    ``piece_last_mean`` (last piece / mean), each rounded to 3 decimals."""
+    counts = np.asarray(sizes, dtype=np.float64)
+    mean = float(counts.mean())
+    return {"piece_cv": round(float(counts.std()) / mean, 3), "piece_min_mean": round(float(counts.min()) / mean, 3),
+            "piece_last_mean": round(float(counts[-1]) / mean, 3)}
+
+
 def partition(grid: VoxelGrid, options: PartitionOptions, progress: ProgressCallback | None = None) -> Puzzle:
     """Cut ``grid`` into ``options.pieces`` pieces forming a recursive interlocking puzzle.
 
@@ -1032,6 +1042,7 @@ def partition(grid: VoxelGrid, options: PartitionOptions, progress: ProgressCall
         if direction >= 0:
             steps.append(DisassemblyStep(piece=index, direction=DIRECTION_NAMES[direction]))
     labels = np.ascontiguousarray(search.geometry.unpad(labels_flat))
-    stats = dict(search.stats, seconds=time.monotonic() - started)
+    stats = dict(search.stats, **piece_size_spread([cells.size for cells, _ in pieces]),
+                 seconds=time.monotonic() - started)
     return Puzzle(labels=labels, pitch=grid.pitch, origin=np.asarray(grid.origin, dtype=float),
                   disassembly=tuple(steps), seed=options.seed, stats=stats)
