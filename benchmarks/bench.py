@@ -953,10 +953,12 @@ def markdown(results: dict, image: str | None) -> str:
                      _fmt(r.get("ratio")) if r.get("ratio") is not None else ("–" if r["success"] else
                                                                              f"> {_fmt((ours or 0) / r['song_minutes'])}"
                                                                              if r.get("song_minutes") and ours else "–"),
-                     _ver(r), _fmt(r.get("piece_cv")), _fmt(r.get("fill_ratio")), _fmt(r.get("peak_rss_mb")),
-                     _why(r)])
+                     _ver(r), _fmt(r.get("piece_cv")),
+                     _fmt((r.get("partition_stats") or {}).get("piece_min_mean")),
+                     _fmt((r.get("partition_stats") or {}).get("piece_last_mean")),
+                     _fmt(r.get("fill_ratio")), _fmt(r.get("peak_rss_mb")), _why(r)])
     out += _table(["case", "grid", "voxels", "K", "reached", "seed", "partition s", "ours min", "Song min",
-                   "ours/Song", "verified", "piece CV", "fill", "peak MB", "failure"], rows)
+                   "ours/Song", "verified", "piece CV", "min/mean", "last/mean", "fill", "peak MB", "failure"], rows)
 
     out += ["## 2. Records: most pieces on small cubes", "",
             "K goes up from 3 with one seed until an attempt is not reached within its limit (or the cube's budget "

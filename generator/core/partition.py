@@ -43,17 +43,22 @@ How a piece is grown (Song 2012, section 4)
 * Target sizes: the pieces left share the remainder evenly, with the last piece (which stays) counted as
   K / LAST_SHARE pieces (at least LAST_MIN), about a ninth of the volume: a bigger, solid final remainder
   keeps the last stages feasible.
+* Cost follows the piece, not the grid: the ray counts of the remainder along the six directions are
+  kept up to date line by line (:class:`_Rays`) as pieces are taken out and put back, rooms are counted by
+  a search that stops at the target size, and the validity checks read the voxel sets directly; only the
+  accessibility and depth fields are still computed on the whole grid, once per piece.
 * Seeds of later pieces are ranked by *room*: the size of the face-connected region around the seed whose
   rays along d are gap-free, where the piece can grow without dragging far voxels along.
 * The remainder must stay connected: a voxel is taken only when its remainder neighbours stay connected
-  inside its 3x3x3 block or, failing that, through a short search in the remainder. Small pockets cut off
-  by the piece are absorbed into it when that keeps it valid. A piece that leaves the next one no seed is
-  refused. A failed piece is retried from other seeds (every seed, when the remainder is small), then the
-  previous pieces are re-cut; after STALL_BACKUPS failures without reaching a new depth the last fifth of
-  the pieces is re-cut, and after too many back-ups the whole search restarts with another random
-  stream, until ``time_limit``. On models of at most PORTFOLIO_MAX_VOXELS voxels, restarts cycle the last
-  piece's share and the depth weight through a few values (LAST_MIN_CYCLE, DEPTH_POWER_CYCLE): small
-  models often need a bigger last piece or a weaker pull to the outside.
+  inside its 3x3x3 block or, failing that, through a short search in the remainder. Every voxel enters a
+  piece through that test, so the remainder never falls apart and no global flood fill is needed. A piece
+  that leaves the next one no seed is refused. A failed piece is retried from other seeds (every seed,
+  when the remainder is small), then the previous pieces are re-cut; after STALL_BACKUPS failures without
+  reaching a new depth the last fifth of the pieces is re-cut, and after too many back-ups the whole
+  search restarts with another random stream, until ``time_limit``. On models of at most
+  PORTFOLIO_MAX_VOXELS voxels, restarts cycle the last piece's share and the depth weight through a few
+  values (LAST_MIN_CYCLE, DEPTH_POWER_CYCLE): small models often need a bigger last piece or a weaker
+  pull to the outside.
 
 Before and after the growth search
 ----------------------------------
@@ -102,6 +107,8 @@ LAST_MIN = 2.5
 #: every pair comes up within 12 restarts); the first restart uses the defaults. Small models often
 #: only work out with a bigger last piece (the 3x3x12 cylinder and the featuretype model at 10 pieces
 #: need 4 to 9 shares) or with a weaker pull to the outside (a knotted tube 2 to 3 voxels thick).
+#: (Adding a share of 1.0 to the cycle let the growth search reach 13 pieces on the 5^3 cube, but lost
+#: the fertility model at 6 pieces and the butterfly at 10 in the corpus test.)
 #: Only models of at most PORTFOLIO_MAX_VOXELS voxels cycle: on large ones the defaults restart best
 #: (the 30-voxel bunny at 75 pieces took 62 s with the cycle, 25 s without).
 LAST_MIN_CYCLE = (LAST_MIN, 4.0, 6.0, 9.0)
@@ -118,7 +125,8 @@ STALL_UNDO = 0.2
 #: Models of at most this many voxels go to the exact solver after EXACT_AFTER_RESTARTS failed growth
 #: searches, for EXACT_BUDGET deterministic CP-SAT seconds (then the growth search goes on). On such small
 #: models a growth search takes well under a second, so it gets its 16 tries first (the butterfly at 10
-#: pieces needs 15). The budget is what the proof that the 58-voxel knight has no 6-piece puzzle takes
+#: pieces needs 15; the 4^3 cube at 8 pieces is found by growth restart 18, after the exact solver's
+#: turn). The budget is what the proof that the 58-voxel knight has no 6-piece puzzle takes
 #: (about 100; 60 to 65 s here), so such a run ends with that proof inside the default --time-limit.
 EXACT_MAX_VOXELS = 160
 EXACT_AFTER_RESTARTS = 16
