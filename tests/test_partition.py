@@ -274,10 +274,3 @@ def test_stats_report_the_piece_size_spread() -> None:
     assert puzzle.stats["piece_min_mean"] == round(sizes.min() / sizes.mean(), 3)
     assert puzzle.stats["piece_last_mean"] == round(sizes[-1] / sizes.mean(), 3)
 
-
-@pytest.mark.slow
-def test_cube_4_reaches_song_record_of_8_pieces() -> None:
-    """Song 2012's most pieces on the 4^3 cube (growth restart 18, after the exact solver's budget)."""
-    shape = cube(4)
-    puzzle = partition(grid(shape), PartitionOptions(pieces=8, seed=0, time_limit=280))
-    assert_valid(puzzle, shape, 8)

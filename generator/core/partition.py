@@ -125,8 +125,8 @@ STALL_UNDO = 0.2
 #: Models of at most this many voxels go to the exact solver after EXACT_AFTER_RESTARTS failed growth
 #: searches, for EXACT_BUDGET deterministic CP-SAT seconds (then the growth search goes on). On such small
 #: models a growth search takes well under a second, so it gets its 16 tries first (the butterfly at 10
-#: pieces needs 15; the 4^3 cube at 8 pieces is found by growth restart 18, after the exact solver's
-#: turn). The budget is what the proof that the 58-voxel knight has no 6-piece puzzle takes
+#: pieces needs 15; the 4^3 cube at 8 pieces is found by growth restart 18 when the exact solver is
+#: left out, but with it its 120 deterministic seconds took the rest of a 300 s run here). The budget is what the proof that the 58-voxel knight has no 6-piece puzzle takes
 #: (about 100; 60 to 65 s here), so such a run ends with that proof inside the default --time-limit.
 EXACT_MAX_VOXELS = 160
 EXACT_AFTER_RESTARTS = 16
