@@ -41,9 +41,9 @@ import sys
 import tempfile
 import time
 import traceback
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -230,12 +230,12 @@ def _piece_cv(labels: np.ndarray) -> float:
 
 def _exports(puzzle, meshes: dict, solids: dict, rec: dict, repeat: bool) -> None:
     """Time every exporter into a scratch folder (deleted afterwards)."""
-    from interlock.export.threemf import write_plate_3mf
     from interlock.export.burr import write_puzzlecad_scad, write_xmpuzzle
     from interlock.export.freecad import write_freecad_macro
     from interlock.export.scad import write_scad
     from interlock.export.step import write_assembly_step, write_piece_steps
     from interlock.export.stl import write_piece_stls
+    from interlock.export.threemf import write_plate_3mf
     from interlock.solids.plate import layout_plates
 
     errors = {}
@@ -316,8 +316,8 @@ def _puzzle_job(case: Case) -> dict:
 
 def _after_partition(case: Case, rec: dict, grid, mesh, puzzle) -> None:
     """Meshes, solids, exports and (optionally) render of a made puzzle, timed into ``rec``."""
-    from interlock.solids.erosion import eroded_volume, piece_mesh
     from interlock.solids.brep import piece_solid
+    from interlock.solids.erosion import eroded_volume, piece_mesh
 
     cells = {p: puzzle.piece_voxels(p) for p in range(1, puzzle.piece_count + 1)}
     meshes, rec["times"]["meshes"], rec["runs"]["meshes"] = _timed(
@@ -418,8 +418,8 @@ def _cad_puzzle(case: Case):
 
 def _cad_ours_job(case: Case) -> dict:
     """Our solids for every piece of the CAD puzzle, timed together and per piece."""
-    from interlock.solids.erosion import eroded_volume
     from interlock.solids.brep import piece_solid, shape_is_valid
+    from interlock.solids.erosion import eroded_volume
 
     rec = _base_record(case)
     grid, puzzle = _cad_puzzle(case)
@@ -459,8 +459,8 @@ def _cad_baseline_job(case: Case) -> dict:
     ``extra['baseline_sets']`` lists ``[method, cube edge, pieces K, [piece ids]]``: the puzzle is cut with
     the case's seed (the cut is deterministic, so the CAD puzzle itself is the same as in ``cad_ours``).
     """
-    from interlock.solids.erosion import eroded_volume
     from interlock.solids.brep import piece_solid, shape_is_valid
+    from interlock.solids.erosion import eroded_volume
 
     rec = _base_record(case)
     puzzles: dict[tuple[int, int], object] = {}

@@ -19,8 +19,17 @@ from functools import partial
 from pathlib import Path
 
 from . import __version__
-from .errors import (EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_OUTPUT, EXIT_UNREACHABLE, EXIT_VERIFY_FAILED,
-                     BadInputError, InterlockError, OutputError, param)
+from .errors import (
+    EXIT_BAD_INPUT,
+    EXIT_INTERRUPTED,
+    EXIT_OUTPUT,
+    EXIT_UNREACHABLE,
+    EXIT_VERIFY_FAILED,
+    BadInputError,
+    InterlockError,
+    OutputError,
+    param,
+)
 from .export.formats import ALL_FORMATS, DEFAULT_FORMATS, parse_formats, preload_modules
 from .options import MakeOptions, WriteOptions, default_of
 from .puzzle import DIRECTION_NAMES

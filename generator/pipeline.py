@@ -13,17 +13,17 @@ import re
 import shutil
 import tempfile
 import time
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Callable, Iterator
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from . import __version__
 from .errors import BadInputError, OutputError, UnreachableError, param
-from .options import (MakeOptions, WriteOptions, check_clearance, check_make_options, check_write_options,
-                      default_of)
+from .options import MakeOptions, WriteOptions, check_clearance, check_make_options, check_write_options, default_of
 from .puzzle import Puzzle, VoxelGrid
 
 if TYPE_CHECKING:

@@ -10,8 +10,8 @@ import numpy as np
 import trimesh
 from PIL import Image
 
-from interlock.show.palette import piece_colors
 from interlock.puzzle import DisassemblyStep, Puzzle
+from interlock.show.palette import piece_colors
 
 
 def box_piece_mesh(cells: np.ndarray, pitch: float, inset: float, origin=(0.0, 0.0, 0.0)) -> trimesh.Trimesh:

@@ -56,7 +56,7 @@ def test_quick_puzzle_cases_carry_the_documented_fields(quick_run):
     puzzles = [c for c in results["cases"] if c["kind"] in ("song", "corpus", "scaling")]
     assert puzzles
     for case in puzzles:
-        assert PUZZLE_FIELDS <= set(case), PUZZLE_FIELDS - set(case)
+        assert set(case) >= PUZZLE_FIELDS, PUZZLE_FIELDS - set(case)
         assert set(case["times"]) == STAGES
         if case["success"]:
             assert case["pieces_reached"] == case["pieces_asked"]

@@ -17,12 +17,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 import trimesh
+from conftest import one_line, run_cli, shared_models
 
-from conftest import one_line, run_cli
 from interlock.cli import build_parser, main
 from interlock.solids.erosion import eroded_volume
-
-from conftest import shared_models
 
 SMALL = ["--pieces", "3", "--voxels", "6", "--formats", "stl", "--no-render", "--time-limit", "30"]
 
@@ -321,7 +319,7 @@ def test_following_the_clearance_hint_gives_printable_cells(capsys, tmp_path, lo
     size = float(re.search(r"--size (\d+)", line).group(1))
     assert size % 10 == 0
     assert size / voxels >= MIN_CELL_MM
-    assert 0.1 < size / voxels / 4
+    assert size / voxels / 4 > 0.1
 
 
 # ------------------------------------------------------------------------------------------------ verify
@@ -407,7 +405,7 @@ def test_verify_voxel_moved_to_another_piece(capsys, tmp_path, puzzle_dir):
                f"puzzle.json records {doc['pieces'][1]['volume']:.9g} mm^3 (were its voxels edited?)")
     assert f"FAIL {failure}" in out.splitlines()
     line = one_line(err)
-    assert line.startswith(f"interlock: verify: ") and f"checks failed for {folder}; first: " in line
+    assert line.startswith("interlock: verify: ") and f"checks failed for {folder}; first: " in line
 
 
 def test_verify_disassembly_steps_swapped(capsys, tmp_path, puzzle_dir):

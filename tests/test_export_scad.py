@@ -11,9 +11,8 @@ import manifold3d
 import numpy as np
 import pytest
 import trimesh
-
 from export_fixtures import SAMPLES, require_program, three_piece_cube, two_cubes
-from interlock.solids.erosion import eroded_boxes, eroded_volume, piece_mesh
+
 from interlock.errors import BadInputError
 from interlock.export.scad import (
     convex_edges,
@@ -23,6 +22,7 @@ from interlock.export.scad import (
     template_path,
     write_scad,
 )
+from interlock.solids.erosion import eroded_boxes, eroded_volume, piece_mesh
 from interlock.solids.plate import layout_plates
 
 CLEARANCE = 0.1

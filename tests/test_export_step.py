@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import itertools
-import json
-import os
 import re
 import shutil
 import subprocess
@@ -14,15 +12,14 @@ import numpy as np
 import pytest
 import trimesh
 from build123d import import_step
-
-from interlock.solids.erosion import eroded_volume, piece_mesh
-from interlock.export.step import default_piece_colors, write_assembly_step, write_piece_steps
-from interlock.export.stl import write_piece_stls
-from interlock.puzzle import piece_filename, piece_label
-from interlock.puzzle import DisassemblyStep, Puzzle
-from interlock.solids.brep import puzzle_solids
 from export_fixtures import freecad_step_report
 from test_erosion import three_cube_labels
+
+from interlock.export.step import default_piece_colors, write_assembly_step, write_piece_steps
+from interlock.export.stl import write_piece_stls
+from interlock.puzzle import DisassemblyStep, Puzzle, piece_filename, piece_label
+from interlock.solids.brep import puzzle_solids
+from interlock.solids.erosion import eroded_volume, piece_mesh
 
 PITCH, CLEARANCE = 10.0, 0.25
 

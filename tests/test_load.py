@@ -8,12 +8,11 @@ import hashlib
 import numpy as np
 import pytest
 import trimesh
+from conftest import SHARED_MODELS, shared_model, shared_models
 
-from interlock.errors import BadInputError
 from interlock.core.load import load_mesh, prepare_mesh, winding_number
 from interlock.core.voxelize import voxelize
-
-from conftest import SHARED_MODELS, shared_model, shared_models
+from interlock.errors import BadInputError
 
 HOLE_HINT = ("(use repair=True to close them with MeshFix, or close the holes in a mesh editor, e.g. Meshmixer or "
              "Blender's 3D-Print toolbox)")

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from interlock.errors import EXIT_BAD_INPUT, EXIT_UNREACHABLE, BadInputError, UnreachableError
 from interlock.core.partition import PartitionOptions, accessibility, partition, piece_count_bound, ray_counts
-from interlock.puzzle import DIRECTION_NAMES, VoxelGrid, direction_vector
 from interlock.core.verify import verify_puzzle
+from interlock.errors import EXIT_BAD_INPUT, EXIT_UNREACHABLE, BadInputError, UnreachableError
+from interlock.puzzle import DIRECTION_NAMES, VoxelGrid, direction_vector
 
 
 def grid(filled: np.ndarray) -> VoxelGrid:

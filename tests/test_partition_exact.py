@@ -9,16 +9,15 @@ import time
 
 import numpy as np
 import pytest
+from conftest import shared_model
 from scipy import ndimage
 
 from interlock.core.load import load_mesh
 from interlock.core.partition import PartitionOptions, partition
 from interlock.core.partition_exact import solve_puzzle
-from interlock.puzzle import DIRECTION_NAMES, DisassemblyStep, VoxelGrid
 from interlock.core.verify import verify_puzzle
 from interlock.core.voxelize import voxelize
-
-from conftest import shared_model
+from interlock.puzzle import DIRECTION_NAMES, DisassemblyStep, VoxelGrid
 
 UP = DIRECTION_NAMES.index("+z")
 

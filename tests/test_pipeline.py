@@ -8,15 +8,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 import trimesh
+from conftest import shared_models
 
-from interlock.cli import main
-from interlock.solids.erosion import eroded_volume
 import interlock
+from interlock.cli import main
+from interlock.core.verify import verify_puzzle
 from interlock.export.formats import parse_formats
 from interlock.puzzle_file import read_puzzle_json
-from interlock.core.verify import verify_puzzle
-
-from conftest import shared_models
+from interlock.solids.erosion import eroded_volume
 
 
 def _write_mesh(tmp_path: Path, mesh: trimesh.Trimesh, name: str) -> Path:
@@ -178,8 +177,8 @@ def test_pieces_have_no_enclosed_cavity_so_step_keeps_one_solid_each() -> None:
     """A hollow model: the voxelizer fills the cavity, so every piece's B-rep is one closed shell."""
     from interlock.core.load import prepare_mesh
     from interlock.core.partition import PartitionOptions, partition
-    from interlock.solids.brep import piece_solid
     from interlock.core.voxelize import voxelize
+    from interlock.solids.brep import piece_solid
 
     outer = trimesh.creation.box(extents=(30, 30, 30))
     inner = trimesh.creation.box(extents=(12, 12, 12))

@@ -9,14 +9,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import three_piece
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from interlock.errors import BadInputError
-from interlock.puzzle import DisassemblyStep, Puzzle
+from interlock.puzzle import Puzzle
 from interlock.puzzle_file import puzzle_document, puzzle_schema, read_puzzle_json, write_puzzle_json
-
-from conftest import three_piece
 
 
 def small_puzzle() -> Puzzle:

@@ -13,10 +13,10 @@ import pytest
 import trimesh
 
 from interlock.core.default_model import default_model
-from interlock.solids.erosion import eroded_volume
 from interlock.core.load import prepare_mesh
 from interlock.core.partition import PartitionOptions, partition
 from interlock.core.voxelize import voxelize
+from interlock.solids.erosion import eroded_volume
 
 REFERENCE = Path(__file__).with_name("reference_volumes.json")
 CLEARANCE = 0.1

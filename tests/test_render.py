@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import trimesh
+from _render_helpers import palette_hits, toy_meshes, toy_puzzle, write_puzzle_dir
 from PIL import Image, ImageSequence
 
-from _render_helpers import palette_hits, toy_meshes, toy_puzzle, write_puzzle_dir
-from interlock.show import render
 from interlock.puzzle import VoxelGrid, direction_vector
+from interlock.show import render
 
 NAMES = ["assembled.png", "exploded.png", "pieces.png", "disassembly.gif", "disassembly.png", "source.png"]
 
@@ -167,6 +167,6 @@ def test_palette_is_stable_and_distinguishable():
     assert rgb_to_hex(thirty[0]) == BASE_HEX[0] == "#e6194b"  # the key's red
     assert all(0.0 <= c <= 1.0 for rgb in thirty for c in rgb)
     assert min(oklab_distance(a, b) for a, b in combinations(thirty, 2)) > 0.05
-    white, black = (1.0, 1.0, 1.0), (0.0, 0.0, 0.0)
+    white = (1.0, 1.0, 1.0)
     assert min(oklab_distance(c, white) for c in thirty) > 0.08  # never lost on the background
     assert hex_to_rgb(rgb_to_hex((0.2, 0.4, 0.6))) == pytest.approx((0.2, 0.4, 0.6), abs=1 / 255)

@@ -6,11 +6,11 @@ import re
 
 import numpy as np
 import pytest
-
 from _render_helpers import toy_puzzle
-from interlock.show import report
+
 from interlock.errors import OutputError
 from interlock.puzzle import VoxelGrid
+from interlock.show import report
 
 
 def make_summary(tmp_path) -> dict:

@@ -9,12 +9,8 @@ import pytest
 from build123d import Box, Location, Solid
 from OCP.BRep import BRep_Tool
 from OCP.BRepAlgoAPI import BRepAlgoAPI_Common
-from OCP.GProp import GProp_GProps
 from OCP.BRepGProp import BRepGProp
-
-from interlock.solids.erosion import boundary_faces, eroded_boxes, eroded_volume
-from interlock.puzzle import DisassemblyStep, Puzzle
-from interlock.solids.brep import piece_solid, puzzle_solids, shape_is_valid
+from OCP.GProp import GProp_GProps
 from test_erosion import (
     CUBE_MINUS_ONE,
     EDGE_ONLY,
@@ -24,6 +20,10 @@ from test_erosion import (
     random_piece,
     three_cube_labels,
 )
+
+from interlock.puzzle import DisassemblyStep, Puzzle
+from interlock.solids.brep import piece_solid, puzzle_solids, shape_is_valid
+from interlock.solids.erosion import boundary_faces, eroded_boxes, eroded_volume
 
 P, C = 10.0, 0.3
 
@@ -60,7 +60,7 @@ def test_single_cell_is_a_box_with_six_faces():
     assert_good_solid(s, SINGLE)
     assert len(s.faces()) == 6 and len(s.edges()) == 12 and len(s.vertices()) == 8
     bb = s.bounding_box()
-    assert (bb.min.X, bb.max.Z) == pytest.approx((C, P - C), abs=1e-12)
+    assert pytest.approx((C, P - C), abs=1e-12) == (bb.min.X, bb.max.Z)
 
 
 @pytest.mark.parametrize("cells, faces", [(L_TRICUBE, 8), (CUBE_MINUS_ONE, 9)])

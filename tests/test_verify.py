@@ -9,14 +9,13 @@ import manifold3d
 import numpy as np
 import pytest
 import trimesh
+from conftest import three_piece
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from interlock.core.verify import Check, blocking_graphs, is_interlocking, verify_directory, verify_puzzle
 from interlock.puzzle import DIRECTION_NAMES, DIRECTION_VECTORS, DisassemblyStep, Puzzle
 from interlock.puzzle_file import puzzle_document, write_puzzle_json
-from interlock.core.verify import Check, blocking_graphs, is_interlocking, verify_directory, verify_puzzle
-
-from conftest import three_piece
 
 Step = DisassemblyStep
 

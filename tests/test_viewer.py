@@ -11,12 +11,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _render_helpers import palette_hits, toy_meshes, toy_puzzle, write_puzzle_dir
 from lxml import html as lxml_html
 from PIL import Image
 
-from _render_helpers import palette_hits, toy_meshes, toy_puzzle, write_puzzle_dir
-from interlock.show import viewer
 from interlock.errors import BadInputError
+from interlock.show import viewer
 
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
                  "--disable-sync", "--no-first-run",

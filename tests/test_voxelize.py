@@ -5,12 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import trimesh
+from conftest import shared_models
 
-from interlock.errors import BadInputError
 from interlock.core.load import load_mesh
 from interlock.core.voxelize import MAX_CELLS, grid_shape, solidify, voxelize, winding_grid
-
-from conftest import shared_models
+from interlock.errors import BadInputError
 
 
 def box(lo, hi) -> trimesh.Trimesh:
@@ -213,7 +212,7 @@ def test_absurd_grid_refused_before_work():
                        "use fewer voxels or a larger pitch")
     # the limit itself is allowed: 256^3 = 2**24
     assert grid_shape(np.array([[0, 0, 0], [1, 1, 1.0]]), voxels=256)[1] == (256, 256, 256)
-    assert 256**3 == MAX_CELLS
+    assert MAX_CELLS == 256**3
 
 
 def test_grid_shape_rounds_exact_multiples_down():

@@ -564,8 +564,8 @@ def _unite_overlapping(bodies: list[trimesh.Trimesh], repairs: list[str]) -> lis
     if len(bodies) < 2:
         return bodies
     import manifold3d
-    from scipy.sparse.csgraph import connected_components
     from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
 
     lo = np.array([b.bounds[0] for b in bodies])
     hi = np.array([b.bounds[1] for b in bodies])
@@ -672,8 +672,8 @@ def _component_count(mesh: trimesh.Trimesh) -> int:
 
 def _count_holes(mesh: trimesh.Trimesh) -> int:
     """Number of connected loops of open edges."""
-    from scipy.sparse.csgraph import connected_components
     from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
 
     groups = trimesh.grouping.group_rows(mesh.edges_sorted, require_count=1)
     edges = mesh.edges_sorted[groups]

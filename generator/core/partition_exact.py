@@ -29,9 +29,9 @@ import os
 import select
 import signal
 import threading
+from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import Iterator
 
 import numpy as np
 from ortools.sat.python import cp_model

@@ -20,20 +20,26 @@ from __future__ import annotations
 
 import json
 import math
-
+from collections.abc import Mapping
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
-from typing import Mapping
 
 import numpy as np
 
 from .. import __version__
-from ..solids.erosion import ParametricBoxes, eroded_boxes, piece_mesh, refined_occupancy, region_boxes, region_occupancy
 from ..errors import BadInputError, OutputError
-from ..show.palette import piece_colors
-from ..solids.plate import PlateLayout, layout_plates
 from ..puzzle import DIRECTION_VECTORS, Puzzle, piece_label, piece_stem
+from ..show.palette import piece_colors
+from ..solids.erosion import (
+    ParametricBoxes,
+    eroded_boxes,
+    piece_mesh,
+    refined_occupancy,
+    region_boxes,
+    region_occupancy,
+)
+from ..solids.plate import PlateLayout, layout_plates
 
 __all__ = [
     "template_path",

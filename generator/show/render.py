@@ -39,8 +39,8 @@ import numpy as np
 import trimesh
 from PIL import Image, ImageDraw, ImageFont
 
-from .palette import KEY_MARK, NEUTRAL, piece_colors
 from ..puzzle import DisassemblyStep, Puzzle, VoxelGrid, direction_vector
+from .palette import KEY_MARK, NEUTRAL, piece_colors
 
 #: Where the camera looks from (towards the model centre): front-right, above; +z is up.
 VIEW_DIRECTION = np.array([1.0, -1.6, 1.1]) / np.linalg.norm([1.0, -1.6, 1.1])

@@ -22,8 +22,8 @@ import numpy as np
 import trimesh
 
 from ..errors import BadInputError, OutputError
-from .palette import piece_colors, rgb_to_hex
 from ..puzzle import Puzzle, direction_vector
+from .palette import piece_colors, rgb_to_hex
 from .render import VIEW_DIRECTION, explode_offsets, slide_distances
 
 _STYLE = """

@@ -20,8 +20,8 @@ from OCP.TopoDS import TopoDS_Shell, TopoDS_Solid, TopoDS_Wire
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
-from .erosion import PolygonFace, piece_polygons, shoelace
 from ..puzzle import Puzzle
+from .erosion import PolygonFace, piece_polygons, shoelace
 
 __all__ = ["piece_solid", "puzzle_solids", "shape_is_valid"]
 
