@@ -7,8 +7,8 @@ Design notes:
   and the result comes back. Results come back in input order, so a caller that writes them in that
   order writes the same bytes as a serial run; callers keep every item's work independent of which
   process does it (no shared counters, no state carried from one item to the next).
-* ``jobs=1``, a single item, or a platform without fork runs the items in this process, the same calls
-  in the same order.
+* ``jobs=1``, a single item, a platform without fork, or a daemonic process (a ``multiprocessing`` pool
+  worker, which may not have children) runs the items in this process, the same calls in the same order.
 * Workers ignore Ctrl-C and take SIGTERM's default action: the parent alone turns an interrupt (or a
   failed item) into an exception; it then cancels the queued items and terminates the workers, so an
   interrupted run stops at once instead of finishing the queue.
@@ -66,7 +66,8 @@ def map_ordered(fn: Callable[[T], R], items: Sequence[T], jobs: int | None = Non
     if jobs < 1:
         raise ValueError(f"jobs must be at least 1, not {jobs}")
     workers = min(jobs, len(items))
-    if workers <= 1 or "fork" not in multiprocessing.get_all_start_methods() or _TASK is not None:
+    if (workers <= 1 or "fork" not in multiprocessing.get_all_start_methods() or _TASK is not None
+            or multiprocessing.current_process().daemon):
         return [fn(item) for item in items]
     chunk = max(1, -(-len(items) // (workers * max(1, chunks_per_job))))
     _TASK = (fn, items)

@@ -64,3 +64,20 @@ def test_write_options_refuse_a_jobs_below_one():
     for bad in (0, -2, 1.5, True):
         with pytest.raises(BadInputError, match="jobs"):
             check_write_options(WriteOptions(jobs=bad))
+
+
+def _square_in_a_daemon(queue) -> None:
+    queue.put(map_ordered(lambda x: x * x, list(range(5)), jobs=2))
+
+
+def test_a_daemonic_process_runs_the_items_itself():
+    """A multiprocessing pool worker (daemonic) may not fork children: the items run in it, same results."""
+    import multiprocessing
+
+    context = multiprocessing.get_context("fork")
+    queue = context.Queue()
+    worker = context.Process(target=_square_in_a_daemon, args=(queue,), daemon=True)
+    worker.start()
+    assert queue.get(timeout=60) == [0, 1, 4, 9, 16]
+    worker.join(timeout=60)
+    assert worker.exitcode == 0
