@@ -466,6 +466,19 @@ def _raise_interrupt(signum, frame) -> None:  # noqa: ARG001 - signal handler si
     raise KeyboardInterrupt
 
 
+def _quiet_interrupts(hook):
+    """An ``sys.unraisablehook`` that drops the KeyboardInterrupt our handler raised where Python cannot
+    propagate it (e.g. inside logging's at-fork lock release): the interrupt is recorded and still ends the
+    run with exit 130 and one line, so the "Exception ignored in" traceback would only break that promise."""
+
+    def unraisable(info) -> None:
+        if isinstance(info.exc_value, KeyboardInterrupt):
+            return
+        hook(info)
+
+    return unraisable
+
+
 def _install_interrupt_handlers() -> dict:
     """SIGINT, SIGTERM and SIGHUP end the run like Ctrl-C, and are recorded (see pipeline.note_interrupt)."""
     from .pipeline import INTERRUPT_SIGNALS
@@ -532,6 +545,8 @@ def main(argv: list[str] | None = None) -> int:
 
     clear_interrupts()
     previous = _install_interrupt_handlers()
+    previous_hook = sys.unraisablehook
+    sys.unraisablehook = _quiet_interrupts(previous_hook)
     try:
         try:
             if args.command != "bench":
@@ -551,6 +566,7 @@ def main(argv: list[str] | None = None) -> int:
             # is still an interrupt.
             return _report_failure(KeyboardInterrupt() if interrupted() else err, args)
     finally:
+        sys.unraisablehook = previous_hook
         for number, handler in previous.items():
             try:
                 signal.signal(number, handler)

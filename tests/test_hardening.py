@@ -1137,3 +1137,19 @@ def test_key_direction_with_a_minus(capsys, tmp_path, argv):
     code, _, err = run(capsys, "make", box_file(tmp_path), *SMALL, *FAST, *argv, "--out", tmp_path / "o")
     assert code == 0, err
     assert read_puzzle_json(tmp_path / "o" / "puzzle.json").puzzle.disassembly[0].direction == argv[-1][-2:]
+
+
+def test_an_interrupt_python_cannot_propagate_prints_no_traceback():
+    """A KeyboardInterrupt raised by our handler inside an at-fork callback (logging's lock release) reaches
+    sys.unraisablehook: the CLI's hook drops it (the interrupt is recorded and ends the run with 130 and one
+    line) and hands every other unraisable exception to the previous hook."""
+    from types import SimpleNamespace
+
+    from interlock.cli import _quiet_interrupts
+
+    seen = []
+    hook = _quiet_interrupts(seen.append)
+    hook(SimpleNamespace(exc_value=KeyboardInterrupt(), exc_type=KeyboardInterrupt))
+    other = SimpleNamespace(exc_value=ValueError("x"), exc_type=ValueError)
+    hook(other)
+    assert seen == [other]
