@@ -453,6 +453,21 @@ class Computed:
     warnings: list[str] = field(default_factory=list)
 
 
+class PartitionProgress:
+    """The partition stage's progress bar, and how many pieces were cut so far (for the overrun message)."""
+
+    def __init__(self, bar_factory: Callable[..., object] | None, pieces: int) -> None:
+        self.bar = _bar(bar_factory, pieces, "partition")
+        self.done = 0
+
+    def __call__(self, done: int, total: int) -> None:
+        self.bar.update(done - self.done)
+        self.done = done
+
+    def close(self) -> None:
+        self.bar.close()
+
+
 def _loaded_model(options: MakeOptions):
     """The input mesh as a LoadedMesh: a file, an in-memory ``trimesh.Trimesh``, or the demo model."""
     from .core.default_model import default_model
@@ -526,15 +541,10 @@ def compute(options: MakeOptions, bar_factory: Callable[..., object] | None = No
             f"{label}: {grid.count} voxels are too few for {options.pieces} pieces (at least "
             f"{2 * options.pieces}); use more {param('voxels')} or fewer {param('pieces')}")
 
-    bar = _bar(bar_factory, options.pieces, "partition")
-    state = {"n": 0}
-
-    def on_progress(done: int, total: int) -> None:
-        bar.update(done - state["n"])
-        state["n"] = done
+    progress = PartitionProgress(bar_factory, options.pieces)
 
     def overrun() -> UnreachableError:
-        done = state["n"]
+        done = progress.done
         return UnreachableError(
             f"could not cut {options.pieces} pieces within {param('time_limit', format(options.time_limit, 'g'))} "
             f"s (stopped while cutting piece {done + 1} of {options.pieces} from {grid.count} voxels); use fewer "
@@ -545,9 +555,9 @@ def compute(options: MakeOptions, bar_factory: Callable[..., object] | None = No
         with watch.stage("partition"), time_limit(options.time_limit * 1.1 + 1.0, overrun):
             puzzle = partition(grid, PartitionOptions(
                 pieces=options.pieces, seed=options.seed, beta=options.beta,
-                key_direction=options.key_direction, time_limit=options.time_limit), progress=on_progress)
+                key_direction=options.key_direction, time_limit=options.time_limit), progress=progress)
     finally:
-        bar.close()
+        progress.close()
 
     with watch.stage("verify"):
         checks = verify_puzzle(puzzle.labels, puzzle.disassembly, filled=grid.filled)

@@ -116,7 +116,7 @@ def compute_smooth(options, loaded, watch, bar_factory: Callable | None = None):
     from .core.smooth_partition import checks as smooth_checks
     from .core.smooth_partition import smooth_partition
     from .core.voxelize import grid_shape
-    from .pipeline import Computed, _bar, time_limit
+    from .pipeline import Computed, PartitionProgress, _bar, time_limit
     from .solids.smooth import build_smooth_pieces
 
     mesh = loaded.mesh
@@ -140,18 +140,13 @@ def compute_smooth(options, loaded, watch, bar_factory: Callable | None = None):
         return inside_volumes(solid, pitch, cover.origin, cells)
 
     model_volume = float(solid.volume())
-    bar = _bar(bar_factory, options.pieces, "partition")
-    state = {"n": 0}
-
-    def on_progress(done: int, total: int) -> None:
-        bar.update(done - state["n"])
-        state["n"] = done
+    progress = PartitionProgress(bar_factory, options.pieces)
 
     def overrun() -> UnreachableError:
         return UnreachableError(
             f"could not cut {options.pieces} pieces within {param('time_limit', format(options.time_limit, 'g'))} s "
             f"(smooth surface); use fewer {param('voxels')}, fewer {param('pieces')} or a longer "
-            f"{param('time_limit')}", best_pieces=state["n"] + 1 if state["n"] else 0)
+            f"{param('time_limit')}", best_pieces=progress.done + 1 if progress.done else 0)
 
     try:
         with watch.stage("partition"), time_limit(options.time_limit * 1.1 + 1.0, overrun):
@@ -159,11 +154,11 @@ def compute_smooth(options, loaded, watch, bar_factory: Callable | None = None):
                 result = smooth_partition(cover, PartitionOptions(
                     pieces=options.pieces, seed=options.seed, beta=options.beta, key_direction=options.key_direction,
                     time_limit=options.time_limit), cell_volume=cell_volume, model_volume=model_volume,
-                    progress=on_progress)
+                    progress=progress)
             except UnreachableError as err:
                 raise UnreachableError(f"{label}: {err.message}", best_pieces=err.best_pieces) from err
     finally:
-        bar.close()
+        progress.close()
 
     with watch.stage("solids"):
         bar = _bar(bar_factory, options.pieces, "smooth pieces")
