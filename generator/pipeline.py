@@ -643,7 +643,7 @@ def write(computed: Computed, destination: Path, options: WriteOptions,
             summary["plates"] = job.plates
         with watch.stage("solids"):
             summary["first_print"] = first_print(computed, meshes, options, job.layout)
-        _write_pictures_and_report(summary, work, options, computed, meshes, watch, bar_factory)
+        _write_pictures_and_report(summary, work, options, computed, meshes, watch, bar_factory, job.colors)
     return summary
 
 
@@ -770,8 +770,9 @@ def first_print(computed: Computed, meshes: dict, options: WriteOptions, layout:
 
 
 def _write_pictures_and_report(summary: Summary, work: Path, options: WriteOptions, computed: Computed, meshes: dict,
-                               watch: Stopwatch, bar_factory=None) -> None:
-    """Pictures, viewer and report (the report lists every file written, so it comes last)."""
+                               watch: Stopwatch, bar_factory=None, colors: tuple | None = None) -> None:
+    """Pictures, viewer and report (the report lists every file written, so it comes last); ``colors``: the
+    export job's piece colours (issue 20: one colouring for every output)."""
     puzzle = computed.puzzle
     if options.render:
         try:
@@ -783,9 +784,10 @@ def _write_pictures_and_report(summary: Summary, work: Path, options: WriteOptio
             def draw() -> list[str]:
                 bar = _bar(bar_factory, 6, "render", unit="picture")
                 drawn = render_all(meshes, puzzle, work, source_mesh=computed.loaded.mesh, grid=computed.grid,
-                                   progress=lambda name, done, total: bar.update(), jobs=options.jobs)
+                                   progress=lambda name, done, total: bar.update(), jobs=options.jobs,
+                                   colors=colors)
                 bar.close()
-                write_viewer(meshes, puzzle, work / "viewer.html")
+                write_viewer(meshes, puzzle, work / "viewer.html", colors=colors)
                 return [Path(p).name for p in drawn]
 
             images = _isolated_when_capped(draw)

@@ -236,5 +236,6 @@ def write_smooth(computed, destination: Path, options, bar_factory: Callable | N
         document = puzzle_document(puzzle, opts.clearance, source, job.piece_files, computed.volumes, extra=extra)
         write_puzzle_json(work / "puzzle.json", document)
         summary = build_summary(computed, watch, destination)
-        _write_pictures_and_report(summary, work, options, computed, smooth.meshes, watch, bar_factory)
+        _write_pictures_and_report(summary, work, options, computed, smooth.meshes, watch, bar_factory,
+                                   job.colors)
     return summary

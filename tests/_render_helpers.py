@@ -11,7 +11,7 @@ import trimesh
 from PIL import Image
 
 from interlock.puzzle import DisassemblyStep, Puzzle
-from interlock.show.palette import piece_colors
+from interlock.show.palette import puzzle_colors
 
 
 def box_piece_mesh(cells: np.ndarray, pitch: float, inset: float, origin=(0.0, 0.0, 0.0)) -> trimesh.Trimesh:
@@ -57,15 +57,23 @@ def toy_meshes(puzzle: Puzzle, inset: float = 0.125) -> dict[int, trimesh.Trimes
             for p in range(1, puzzle.piece_count + 1)}
 
 
-def palette_hits(image: Image.Image, count: int, min_pixels: int) -> set[int]:
-    """Piece ids whose colour covers at least ``min_pixels`` pixels, allowing for shading.
+def toy_colors() -> tuple:
+    """The toy puzzle's piece colours (the one colouring every output uses)."""
+    puzzle = toy_puzzle()
+    return puzzle_colors(puzzle.labels, puzzle.key)
+
+
+def palette_hits(image: Image.Image, colors, min_pixels: int) -> set[int]:
+    """Piece ids whose colour (``colors[n - 1]`` is piece ``n``'s) covers at least ``min_pixels`` pixels,
+    allowing for shading.
 
     Lights are white and there is no specular term, so a lit pixel is the piece colour scaled by
     one factor: compare directions in RGB space, only for clearly coloured pixels.
     """
     px = np.asarray(image.convert("RGB"), dtype=float).reshape(-1, 3) / 255.0
     px = px[(px.max(axis=1) - px.min(axis=1) > 0.12) & (px.max(axis=1) > 0.2)]
-    palette = np.array(piece_colors(count))
+    palette = np.array(colors, dtype=float)
+    count = len(palette)
     unit = px / np.linalg.norm(px, axis=1, keepdims=True)
     ref = palette / np.linalg.norm(palette, axis=1, keepdims=True)
     cos = unit @ ref.T

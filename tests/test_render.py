@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import trimesh
-from _render_helpers import palette_hits, toy_meshes, toy_puzzle, write_puzzle_dir
+from _render_helpers import palette_hits, toy_colors, toy_meshes, toy_puzzle, write_puzzle_dir
 from PIL import Image, ImageSequence
 
 from interlock.puzzle import VoxelGrid, direction_vector
@@ -36,7 +36,7 @@ def test_assembled_shows_every_piece_colour(rendered):
     folder, _, _ = rendered
     image = Image.open(folder / "assembled.png")
     view = image.crop((0, 0, render.STILL_SIZE[0], render.STILL_SIZE[1]))  # without the legend's swatches
-    assert palette_hits(view, 4, min_pixels=800) == {1, 2, 3, 4}
+    assert palette_hits(view, toy_colors(), min_pixels=800) == {1, 2, 3, 4}
     pixels = np.asarray(view.convert("RGB"))
     assert (pixels.min(axis=2) < 250).mean() > 0.1  # not blank
     # the voxel outlines are drawn: near-black edge pixels, which no shaded face of this palette has
@@ -46,13 +46,13 @@ def test_assembled_shows_every_piece_colour(rendered):
 def test_sheets_show_every_piece(rendered):
     folder, _, _ = rendered
     for name in ("exploded.png", "pieces.png", "disassembly.png"):
-        assert palette_hits(Image.open(folder / name), 4, min_pixels=300) == {1, 2, 3, 4}, name
+        assert palette_hits(Image.open(folder / name), toy_colors(), min_pixels=300) == {1, 2, 3, 4}, name
     sheet = Image.open(folder / "pieces.png")
     tile_h = render.TILE_SIZE[1] + 30
     assert sheet.size == (4 * render.TILE_SIZE[0], tile_h)  # four tiles in one row
     for n in range(4):  # each tile holds exactly its own piece
         tile = sheet.crop((n * render.TILE_SIZE[0], 0, (n + 1) * render.TILE_SIZE[0], render.TILE_SIZE[1]))
-        assert palette_hits(tile, 4, min_pixels=300) == {n + 1}
+        assert palette_hits(tile, toy_colors(), min_pixels=300) == {n + 1}
 
 
 def test_storyboard_has_a_tile_per_state(rendered):
@@ -71,8 +71,8 @@ def test_gif_frames_move(rendered):
     distinct = {f.tobytes() for f in frames}
     assert len(distinct) >= 3 * render.GIF_SLIDE_FRAMES
     # The first frame shows all four pieces, the last only piece 4.
-    assert palette_hits(Image.fromarray(frames[0]), 4, 200) == {1, 2, 3, 4}
-    assert palette_hits(Image.fromarray(frames[-1]), 4, 200) == {4}
+    assert palette_hits(Image.fromarray(frames[0]), toy_colors(), 200) == {1, 2, 3, 4}
+    assert palette_hits(Image.fromarray(frames[-1]), toy_colors(), 200) == {4}
 
 
 def test_same_input_gives_identical_files(rendered, tmp_path):

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from _render_helpers import palette_hits, toy_meshes, toy_puzzle, write_puzzle_dir
+from _render_helpers import palette_hits, toy_colors, toy_meshes, toy_puzzle, write_puzzle_dir
 from lxml import html as lxml_html
 from PIL import Image
 
@@ -137,7 +137,7 @@ def test_loads_offline_without_errors_and_draws_every_piece(browser_page):
     page, events, url = browser_page
     assert events["errors"] == []
     assert events["requests"] == [url]  # the page itself and nothing else
-    assert palette_hits(_canvas(page), 4, min_pixels=500) == {1, 2, 3, 4}
+    assert palette_hits(_canvas(page), toy_colors(), min_pixels=500) == {1, 2, 3, 4}
 
 
 @pytest.mark.external
@@ -168,7 +168,7 @@ def test_step_buttons_play_the_disassembly(browser_page):
     page.click("#play")
     state = _wait_state(page, "s.position === 3")
     assert state["visible"] == [4]
-    assert palette_hits(_canvas(page), 4, min_pixels=500) == {4}
+    assert palette_hits(_canvas(page), toy_colors(), min_pixels=500) == {4}
     for _ in range(3):
         page.click("#back")
     assert _wait_state(page, "s.position === 0")["visible"] == [1, 2, 3, 4]
@@ -191,6 +191,6 @@ def test_click_shows_piece_info_and_checkbox_hides_it(browser_page):
     state = _wait_state(page, "!s.visible.includes(2)")
     assert state["visible"] == [1, 3, 4]
     page.wait_for_timeout(200)
-    assert palette_hits(_canvas(page), 4, min_pixels=500) == {1, 3, 4}
+    assert palette_hits(_canvas(page), toy_colors(), min_pixels=500) == {1, 3, 4}
     page.locator("input[data-piece='2']").check()
     _wait_state(page, "s.visible.includes(2)")

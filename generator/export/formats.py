@@ -56,6 +56,9 @@ class ExportJob:
     smooth_source : str or None
         For a smooth puzzle, the model's file in ``folder`` (``"source.stl"``): ``puzzle.scad`` and the FreeCAD
         macro then cut each piece from it live (``meshes`` are the printed pieces). None for a voxel puzzle.
+    colors : tuple of (r, g, b)
+        ``colors[n - 1]`` is piece ``n``'s colour, the same in every format; computed once from the puzzle
+        (:func:`interlock.show.palette.puzzle_colors`: face-neighbours far apart) when not given.
     """
 
     puzzle: "Puzzle"
@@ -70,10 +73,20 @@ class ExportJob:
     bar_factory: Callable[..., Any] | None = None
     jobs: int | None = None
     smooth_source: str | None = None
+    colors: tuple = ()
 
     def __post_init__(self) -> None:
+        if not self.colors:
+            from ..show.palette import puzzle_colors
+
+            self.colors = puzzle_colors(self.puzzle.labels, self.puzzle.key)
         for piece in range(1, self.puzzle.piece_count + 1):
             self.piece_files.setdefault(piece, {})
+
+    @property
+    def color_map(self) -> dict[int, tuple[float, float, float]]:
+        """Piece id -> RGB (``colors`` as a mapping)."""
+        return {piece: rgb for piece, rgb in enumerate(self.colors, start=1)}
 
     def record(self, kind: str, paths: dict[int, Path]) -> None:
         """Note the per-piece files of one kind (``"stl"``, ``"step"``) for puzzle.json."""
@@ -124,14 +137,14 @@ def _write_step(job: ExportJob) -> None:
     from .step import write_steps
 
     job.record("step", write_steps(job.solids, job.folder, job.puzzle.key, job.folder / "assembly.step",
-                                   jobs=job.jobs)[0])
+                                   colors=job.color_map, jobs=job.jobs)[0])
 
 
 def _write_3mf(job: ExportJob) -> None:
     from ..solids.plate import layout_summary
     from .threemf import write_plate_3mf
 
-    paths = write_plate_3mf(job.meshes, job.layout, job.folder / "plate.3mf")
+    paths = write_plate_3mf(job.meshes, job.layout, job.folder / "plate.3mf", colors=job.colors)
     job.plates = layout_summary(job.layout, [p.relative_to(job.folder).as_posix() for p in paths])
 
 
@@ -147,13 +160,13 @@ def _smooth(job: ExportJob) -> Any:
 def _write_scad(job: ExportJob) -> None:
     from .scad import write_scad
 
-    write_scad(job.puzzle, job.clearance, job.folder, layout=job.layout, smooth=_smooth(job))
+    write_scad(job.puzzle, job.clearance, job.folder, layout=job.layout, smooth=_smooth(job), colors=job.colors)
 
 
 def _write_freecad(job: ExportJob) -> None:
     from .freecad import write_freecad_macro
 
-    write_freecad_macro(job.puzzle, job.clearance, job.folder, smooth=_smooth(job))
+    write_freecad_macro(job.puzzle, job.clearance, job.folder, smooth=_smooth(job), colors=job.colors)
 
 
 def _write_fcstd(job: ExportJob) -> None:

@@ -32,7 +32,7 @@ import numpy as np
 from .. import __version__
 from ..errors import BadInputError, OutputError, param
 from ..puzzle import Puzzle, piece_label, piece_stem
-from ..show.palette import piece_colors
+from ..show.palette import PieceColors, puzzle_colors
 from ..solids.erosion import eroded_boxes, region_boxes
 from .scad import SmoothSurface, render_template
 
@@ -99,15 +99,18 @@ def _smooth(doc, bodies):
 '''
 
 
-def macro_source(puzzle: Puzzle, clearance: float, smooth: SmoothSurface | None = None) -> str:
+def macro_source(puzzle: Puzzle, clearance: float, smooth: SmoothSurface | None = None,
+                 colors: PieceColors | None = None) -> str:
     """The text of ``puzzle_freecad.py`` for a puzzle eroded by ``clearance`` mm (the sheet's default).
 
     With ``smooth`` each piece's boxes are its cells eroded against the other pieces only and the piece is
     their fusion in common with the model ``smooth.source`` (beside the macro); without it the output is
-    the voxel macro, unchanged.
+    the voxel macro, unchanged. ``colors[n - 1]`` is piece ``n``'s RGB (default:
+    :func:`interlock.show.palette.puzzle_colors`).
     """
     count = puzzle.piece_count
-    colors = piece_colors(count)
+    if colors is None:
+        colors = puzzle_colors(puzzle.labels, puzzle.key)
     entries = []
     for piece in range(1, count + 1):
         boxes = eroded_boxes(puzzle.piece_voxels(piece)) if smooth is None else region_boxes(puzzle.labels, piece)
@@ -136,15 +139,16 @@ def macro_source(puzzle: Puzzle, clearance: float, smooth: SmoothSurface | None 
 
 
 def write_freecad_macro(puzzle: Puzzle, clearance: float, out_dir: Path | str,
-                        smooth: SmoothSurface | None = None) -> Path:
-    """Write ``puzzle_freecad.py`` into ``out_dir`` and return its path (``smooth``: see :func:`macro_source`)."""
+                        smooth: SmoothSurface | None = None, colors: PieceColors | None = None) -> Path:
+    """Write ``puzzle_freecad.py`` into ``out_dir`` and return its path (``smooth``, ``colors``: see
+    :func:`macro_source`)."""
     if not 0.0 < clearance < puzzle.pitch / 2.0:
         raise BadInputError(f"clearance {clearance:g} mm must lie strictly between 0 and pitch/2 = "
                             f"{puzzle.pitch / 2:g} mm")
     out = Path(out_dir) / "puzzle_freecad.py"
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(macro_source(puzzle, clearance, smooth), encoding="utf-8")
+        out.write_text(macro_source(puzzle, clearance, smooth, colors), encoding="utf-8")
     except OSError as err:
         raise OutputError(f"cannot write {out}: {err.strerror or err}") from err
     return out

@@ -30,7 +30,7 @@ import numpy as np
 from .. import __version__
 from ..errors import BadInputError, OutputError
 from ..puzzle import DIRECTION_VECTORS, Puzzle, piece_label, piece_stem
-from ..show.palette import piece_colors
+from ..show.palette import PieceColors, puzzle_colors
 from ..solids.erosion import (
     ParametricBoxes,
     eroded_boxes,
@@ -255,8 +255,10 @@ def _piece_module(piece: int, count: int, cells: np.ndarray,
 
 
 def scad_source(puzzle: Puzzle, clearance: float, layout: PlateLayout | None = None,
-                smooth: SmoothSurface | None = None) -> str:
+                smooth: SmoothSurface | None = None, colors: PieceColors | None = None) -> str:
     """The text of ``puzzle.scad`` for a puzzle eroded by ``clearance`` mm (the file's default).
+
+    ``colors[n - 1]`` is piece ``n``'s RGB (default: :func:`interlock.show.palette.puzzle_colors`).
 
     With ``smooth`` (a smooth puzzle) every piece is the model ``smooth.source`` cut by its cells eroded
     against the other pieces, and the plate layout and bounding boxes come from ``smooth.meshes``; without it
@@ -281,8 +283,10 @@ def scad_source(puzzle: Puzzle, clearance: float, layout: PlateLayout | None = N
             bbox = "[" + _vec(bounds[0]) + ", " + _vec(bounds[1]) + "]"
         modules.append(source)
         bboxes.append(bbox)
+    if colors is None:
+        colors = puzzle_colors(puzzle.labels, puzzle.key)
     dispatch = "\n".join(f"    if (i == {p}) {_module_name(p, count)}();" for p in range(1, count + 1))
-    colors = "[\n    " + ",\n    ".join(_vec(np.round(c, 4)) for c in piece_colors(count)) + "\n]"
+    colors = "[\n    " + ",\n    ".join(_vec(np.round(c, 4)) for c in colors) + "\n]"
     directions = []
     for piece in range(1, count + 1):
         d = puzzle.direction_of(piece)
@@ -342,17 +346,19 @@ def parameter_sets(pitch: float, clearance: float) -> dict:
 
 
 def write_scad(puzzle: Puzzle, clearance: float, out_dir: Path | str,
-               layout: PlateLayout | None = None, smooth: SmoothSurface | None = None) -> list[Path]:
+               layout: PlateLayout | None = None, smooth: SmoothSurface | None = None,
+               colors: PieceColors | None = None) -> list[Path]:
     """Write ``puzzle.scad`` and its OpenSCAD parameter sets ``puzzle.params.json`` into ``out_dir``; returns
     both paths.
 
     ``layout`` is the print-plate layout to embed (pass the one used for ``plate.3mf``); it is computed with
     the default plate when omitted (and left empty when a piece does not fit on that plate). ``smooth``
-    makes the smooth file (see :func:`scad_source`); ``smooth.source`` must be in ``out_dir``.
+    makes the smooth file (see :func:`scad_source`); ``smooth.source`` must be in ``out_dir``. ``colors``: as
+    in :func:`scad_source`.
     """
     out = Path(out_dir) / "puzzle.scad"
     params = Path(out_dir) / "puzzle.params.json"
-    text = scad_source(puzzle, clearance, layout, smooth=smooth)
+    text = scad_source(puzzle, clearance, layout, smooth=smooth, colors=colors)
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(text, encoding="utf-8")

@@ -154,9 +154,11 @@ def _write_data(data: bytes, path: Path) -> None:
         raise OutputError(f"cannot write {path}: {err.strerror or err}") from err
 
 
-def _piece_shape(solids: Mapping[int, Solid], piece: int, key: int) -> Solid:
+def _piece_shape(solids: Mapping[int, Solid], piece: int, key: int,
+                 colors: Mapping[int, tuple[float, float, float]] | None = None) -> Solid:
     count = max(solids)
-    return _labelled(solids[piece], piece_label(piece, count, key), default_piece_colors(count)[piece])
+    rgb = colors[piece] if colors and piece in colors else default_piece_colors(count)[piece]
+    return _labelled(solids[piece], piece_label(piece, count, key), rgb)
 
 
 def _assembly_shape(solids: Mapping[int, Solid], key: int,
@@ -176,7 +178,9 @@ def write_steps(solids: Mapping[int, Solid], out_dir: Path, key: int, assembly: 
                 jobs: int | None = None) -> tuple[dict[int, Path], Path | None]:
     """Write the piece files (as :func:`write_piece_steps`) and, when ``assembly`` is a path, the
     assembly (as :func:`write_assembly_step`), every file on its own on up to ``jobs`` processes
-    (None: every core; see :mod:`interlock.parallel`); the bytes do not depend on ``jobs``.
+    (None: every core; see :mod:`interlock.parallel`); the bytes do not depend on ``jobs``. ``colors``
+    (piece id -> RGB in 0..1, e.g. from :func:`interlock.show.palette.puzzle_colors`) colours the piece
+    files and the assembly alike (default: :func:`default_piece_colors`).
 
     Returns (piece id -> path, the assembly path or None). Raises OutputError when a file cannot be
     written.
@@ -188,7 +192,7 @@ def write_steps(solids: Mapping[int, Solid], out_dir: Path, key: int, assembly: 
     items: list[int] = ([0] if assembly is not None else []) + pieces  # 0: the assembly, the longest item first
 
     def step_text(item: int) -> bytes:
-        return _step_bytes(_assembly_shape(solids, key, colors) if item == 0 else _piece_shape(solids, item, key))
+        return _step_bytes(_assembly_shape(solids, key, colors) if item == 0 else _piece_shape(solids, item, key, colors))
 
     texts = map_ordered(step_text, items, jobs=jobs, chunks_per_job=8)
     paths: dict[int, Path] = {}
@@ -201,9 +205,11 @@ def write_steps(solids: Mapping[int, Solid], out_dir: Path, key: int, assembly: 
     return paths, (Path(assembly) if assembly is not None else None)
 
 
-def write_piece_steps(solids: Mapping[int, Solid], out_dir: Path, key: int, jobs: int | None = None) -> dict[int, Path]:
-    """Write ``out_dir/pieces/piece-NN.step``, one named solid per file, in model coordinates. Returns id -> path."""
-    return write_steps(solids, out_dir, key, jobs=jobs)[0]
+def write_piece_steps(solids: Mapping[int, Solid], out_dir: Path, key: int, jobs: int | None = None,
+                      colors: Mapping[int, tuple[float, float, float]] | None = None) -> dict[int, Path]:
+    """Write ``out_dir/pieces/piece-NN.step``, one named solid per file, in model coordinates (``colors`` as
+    in :func:`write_steps`). Returns id -> path."""
+    return write_steps(solids, out_dir, key, colors=colors, jobs=jobs)[0]
 
 
 def write_assembly_step(

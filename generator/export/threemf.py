@@ -9,7 +9,7 @@ the plate, so every slicer sees the same arrangement whatever it does with build
 from __future__ import annotations
 
 import zipfile
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from xml.sax.saxutils import escape, quoteattr
 
@@ -17,7 +17,7 @@ import numpy as np
 
 from ..errors import OutputError
 from ..puzzle import piece_label
-from ..show.palette import piece_colors_uint8
+from ..show.palette import piece_colors_uint8, rgb_uint8
 from ..solids.plate import PlateLayout
 
 __all__ = ["write_plate_3mf", "write_objects_3mf", "plate_paths"]
@@ -117,14 +117,16 @@ def write_objects_3mf(objects: list[tuple[str, np.ndarray, np.ndarray, np.ndarra
     return out
 
 
-def write_plate_3mf(meshes: Mapping[int, object], layout: PlateLayout, path: Path | str) -> list[Path]:
+def write_plate_3mf(meshes: Mapping[int, object], layout: PlateLayout, path: Path | str,
+                    colors: Sequence[tuple[float, float, float]] | None = None) -> list[Path]:
     """Write one 3MF per plate (``plate-1.3mf``, ``plate-2.3mf``, ... beside ``path``) and return the paths.
 
     ``meshes`` maps piece id -> watertight trimesh in model coordinates (the frame the layout was computed
-    in); every piece of the layout must have a mesh.
+    in); every piece of the layout must have a mesh. ``colors[n - 1]`` is piece ``n``'s RGB in 0..1 (e.g.
+    :func:`interlock.show.palette.puzzle_colors`; default: the palette in piece order).
     """
     count = max(meshes, default=0)
-    colors = piece_colors_uint8(count)
+    colors = piece_colors_uint8(count) if colors is None else rgb_uint8(colors)
     paths = plate_paths(path, layout.plate_count)
     written = []
     for plate_index, out in enumerate(paths):

@@ -1,18 +1,36 @@
 """Piece colours shared by every picture, the viewer and the coloured exports.
 
-Piece ``n`` (1-based, removal order) gets ``piece_colors(K)[n - 1]``. The first colour, the key's,
-is a strong red; pictures also outline and label the key, so it stands out whatever the count. The
-first 18 colours are a fixed list of well-separated hues and lightnesses (after Trubetskoy's "20
-distinct colours", without white, black, grey and beige, which clash with the background, the edge
-lines and the grey input mesh). Beyond that, candidates step by the golden angle in hue in OKLCh (a
-perceptual space) at three alternating lightnesses, and a candidate is kept only when it is far
-enough (OKLab distance) from every colour already chosen; the threshold relaxes when nothing fits.
-Everything is deterministic.
+Two steps, both deterministic:
+
+* :func:`piece_colors` is the palette: ``count`` well-separated colours. The first, the key's, is a
+  strong red (pictures also outline and label the key). The first 18 are a fixed list of
+  well-separated hues and lightnesses (after Trubetskoy's "20 distinct colours", without white, black,
+  grey and beige, which clash with the background, the edge lines and the grey input mesh). Beyond
+  that each next colour is the farthest (OKLab distance, a perceptual space) from every colour already
+  chosen and from white, black, grey and the edge colour, among a fixed grid of sRGB candidates of
+  middle lightness and clear chroma (farthest-point sampling). So the palette stays spread for any
+  count: its closest pair is about 0.07 in OKLab (about three just-noticeable differences) at 18
+  colours and stays about that up to 100, where stepping hues by the golden angle fell to 0.02.
+* :func:`assign_colors` gives each piece one palette colour (a bijection, the key keeps the red) so
+  that face-neighbours are far apart: pieces in contact are what the eye must tell apart. It is a
+  bottleneck assignment on the contact graph. First a DSatur-style greedy pass: repeatedly the piece
+  with the most coloured neighbours (then the most neighbours, then the lowest id) takes the unused
+  colour farthest from its coloured neighbours' colours. Then pairwise swaps improve it: the cost is
+  ``sum over contacts of (D0 / distance)**8``, a smooth stand-in for the closest pair (one close pair
+  outweighs many far ones), and the best improving swap is applied until none improves. On random
+  3D partitions of 20 to 100 pieces (mean degree 7 to 10) the closest neighbour pair is 0.17 to 0.21
+  in OKLab, against 0.07 to 0.11 for colours in piece order. networkx's ``greedy_color`` solves a
+  different problem (fewest colour classes) and is not used; the graph is small (K nodes), so plain
+  numpy serves. Lab values are rounded to 1e-9 before use, so the choice does not depend on the last
+  bits of a platform's cube root.
+
+:func:`puzzle_colors` is what the pipeline computes once per puzzle and hands, as plain data, to every
+exporter, the pictures and the viewer.
 """
 
 from __future__ import annotations
 
-import math
+from collections.abc import Sequence
 from functools import lru_cache
 
 import numpy as np
@@ -44,8 +62,6 @@ KEY_MARK = (0.05, 0.05, 0.05)
 #: Neutral grey for the input mesh and other non-piece geometry.
 NEUTRAL = (0.72, 0.72, 0.74)
 
-_GOLDEN_ANGLE = math.pi * (3.0 - math.sqrt(5.0))
-
 
 def hex_to_rgb(value: str) -> tuple[float, float, float]:
     """``"#rrggbb"`` -> floats in [0, 1]."""
@@ -58,45 +74,10 @@ def rgb_to_hex(rgb: tuple[float, float, float]) -> str:
     return "#" + "".join(f"{int(round(min(max(c, 0.0), 1.0) * 255)):02x}" for c in rgb)
 
 
-def _oklch_to_srgb(lightness: float, chroma: float, hue: float) -> tuple[float, float, float]:
-    """OKLCh (hue in radians) -> gamma-encoded sRGB, clipped into the gamut by lowering chroma."""
-    for _ in range(40):
-        a, b = chroma * math.cos(hue), chroma * math.sin(hue)
-        l_ = lightness + 0.3963377774 * a + 0.2158037573 * b
-        m_ = lightness - 0.1055613458 * a - 0.0638541728 * b
-        s_ = lightness - 0.0894841775 * a - 1.2914855480 * b
-        l3, m3, s3 = l_**3, m_**3, s_**3
-        linear = (
-            4.0767416621 * l3 - 3.3077115913 * m3 + 0.2309699292 * s3,
-            -1.2684380046 * l3 + 2.6097574011 * m3 - 0.3413193965 * s3,
-            -0.0041960863 * l3 - 0.7034186147 * m3 + 1.7076147010 * s3,
-        )
-        if all(-1e-6 <= c <= 1.0 + 1e-6 for c in linear):
-            break
-        chroma *= 0.92
-    return tuple(  # type: ignore[return-value]
-        12.92 * c if c <= 0.0031308 else 1.055 * c ** (1 / 2.4) - 0.055
-        for c in (min(max(c, 0.0), 1.0) for c in linear)
-    )
-
-
-def _srgb_to_oklab(rgb: tuple[float, float, float]) -> np.ndarray:
-    """Gamma-encoded sRGB in [0, 1] -> OKLab (L, a, b)."""
-    lin = [c / 12.92 if c <= 0.04045 else ((c + 0.055) / 1.055) ** 2.4 for c in rgb]
-    l_ = 0.4122214708 * lin[0] + 0.5363325363 * lin[1] + 0.0514459929 * lin[2]
-    m_ = 0.2119034982 * lin[0] + 0.6806995451 * lin[1] + 0.1073969566 * lin[2]
-    s_ = 0.0883024619 * lin[0] + 0.2817188376 * lin[1] + 0.6299787005 * lin[2]
-    l3, m3, s3 = (np.cbrt(v) for v in (l_, m_, s_))
-    return np.array([
-        0.2104542553 * l3 + 0.7936177850 * m3 - 0.0040720468 * s3,
-        1.9779984951 * l3 - 2.4285922050 * m3 + 0.4505937099 * s3,
-        0.0259040371 * l3 + 0.7827717662 * m3 - 0.8086757660 * s3,
-    ])
-
-
 def oklab_distance(c1: tuple[float, float, float], c2: tuple[float, float, float]) -> float:
     """Perceptual distance between two sRGB colours (about 0.02 is a just-noticeable difference)."""
-    return float(np.linalg.norm(_srgb_to_oklab(c1) - _srgb_to_oklab(c2)))
+    lab = _oklab_many(np.array([c1, c2], dtype=np.float64))
+    return float(np.linalg.norm(lab[0] - lab[1]))
 
 
 def piece_colors(count: int) -> list[tuple[float, float, float]]:
@@ -110,32 +91,199 @@ def piece_colors(count: int) -> list[tuple[float, float, float]]:
     return list(_palette(count))
 
 
+#: Colours no piece colour may come close to: the white background, the near-black key outline and
+#: edge lines, the grey input mesh.
+_AVOID = ((1.0, 1.0, 1.0), (0.0, 0.0, 0.0), KEY_MARK, (0.12, 0.12, 0.14), NEUTRAL)
+#: Candidates beyond BASE_HEX: an sRGB grid of this many steps per channel, kept when the OKLab
+#: lightness and chroma lie in these bounds (not washed out against white, not black, not grey).
+_GRID_STEPS = 18
+_LIGHTNESS = (0.40, 0.90)
+_MIN_CHROMA = 0.07
+
+
+#: Linear sRGB -> LMS and cube-rooted LMS -> OKLab (Ottosson).
+_M1 = np.array([[0.4122214708, 0.5363325363, 0.0514459929],
+                [0.2119034982, 0.6806995451, 0.1073969566],
+                [0.0883024619, 0.2817188376, 0.6299787005]])
+_M2 = np.array([[0.2104542553, 0.7936177850, -0.0040720468],
+                [1.9779984951, -2.4285922050, 0.4505937099],
+                [0.0259040371, 0.7827717662, -0.8086757660]])
+
+
+def _oklab_many(rgb: np.ndarray) -> np.ndarray:
+    """(n, 3) gamma-encoded sRGB in [0, 1] -> (n, 3) OKLab, rounded to 1e-9 (platform-independent)."""
+    rgb = np.asarray(rgb, dtype=np.float64).reshape(-1, 3)
+    lin = np.where(rgb <= 0.04045, rgb / 12.92, ((rgb + 0.055) / 1.055) ** 2.4)
+    lms = np.cbrt(lin @ _M1.T)
+    return np.round(lms @ _M2.T, 9)
+
+
+@lru_cache(maxsize=1)
+def _candidates() -> tuple[np.ndarray, np.ndarray]:
+    """The farthest-point candidates: (n, 3) sRGB and their (n, 3) OKLab."""
+    steps = np.arange(_GRID_STEPS) / (_GRID_STEPS - 1)
+    rgb = np.stack(np.meshgrid(steps, steps, steps, indexing="ij"), axis=-1).reshape(-1, 3)
+    lab = _oklab_many(rgb)
+    chroma = np.hypot(lab[:, 1], lab[:, 2])
+    keep = (lab[:, 0] >= _LIGHTNESS[0]) & (lab[:, 0] <= _LIGHTNESS[1]) & (chroma >= _MIN_CHROMA)
+    return rgb[keep], lab[keep]
+
+
 @lru_cache(maxsize=16)
 def _palette(count: int) -> tuple[tuple[float, float, float], ...]:
     colors = [hex_to_rgb(h) for h in BASE_HEX[:count]]
     if count <= len(BASE_HEX):
         return tuple(colors)
-    labs = [_srgb_to_oklab(c) for c in colors]
-    lightnesses = (0.72, 0.55, 0.85)
-    threshold, n = 0.12, 0
+    rgb, lab = _candidates()
+    taken = _oklab_many(np.array(colors + list(_AVOID)))
+    nearest = np.min(np.linalg.norm(lab[:, None, :] - taken[None, :, :], axis=2), axis=1)
     while len(colors) < count:
-        tried = 0
-        while True:
-            hue = (1.0 + n * _GOLDEN_ANGLE) % (2.0 * math.pi)
-            rgb = _oklch_to_srgb(lightnesses[n % 3], 0.16, hue)
-            n += 1
-            tried += 1
-            lab = _srgb_to_oklab(rgb)
-            if min(float(np.linalg.norm(lab - other)) for other in labs) >= threshold:
-                break
-            if tried >= 60:  # the space is crowded at this threshold: accept closer colours
-                threshold *= 0.8
-                tried = 0
-        colors.append(rgb)
-        labs.append(lab)
+        best = int(np.argmax(nearest))  # the first of equals: deterministic
+        colors.append(tuple(float(c) for c in rgb[best]))
+        nearest = np.minimum(nearest, np.linalg.norm(lab - lab[best], axis=1))
     return tuple(colors)
+
+
+def rgb_uint8(colors: Sequence[tuple[float, float, float]]) -> np.ndarray:
+    """RGB floats in [0, 1] as an ``(n, 3)`` uint8 array (for images, PLY/3MF colours)."""
+    return np.array([[int(round(c * 255)) for c in rgb] for rgb in colors], dtype=np.uint8).reshape(-1, 3)
 
 
 def piece_colors_uint8(count: int) -> np.ndarray:
     """The palette as an ``(count, 3)`` uint8 array (for images, PLY/3MF colours)."""
-    return np.array([[int(round(c * 255)) for c in rgb] for rgb in piece_colors(count)], dtype=np.uint8).reshape(-1, 3)
+    return rgb_uint8(piece_colors(count))
+
+
+#: Piece colours as plain data: element ``n - 1`` is piece ``n``'s RGB (floats in [0, 1]).
+PieceColors = tuple[tuple[float, float, float], ...]
+#: Scale of the assignment's cost ``(D0 / distance)**8`` (OKLab units; only its ratio to distances matters
+#: for the order of costs, it keeps the numbers near 1).
+_COST_SCALE = 0.1
+_COST_POWER = 8
+
+
+def contact_pairs(labels: np.ndarray) -> np.ndarray:
+    """The face-neighbour pairs of a label grid: ``(n, 2)`` int64 rows ``(a, b)``, ``0 < a < b``, sorted,
+    each once: pieces ``a`` and ``b`` share at least one voxel face. Label 0 (empty) touches nothing."""
+    labels = np.asarray(labels)
+    found = [np.zeros((0, 2), dtype=np.int64)]
+    for axis in range(labels.ndim):
+        grid = np.moveaxis(labels, axis, 0)
+        lo, hi = grid[:-1].ravel(), grid[1:].ravel()
+        touch = (lo != hi) & (lo > 0) & (hi > 0)
+        found.append(np.stack([np.minimum(lo[touch], hi[touch]), np.maximum(lo[touch], hi[touch])], axis=1))
+    pairs = np.concatenate(found).astype(np.int64)
+    return np.unique(pairs, axis=0) if len(pairs) else pairs
+
+
+def assign_colors(count: int, pairs: np.ndarray | Sequence[tuple[int, int]], key: int = 1) -> PieceColors:
+    """One palette colour per piece 1..``count`` (each colour once) with face-neighbours far apart.
+
+    Parameters
+    ----------
+    count : int
+        Number of pieces K; the palette is ``piece_colors(count)``.
+    pairs : (n, 2) ints
+        Pieces in contact (ids in 1..count), as from :func:`contact_pairs`; order and repeats do not matter.
+    key : int
+        The key, which always gets the palette's first colour (the red).
+
+    Returns
+    -------
+    tuple of (r, g, b)
+        Element ``n - 1`` is piece ``n``'s colour. The same arguments always give the same colours.
+
+    Raises
+    ------
+    ValueError
+        For a negative count, a key outside 1..count, or a pair naming a piece outside 1..count.
+
+    The method (greedy, then improving swaps) is described in the module docstring.
+    """
+    if count < 0:
+        raise ValueError("count must be >= 0")
+    if count == 0:
+        return ()
+    if not 1 <= key <= count:
+        raise ValueError(f"key {key} is not a piece of 1..{count}")
+    edges = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+    if len(edges) and (edges.min() < 1 or edges.max() > count):
+        raise ValueError(f"a contact names a piece outside 1..{count}")
+    edges = edges[edges[:, 0] != edges[:, 1]] - 1
+    edges = np.unique(np.sort(edges, axis=1), axis=0) if len(edges) else edges
+    palette = piece_colors(count)
+    lab = _oklab_many(np.array(palette))
+    distance = np.linalg.norm(lab[:, None, :] - lab[None, :, :], axis=2)
+    adjacent = np.zeros((count, count), dtype=bool)
+    adjacent[edges[:, 0], edges[:, 1]] = adjacent[edges[:, 1], edges[:, 0]] = True
+    colour = _greedy(distance, adjacent, key - 1)
+    colour = _improve(distance, adjacent, edges, colour, key - 1)
+    return tuple(palette[c] for c in colour)
+
+
+def _greedy(distance: np.ndarray, adjacent: np.ndarray, key: int) -> np.ndarray:
+    """DSatur-style first assignment: piece index -> palette index (the key gets 0)."""
+    count = len(distance)
+    colour = np.full(count, -1, dtype=np.int64)
+    colour[key] = 0
+    free = np.ones(count, dtype=bool)
+    free[0] = False
+    degree = adjacent.sum(axis=1)
+    for _ in range(count - 1):
+        open_ = colour < 0
+        saturation = (adjacent & ~open_[None, :]).sum(axis=1)
+        # most coloured neighbours, then most neighbours, then lowest id (lexsort: last key is primary)
+        order = np.lexsort((np.arange(count), -degree, -saturation))
+        piece = int(next(p for p in order if open_[p]))
+        near = colour[adjacent[piece] & ~open_]
+        choices = np.flatnonzero(free)
+        if len(near):
+            gap = distance[np.ix_(choices, near)].min(axis=1)
+            pick = int(choices[int(np.argmax(gap))])  # the first of equals: the lowest palette index
+        else:
+            pick = int(choices[0])
+        colour[piece] = pick
+        free[pick] = False
+    return colour
+
+
+def _improve(distance: np.ndarray, adjacent: np.ndarray, edges: np.ndarray, colour: np.ndarray,
+             key: int) -> np.ndarray:
+    """Apply the best colour swap between two pieces (never the key) while one lowers the cost."""
+    count = len(distance)
+    if count < 3 or not len(edges):
+        return colour
+    cost = np.zeros_like(distance)
+    off = ~np.eye(count, dtype=bool)
+    cost[off] = (_COST_SCALE / distance[off]) ** _COST_POWER  # the diagonal (a colour with itself) stays 0
+    movable = np.ones(count, dtype=bool)
+    movable[key] = False
+    allowed = movable[:, None] & movable[None, :] & np.triu(off)
+    both = np.concatenate([edges, edges[:, ::-1]])
+    both = both[np.lexsort((both[:, 1], both[:, 0]))]
+    sources, starts = np.unique(both[:, 0], return_index=True)
+    load = np.zeros((count, count))
+    for _ in range(8 * count):
+        # load[p, c]: the cost of piece p's contacts if p had colour c (the others keep theirs); summed in
+        # one fixed order, so the same input gives the same bits
+        load[sources] = np.add.reduceat(cost[colour[both[:, 1]]], starts, axis=0)
+        mine = load[np.arange(count), colour]
+        swapped = load[:, colour]  # [a, b]: a with b's colour
+        # a swap of neighbours keeps their shared contact's cost, which the two loads counted as 0 (a
+        # colour against itself) after the swap and twice before it; add it back
+        pair = cost[colour[:, None], colour[None, :]]
+        gain = swapped + swapped.T - mine[:, None] - mine[None, :] + 2 * adjacent * pair
+        gain[~allowed] = 0.0
+        best = int(np.argmin(gain))
+        if gain.flat[best] >= -1e-9 * max(1.0, float(mine.sum())):
+            break
+        a, b = divmod(best, count)
+        colour[a], colour[b] = colour[b], colour[a]
+    return colour
+
+
+def puzzle_colors(labels: np.ndarray, key: int = 1) -> PieceColors:
+    """The colours of a puzzle's pieces, from its label grid (0 empty, 1..K pieces) and its key: the
+    one colouring every output uses (:func:`assign_colors` on :func:`contact_pairs`)."""
+    count = int(np.max(labels)) if np.size(labels) else 0
+    return assign_colors(count, contact_pairs(labels), key)

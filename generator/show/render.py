@@ -40,7 +40,7 @@ import trimesh
 from PIL import Image, ImageDraw, ImageFont
 
 from ..puzzle import DisassemblyStep, Puzzle, VoxelGrid, direction_vector
-from .palette import KEY_MARK, NEUTRAL, piece_colors
+from .palette import KEY_MARK, NEUTRAL, PieceColors, puzzle_colors
 
 #: Where the camera looks from (towards the model centre): front-right, above; +z is up.
 VIEW_DIRECTION = np.array([1.0, -1.6, 1.1]) / np.linalg.norm([1.0, -1.6, 1.1])
@@ -406,9 +406,10 @@ def _save_png(image: Image.Image, path: Path) -> Path:
 # Pictures
 
 
-def _pieces(meshes: Mapping[int, trimesh.Trimesh], puzzle: Puzzle) -> list[_Piece]:
+def _pieces(meshes: Mapping[int, trimesh.Trimesh], puzzle: Puzzle, colors: PieceColors | None = None) -> list[_Piece]:
     ids = sorted(int(p) for p in meshes)
-    colors = piece_colors(max(ids + [puzzle.piece_count]))
+    if colors is None:
+        colors = puzzle_colors(puzzle.labels, puzzle.key)
     counts = np.bincount(puzzle.labels.ravel(), minlength=max(ids) + 1)
     pieces = [_Piece(pid, meshes[pid], colors[pid - 1], int(counts[pid]), puzzle.direction_of(pid)) for pid in ids]
     for piece in pieces:  # once, before any fork, so every scene shares them
@@ -747,7 +748,8 @@ def _chunks(count: int, size: int) -> list[tuple[int, int]]:
 
 def render_all(meshes: Mapping[int, trimesh.Trimesh], puzzle: Puzzle, out_dir: Path,
                source_mesh: trimesh.Trimesh | None = None, grid: VoxelGrid | None = None,
-               progress: Progress | None = None, jobs: int | None = None) -> list[Path]:
+               progress: Progress | None = None, jobs: int | None = None,
+               colors: PieceColors | None = None) -> list[Path]:
     """Write every picture into ``out_dir`` and return their paths, in this order:
 
     ``assembled.png``, ``exploded.png``, ``pieces.png``, ``disassembly.gif``, ``disassembly.png``
@@ -757,6 +759,7 @@ def render_all(meshes: Mapping[int, trimesh.Trimesh], puzzle: Puzzle, out_dir: P
     ``jobs``: processes to draw on (None: every core; see :mod:`interlock.parallel`). The work is
     cut into the same parts whatever ``jobs`` is (stills; tiles and animation steps in fixed-size
     runs; the source), each drawn in its own scene, so the files are byte-identical for any ``jobs``.
+    ``colors[n - 1]`` is piece ``n``'s RGB (default: :func:`interlock.show.palette.puzzle_colors`).
     Raises ValueError when ``meshes`` is empty.
     """
     from ..parallel import map_ordered
@@ -765,7 +768,7 @@ def render_all(meshes: Mapping[int, trimesh.Trimesh], puzzle: Puzzle, out_dir: P
     out_dir.mkdir(parents=True, exist_ok=True)
     if not meshes:
         raise ValueError("no piece meshes to render")
-    pieces = _pieces(meshes, puzzle)
+    pieces = _pieces(meshes, puzzle, colors)
     key = puzzle.key
     animation = _animation(pieces, puzzle)
     length, tile_points = _tile_frames(pieces)

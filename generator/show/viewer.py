@@ -23,7 +23,7 @@ import trimesh
 
 from ..errors import BadInputError, OutputError
 from ..puzzle import Puzzle, direction_vector
-from .palette import piece_colors, rgb_to_hex
+from .palette import PieceColors, puzzle_colors, rgb_to_hex
 from .render import VIEW_DIRECTION, explode_offsets, slide_distances
 
 _STYLE = """
@@ -57,10 +57,12 @@ def _script(text: str) -> str:
     return f"<script>{text}</script>\n"
 
 
-def viewer_data(meshes: Mapping[int, trimesh.Trimesh], puzzle: Puzzle) -> dict:
-    """Everything the page needs, as plain JSON-able values (geometry as base64)."""
+def viewer_data(meshes: Mapping[int, trimesh.Trimesh], puzzle: Puzzle, colors: PieceColors | None = None) -> dict:
+    """Everything the page needs, as plain JSON-able values (geometry as base64). ``colors[n - 1]`` is piece
+    ``n``'s RGB (default: :func:`interlock.show.palette.puzzle_colors`)."""
     ids = sorted(int(p) for p in meshes)
-    colors = piece_colors(max(ids + [puzzle.piece_count]))
+    if colors is None:
+        colors = puzzle_colors(puzzle.labels, puzzle.key)
     counts = np.bincount(puzzle.labels.ravel(), minlength=max(ids) + 1)
     bounds = {pid: np.asarray(meshes[pid].bounds, dtype=float) for pid in ids}
     explode = explode_offsets(bounds, puzzle)
@@ -96,9 +98,10 @@ def viewer_data(meshes: Mapping[int, trimesh.Trimesh], puzzle: Puzzle) -> dict:
     }
 
 
-def viewer_html(meshes: Mapping[int, trimesh.Trimesh], puzzle: Puzzle, title: str = "Interlock puzzle") -> str:
+def viewer_html(meshes: Mapping[int, trimesh.Trimesh], puzzle: Puzzle, title: str = "Interlock puzzle",
+                colors: PieceColors | None = None) -> str:
     """The page as text (see :func:`write_viewer`)."""
-    data = json.dumps(viewer_data(meshes, puzzle), separators=(",", ":"), sort_keys=True).replace("</", "<\\/")
+    data = json.dumps(viewer_data(meshes, puzzle, colors), separators=(",", ":"), sort_keys=True).replace("</", "<\\/")
     heading = html.escape(f"{title}: {len(meshes)} pieces")
     body = f"""<canvas id="view"></canvas>
 <div id="panel">
@@ -124,15 +127,17 @@ def viewer_html(meshes: Mapping[int, trimesh.Trimesh], puzzle: Puzzle, title: st
     )
 
 
-def write_viewer(meshes: Mapping[int, trimesh.Trimesh], puzzle: Puzzle, path: Path) -> Path:
-    """Write the self-contained ``viewer.html`` to ``path`` (a file, or a folder to put it in)."""
+def write_viewer(meshes: Mapping[int, trimesh.Trimesh], puzzle: Puzzle, path: Path,
+                 colors: PieceColors | None = None) -> Path:
+    """Write the self-contained ``viewer.html`` to ``path`` (a file, or a folder to put it in); ``colors`` as in
+    :func:`viewer_data`."""
     path = Path(path)
     if path.is_dir():
         path = path / "viewer.html"
     from ..safe_paths import replace_file
 
     try:
-        replace_file(path, viewer_html(meshes, puzzle))  # a link at the name is replaced, never written through
+        replace_file(path, viewer_html(meshes, puzzle, colors=colors))  # a link at the name is replaced, never written through
     except OSError as err:
         raise OutputError(f"cannot write {path}: {err.strerror or err}") from err
     return path
