@@ -24,6 +24,17 @@ not on what the window drew before, so any number of processes writes the same b
 
 Layout rules (shared with the viewer, see :func:`explode_offsets`): each piece slides along its
 removal direction; the last piece never moves.
+
+Identity (issue 20). Every picture carries an axis triad (x, y, z of the puzzle frame, z up) in its
+lower left corner, drawn in 2D from the camera's axes (the projection is parallel, so it is exact).
+Tags and labels are anchored on what the picture shows: :meth:`_Scene.piece_ids` renders the scene
+once more without lighting or supersampling, each piece in a flat colour that encodes its id, so a
+pixel tells which piece is seen there (hidden pieces and occluded parts are not). A label's anchor is
+the visible pixel of its piece farthest from that region's border (a distance transform). The key's
+tag in ``assembled.png`` and the numbers in ``exploded.png`` are then placed by :func:`place_labels`:
+in turn, each box goes where it overlaps no box placed before, covers no other anchor and stays in
+the picture, centred on its anchor when the box fits inside the piece, else off it at the nearest
+free spot (preferring background) with a leader line to a dot on the anchor.
 """
 
 from __future__ import annotations
@@ -41,6 +52,12 @@ from PIL import Image, ImageDraw, ImageFont
 
 from ..puzzle import DisassemblyStep, Puzzle, VoxelGrid, direction_vector
 from .palette import KEY_MARK, NEUTRAL, PieceColors, puzzle_colors
+
+#: Axis triad colours (x, y, z: the usual red, green, blue, darkened so they read on white).
+AXIS_COLORS = ((0.78, 0.12, 0.12), (0.10, 0.52, 0.10), (0.12, 0.28, 0.80))
+#: Axis triad arrow length as a share of the picture height (at least AXIS_MIN_PX pixels).
+AXIS_SHARE = 0.075
+AXIS_MIN_PX = 20
 
 #: Where the camera looks from (towards the model centre): front-right, above; +z is up.
 VIEW_DIRECTION = np.array([1.0, -1.6, 1.1]) / np.linalg.norm([1.0, -1.6, 1.1])
@@ -264,6 +281,9 @@ class _Scene:
         self.back, self.right, self.up = _camera_frame(VIEW_DIRECTION)
         self.focal = np.zeros(3)
         self.scale = 1.0
+        self.offsets: dict[int, np.ndarray] = {}
+        #: The labels :func:`render_assembled` / :func:`render_exploded` drew on their last picture.
+        self.labels: list[PlacedLabel] = []
 
     def configure(self, size: tuple[int, int], antialias: bool) -> None:
         """Resize the window and switch supersampling, keeping the context (and its compiled shaders).
@@ -294,6 +314,7 @@ class _Scene:
         self.extra = []
 
     def set_state(self, offsets: Mapping[int, np.ndarray] | None = None, visible: set[int] | None = None) -> None:
+        self.offsets = {pid: np.asarray(v, dtype=float) for pid, v in (offsets or {}).items()}
         for pid, actors in self.actors.items():
             offset = (0.0, 0.0, 0.0) if offsets is None else tuple(float(v) for v in offsets.get(pid, (0, 0, 0)))
             shown = visible is None or pid in visible
@@ -332,10 +353,47 @@ class _Scene:
         px = h / 2 / self.scale
         return w / 2 + float(rel @ self.right) * px, h / 2 - float(rel @ self.up) * px
 
-    def shot(self) -> Image.Image:
+    def shot(self, axes: bool = True) -> Image.Image:
+        """The picture under the current camera and state, with the axis triad (unless ``axes`` is False)."""
         self.plotter.renderer.ResetCameraClippingRange()
         self.plotter.render()
-        return Image.fromarray(self.plotter.screenshot(return_img=True)[:, :, :3])
+        image = Image.fromarray(self.plotter.screenshot(return_img=True)[:, :, :3])
+        if axes:
+            draw_axes(image, self.right, self.up)
+        return image
+
+    def piece_ids(self) -> np.ndarray:
+        """The id of the piece seen at each pixel (an (h, w) int array, 0 where no piece is), under the
+        current camera and state: one render without lights, outlines, extras or supersampling in which
+        each shown piece has a flat colour encoding its id (ids below 2**24). The scene is restored after."""
+        saved = []
+        for pid, actors in self.actors.items():
+            prop = actors[0].GetProperty()
+            saved.append((prop, prop.GetColor()))
+            prop.SetColor(((pid >> 16) & 255) / 255.0, ((pid >> 8) & 255) / 255.0, (pid & 255) / 255.0)
+            prop.LightingOff()
+        hidden = [a for actors in self.actors.values() for a in actors[1:] if a.GetVisibility()]
+        hidden += [a for a in self.extra if a.GetVisibility()]
+        for actor in hidden:
+            actor.SetVisibility(False)
+        antialias = self.antialias
+        if antialias:
+            self.plotter.disable_anti_aliasing()
+        try:
+            self.plotter.renderer.ResetCameraClippingRange()
+            self.plotter.render()
+            rgb = np.asarray(self.plotter.screenshot(return_img=True)[:, :, :3], dtype=np.int64)
+        finally:
+            for prop, color in saved:
+                prop.SetColor(*color)
+                prop.LightingOn()
+            for actor in hidden:
+                actor.SetVisibility(True)
+            if antialias:
+                self.plotter.enable_anti_aliasing("ssaa")
+        ids = (rgb[:, :, 0] << 16) | (rgb[:, :, 1] << 8) | rgb[:, :, 2]
+        ids[~np.isin(ids, list(self.actors))] = 0  # the white background, and any blend
+        return ids
 
     def close(self) -> None:
         self.plotter.close()
@@ -355,14 +413,199 @@ def _caption(image: Image.Image, text: str, size: int = 18, where: str = "top") 
     return image
 
 
-def _label(draw: ImageDraw.ImageDraw, xy: tuple[float, float], text: str, color, size: int = 16) -> None:
-    font = _font(size)
-    draw.text(xy, text, font=font, anchor="mm", fill=(15, 15, 15))
-    left, top, right, bottom = draw.textbbox(xy, text, font=font, anchor="mm")
-    rgb = tuple(int(round(c * 255)) for c in color)
-    draw.rounded_rectangle((left - 5, top - 4, right + 5, bottom + 4), radius=5, fill=(255, 255, 255),
-                           outline=rgb, width=3)
-    draw.text(xy, text, font=font, anchor="mm", fill=(15, 15, 15))
+def axes_box(size: tuple[int, int]) -> tuple[float, float, float, float]:
+    """The corner (left, top, right, bottom, pixels) that :func:`draw_axes` may draw in, for a picture of
+    ``size``: labels are kept out of it."""
+    length = max(AXIS_MIN_PX, AXIS_SHARE * size[1])
+    return (0.0, size[1] - 2.9 * length - 6, 2.9 * length + 6, float(size[1]))
+
+
+def draw_axes(image: Image.Image, right: np.ndarray, up: np.ndarray) -> Image.Image:
+    """Draw the x, y, z axis triad of the puzzle frame in the lower left corner of ``image`` (in place):
+    an arrow per axis, as the camera with screen axes ``right`` and ``up`` (world unit vectors) sees it
+    under parallel projection, and its letter at the tip. Returns ``image``."""
+    draw = ImageDraw.Draw(image)
+    left, top, box_right, bottom = axes_box(image.size)
+    length = max(AXIS_MIN_PX, AXIS_SHARE * image.height)
+    origin = np.array([(left + box_right) / 2, (top + bottom) / 2])
+    width = max(2, int(round(length / 16)))
+    font = _font(max(11, int(round(length * 0.42))))
+    for axis, color in enumerate(AXIS_COLORS):
+        unit = np.zeros(3)
+        unit[axis] = 1.0
+        screen = np.array([float(unit @ right), -float(unit @ up)])  # pixels: y grows downwards
+        rgb = tuple(int(round(c * 255)) for c in color)
+        tip = origin + screen * length
+        draw.line([tuple(origin), tuple(tip)], fill=rgb, width=width)
+        norm = float(np.linalg.norm(screen))
+        if norm > 0.2:  # an axis seen end-on gets no head (there is none in the standard views)
+            along, side = screen / norm, np.array([-screen[1], screen[0]]) / norm
+            head = 0.28 * length
+            draw.polygon([tuple(tip + along * 2), tuple(tip - along * head + side * head * 0.45),
+                          tuple(tip - along * head - side * head * 0.45)], fill=rgb)
+            text_at = tip + along * (0.32 * length)
+        else:
+            text_at = tip + np.array([0.3, -0.3]) * length
+        draw.text(tuple(text_at), "xyz"[axis], fill=rgb, font=font, anchor="mm")
+    draw.ellipse([tuple(origin - width), tuple(origin + width)], fill=(40, 40, 40))
+    return image
+
+
+def visible_anchor(ids: np.ndarray, piece: int) -> tuple[tuple[float, float], float] | None:
+    """Where to pin a label on ``piece`` in a :meth:`_Scene.piece_ids` picture: the pixel of its largest
+    visible part farthest from that part's border (pixel x right, y down), and that distance (pixels);
+    None when no pixel of the piece is seen. Deterministic (the first such pixel in row order)."""
+    from scipy import ndimage
+
+    mask = ids == piece
+    if not mask.any():
+        return None
+    distance = ndimage.distance_transform_edt(np.pad(mask, 1))[1:-1, 1:-1]
+    row, col = np.unravel_index(int(np.argmax(distance)), distance.shape)
+    return (float(col) + 0.5, float(row) + 0.5), float(distance[row, col])
+
+
+@dataclass(frozen=True)
+class PlacedLabel:
+    """A label in a picture: the piece it names, its text, the point it names (pixels, on the piece) and
+    its box (left, top, right, bottom); ``leader`` when the box is off the anchor and a line joins them."""
+
+    piece: int
+    text: str
+    anchor: tuple[float, float]
+    box: tuple[float, float, float, float]
+    leader: bool
+
+
+@dataclass(frozen=True)
+class LabelRequest:
+    """A label to place: ``size`` (width, height) in pixels; ``fits``: the box may sit on its anchor."""
+
+    piece: int
+    text: str
+    anchor: tuple[float, float]
+    size: tuple[float, float]
+    fits: bool
+
+
+def _overlaps(box: np.ndarray, others: np.ndarray, pad: float) -> np.ndarray:
+    """For (n, 4) candidate boxes and (m, 4) boxes: (n,) whether each candidate meets any of ``others``."""
+    if not len(others):
+        return np.zeros(len(box), dtype=bool)
+    return ((box[:, None, 0] < others[None, :, 2] + pad) & (box[:, None, 2] > others[None, :, 0] - pad)
+            & (box[:, None, 1] < others[None, :, 3] + pad) & (box[:, None, 3] > others[None, :, 1] - pad)).any(axis=1)
+
+
+def place_labels(requests: list[LabelRequest], size: tuple[int, int], busy: np.ndarray | None = None,
+                 keep_out: list[tuple[float, float, float, float]] | None = None,
+                 pad: float = 3.0) -> list[PlacedLabel]:
+    """Boxes for ``requests``, in order, that never overlap (by ``pad`` pixels) nor the ``keep_out`` boxes,
+    stay inside a picture of ``size`` and cover no other request's anchor.
+
+    Each box goes to the free candidate of least cost: candidates are the anchor itself (when the request
+    ``fits``) and rings of 24 directions around it, 0.6 box heights apart; the cost is the distance from the
+    anchor plus two box heights times the share of the box over ``busy`` pixels ((h, w) bool: drawn pieces),
+    so a box off its piece prefers the background. A box that does not fit never covers its own anchor (it
+    gets a leader line). When no candidate is free (a crowded picture) the rules relax in turn: first the
+    other anchors, then the picture's border. Deterministic.
+    """
+    width, height = size
+    placed: list[PlacedLabel] = []
+    boxes = np.zeros((0, 4)) if not keep_out else np.array(keep_out, dtype=float).reshape(-1, 4)
+    anchors = np.array([r.anchor for r in requests], dtype=float).reshape(-1, 2)
+    table = None
+    if busy is not None:  # summed-area table: the busy pixels in any box in O(1)
+        table = np.zeros((busy.shape[0] + 1, busy.shape[1] + 1))
+        table[1:, 1:] = np.cumsum(np.cumsum(busy, axis=0), axis=1)
+    angles = np.arange(24) * (2 * np.pi / 24)
+    for n, request in enumerate(requests):
+        w, h = request.size
+        ax, ay = request.anchor
+        step = 0.6 * h
+        rings = np.arange(1, int(np.ceil(np.hypot(width, height) / step)) + 1) * step
+        centres = np.concatenate([[[ax, ay]] if request.fits else np.zeros((0, 2)),
+                                  np.stack([(ax + np.outer(rings, np.cos(angles))).ravel(),
+                                            (ay + np.outer(rings, np.sin(angles))).ravel()], axis=1)])
+        cand = np.stack([centres[:, 0] - w / 2, centres[:, 1] - h / 2, centres[:, 0] + w / 2,
+                         centres[:, 1] + h / 2], axis=1)
+        inside = (cand[:, 0] >= 1) & (cand[:, 1] >= 1) & (cand[:, 2] <= width - 1) & (cand[:, 3] <= height - 1)
+        free = ~_overlaps(cand, boxes, pad)
+        others = np.delete(anchors, n, axis=0)
+        own = (cand[:, 0] <= ax) & (ax <= cand[:, 2]) & (cand[:, 1] <= ay) & (ay <= cand[:, 3])
+        clear_own = np.ones(len(cand), dtype=bool) if request.fits else ~own
+        covers = (((cand[:, None, 0] - pad <= others[None, :, 0]) & (others[None, :, 0] <= cand[:, None, 2] + pad)
+                   & (cand[:, None, 1] - pad <= others[None, :, 1]) & (others[None, :, 1] <= cand[:, None, 3] + pad))
+                  .any(axis=1) if len(others) else np.zeros(len(cand), dtype=bool))
+        cost = np.hypot(centres[:, 0] - ax, centres[:, 1] - ay)
+        if table is not None:
+            x0 = np.clip(np.floor(cand[:, 0]), 0, table.shape[1] - 1).astype(int)
+            x1 = np.clip(np.ceil(cand[:, 2]), 0, table.shape[1] - 1).astype(int)
+            y0 = np.clip(np.floor(cand[:, 1]), 0, table.shape[0] - 1).astype(int)
+            y1 = np.clip(np.ceil(cand[:, 3]), 0, table.shape[0] - 1).astype(int)
+            area = np.maximum((x1 - x0) * (y1 - y0), 1)
+            over = (table[y1, x1] - table[y0, x1] - table[y1, x0] + table[y0, x0]) / area
+            cost = cost + 2.0 * h * over * (~own)
+        choice = None
+        for rule in (free & clear_own & inside & ~covers, free & clear_own & inside, free & inside, free):
+            if rule.any():
+                choice = int(np.flatnonzero(rule)[np.argmin(cost[rule])])
+                break
+        if choice is None:  # nothing is free anywhere: the anchor itself (never reached in practice)
+            choice = 0
+        box = tuple(float(v) for v in cand[choice])
+        placed.append(PlacedLabel(request.piece, request.text, request.anchor, box, not bool(own[choice])))
+        boxes = np.vstack([boxes, np.array(box)[None, :]])
+    return placed
+
+
+def draw_labels(image: Image.Image, labels: list[PlacedLabel], colors: Mapping[int, tuple[float, float, float]],
+                font_size: int) -> Image.Image:
+    """Draw placed labels (in place): leader lines and anchor dots first, then the boxes, outlined in the
+    piece's colour, with their text. Returns ``image``."""
+    draw = ImageDraw.Draw(image)
+    font = _font(font_size)
+    for label in labels:
+        if label.leader:
+            left, top, right, bottom = label.box
+            ax, ay = label.anchor
+            near = (min(max(ax, left), right), min(max(ay, top), bottom))
+            draw.line([label.anchor, near], fill=(25, 25, 25), width=2)
+            draw.ellipse((ax - 3.5, ay - 3.5, ax + 3.5, ay + 3.5), fill=(25, 25, 25), outline=(255, 255, 255))
+    for label in labels:
+        rgb = tuple(int(round(c * 255)) for c in colors[label.piece])
+        draw.rounded_rectangle(label.box, radius=5, fill=(255, 255, 255), outline=rgb, width=3)
+        left, top, right, bottom = label.box
+        draw.text(((left + right) / 2, (top + bottom) / 2), label.text, font=font, anchor="mm", fill=(15, 15, 15))
+    return image
+
+
+def label_size(text: str, font_size: int) -> tuple[float, float]:
+    """The box (width, height, pixels) :func:`draw_labels` needs for ``text``."""
+    left, top, right, bottom = ImageDraw.Draw(Image.new("RGB", (1, 1))).textbbox((0, 0), text, font=_font(font_size),
+                                                                                 anchor="mm")
+    return right - left + 12.0, bottom - top + 10.0
+
+
+def pin_labels(scene: "_Scene", pieces: list[_Piece], texts: Mapping[int, str], font_size: int) -> list[PlacedLabel]:
+    """Place a label for each piece of ``texts`` (piece id -> text) in the scene's current picture: anchored
+    on the piece's largest visible part (:func:`visible_anchor`; a hidden piece at its projected centre,
+    with a leader line), placed by :func:`place_labels` in piece order, clear of the axis triad and the
+    caption strip at the top."""
+    ids = scene.piece_ids()
+    by_id = {p.pid: p for p in pieces}
+    requests = []
+    for pid, text in texts.items():
+        size = label_size(text, font_size)
+        seen = visible_anchor(ids, pid)
+        if seen is None:
+            offset = scene.offsets.get(pid, np.zeros(3))
+            anchor = scene.project((by_id[pid].bounds[0] + by_id[pid].bounds[1]) / 2 + offset)
+            requests.append(LabelRequest(pid, text, anchor, size, fits=False))
+        else:
+            anchor, room = seen
+            requests.append(LabelRequest(pid, text, anchor, size, fits=room >= size[1] / 2 + 1))
+    caption = (0.0, 0.0, float(scene.size[0]), 34.0)
+    return place_labels(requests, scene.size, busy=ids > 0, keep_out=[axes_box(scene.size), caption])
 
 
 def _legend(image: Image.Image, pieces: list[_Piece], key: int) -> Image.Image:
@@ -433,21 +676,14 @@ def _needed_scale(points: np.ndarray, size: tuple[int, int], margin: float = 0.0
     return half_h / (1.0 - 2 * margin)
 
 
-def _top_point(mesh: trimesh.Trimesh, back: np.ndarray) -> np.ndarray:
-    """The vertex of ``mesh`` nearest the camera: a label there is rarely hidden."""
-    vertices = np.asarray(mesh.vertices)
-    return vertices[int(np.argmax(vertices @ back))]
-
-
 def render_assembled(scene: _Scene, pieces: list[_Piece], key: int) -> Image.Image:
     """The whole puzzle, each piece in its colour, the key outlined and labelled, and a legend."""
     scene.set_state()
     scene.fit(_points(pieces))
     image = scene.shot()
-    draw = ImageDraw.Draw(image)
     by_id = {p.pid: p for p in pieces}
-    if key in by_id:
-        _label(draw, scene.project(_top_point(by_id[key].mesh, scene.back)), f"{key} key", by_id[key].color)
+    scene.labels = pin_labels(scene, pieces, {key: f"{key} key"}, 16) if key in by_id else []
+    draw_labels(image, scene.labels, {p.pid: p.color for p in pieces}, 16)
     _caption(image, f"Assembled: {len(pieces)} pieces")
     return _legend(image, pieces, key)
 
@@ -459,10 +695,8 @@ def render_exploded(scene: _Scene, pieces: list[_Piece], puzzle: Puzzle) -> Imag
     scene.set_state(offsets)
     scene.fit(_points(pieces, offsets), margin=0.06)
     image = scene.shot()
-    draw = ImageDraw.Draw(image)
-    for piece in pieces:
-        center = (piece.bounds[0] + piece.bounds[1]) / 2 + offsets[piece.pid]
-        _label(draw, scene.project(center), str(piece.pid), piece.color, size=15)
+    scene.labels = pin_labels(scene, pieces, {p.pid: str(p.pid) for p in pieces}, 15)
+    draw_labels(image, scene.labels, {p.pid: p.color for p in pieces}, 15)
     _caption(image, "Exploded along the removal directions (the last piece stays)")
     return _legend(image, pieces, puzzle.key)
 
