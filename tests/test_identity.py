@@ -11,7 +11,7 @@ from itertools import combinations
 
 import numpy as np
 import pytest
-from identity_fixtures import voronoi_labels
+from identity_fixtures import voronoi_labels, voronoi_puzzle
 
 from interlock.show.palette import assign_colors, contact_pairs, piece_colors, puzzle_colors
 
@@ -130,3 +130,218 @@ def test_assign_colors_checks_its_input():
         assign_colors(3, [(1, 4)])
     with pytest.raises(ValueError, match="key"):
         assign_colors(3, [(1, 2)], key=4)
+
+
+# --------------------------------------------------------------------------------------------
+# Pictures: the key tag, the exploded labels, the axis triad
+
+
+@pytest.fixture(scope="module")
+def notched():
+    """A 9^3 block with a notch towards the camera, in 40 pieces, its meshes and one still scene."""
+    from _render_helpers import toy_meshes
+
+    from interlock.show import render
+
+    puzzle = voronoi_puzzle(9, 40, seed=2, pitch=4.0, notch=True)
+    meshes = toy_meshes(puzzle, inset=0.1)
+    pieces = render._pieces(meshes, puzzle)
+    scene = render._Scene(render.STILL_SIZE, pieces, key=puzzle.key)
+    scene.configure(render.STILL_SIZE, antialias=True)
+    yield puzzle, meshes, pieces, scene
+    scene.close()
+
+
+def pixel_ray(scene, xy) -> tuple[np.ndarray, np.ndarray]:
+    """The camera ray through pixel ``xy`` of the scene's picture (parallel projection): origin, direction."""
+    w, h = scene.size
+    per_mm = h / 2 / scene.scale
+    point = scene.focal + scene.right * (xy[0] - w / 2) / per_mm + scene.up * (h / 2 - xy[1]) / per_mm
+    return point + scene.back * 1e4, -scene.back
+
+
+def seen_piece(meshes, offsets, xy, scene) -> int | None:
+    """The piece a ray through pixel ``xy`` meets first (meshes moved by ``offsets``), by ray casting."""
+    origin, direction = pixel_ray(scene, xy)
+    best = None
+    for pid, mesh in meshes.items():
+        hits, _, _ = mesh.ray.intersects_location([origin - offsets.get(pid, 0.0)], [direction])
+        for hit in hits:
+            depth = float((origin - offsets.get(pid, 0.0) - hit) @ scene.back)
+            if best is None or depth < best[0]:
+                best = (depth, pid)
+    return None if best is None else best[1]
+
+
+def in_projection(mesh, offset, xy, scene) -> bool:
+    """Whether pixel ``xy`` lies inside (or on) the projected silhouette of ``mesh`` moved by ``offset``."""
+    corners = np.array([scene.project(v) for v in np.asarray(mesh.vertices) + offset])[np.asarray(mesh.faces)]
+    a, b, c = corners[:, 0], corners[:, 1], corners[:, 2]
+    p = np.asarray(xy, dtype=float)
+
+    def cross(u, v, q):
+        return (v[:, 0] - u[:, 0]) * (q[1] - u[:, 1]) - (v[:, 1] - u[:, 1]) * (q[0] - u[:, 0])
+
+    d1, d2, d3 = cross(a, b, p), cross(b, c, p), cross(c, a, p)
+    inside = ((d1 >= 0) & (d2 >= 0) & (d3 >= 0)) | ((d1 <= 0) & (d2 <= 0) & (d3 <= 0))
+    return bool(inside.any())
+
+
+def test_every_seen_piece_gets_an_anchor_on_itself(notched):
+    from interlock.show import render
+
+    puzzle, meshes, pieces, scene = notched
+    scene.set_state()
+    scene.fit(render._points(pieces))
+    ids = scene.piece_ids()
+    seen = [pid for pid in meshes if (ids == pid).any()]
+    assert 15 <= len(seen) < len(meshes)  # the inner pieces are hidden; the notch hides parts of others
+    for pid in seen:
+        anchor, room = render.visible_anchor(ids, pid)
+        assert room >= 1
+        assert seen_piece(meshes, {}, anchor, scene) == pid, pid
+    hidden = next(pid for pid in meshes if pid not in seen)
+    assert render.visible_anchor(ids, hidden) is None
+
+
+def covered_top(meshes, pid, scene) -> bool:
+    """Whether the vertex of a piece nearest the camera (where the tag used to go) is covered by another."""
+    vertices = np.asarray(meshes[pid].vertices)
+    top = vertices[int(np.argmax(vertices @ scene.back))]
+    top = top + (np.asarray(meshes[pid].centroid) - top) * 0.02  # just inside, off the edges
+    return seen_piece(meshes, {}, scene.project(top), scene) not in (pid, None)
+
+
+def test_key_tag_sits_on_the_key(notched):
+    from interlock.show import render
+
+    puzzle, meshes, pieces, scene = notched
+    scene.set_state()
+    scene.fit(render._points(pieces))
+    ids = scene.piece_ids()
+    # the key itself, and keys whose nearest corner is covered by another piece (the hard case)
+    hard = [pid for pid in sorted(meshes) if (ids == pid).sum() > 200 and covered_top(meshes, pid, scene)]
+    assert len(hard) >= 2
+    for key in [puzzle.key] + hard[:2]:
+        image = render.render_assembled(scene, pieces, key)
+        assert len(scene.labels) == 1
+        tag = scene.labels[0]
+        assert tag.piece == key and tag.text == f"{key} key"
+        assert in_projection(meshes[key], np.zeros(3), tag.anchor, scene), key
+        assert seen_piece(meshes, {}, tag.anchor, scene) == key, key  # no other piece in front of it
+        left, top, right, bottom = tag.box
+        assert 0 <= left < right <= scene.size[0] and 0 <= top < bottom <= scene.size[1]
+        if not tag.leader:
+            assert left <= tag.anchor[0] <= right and top <= tag.anchor[1] <= bottom
+        # the tag is drawn: its outline has the key's colour
+        color = np.array([int(round(c * 255)) for c in pieces[key - 1].color])
+        edge = np.asarray(image)[int(round(top + 1)), int(left + 6):int(right - 6)]
+        assert (np.abs(edge.astype(int) - color).max(axis=1) < 40).mean() > 0.5
+
+
+def boxes_overlap(a, b) -> bool:
+    return a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3]
+
+
+def test_exploded_labels_never_overlap(notched):
+    from interlock.show import render
+
+    puzzle, meshes, pieces, scene = notched
+    render.render_exploded(scene, pieces, puzzle)
+    labels = scene.labels
+    assert sorted(label.piece for label in labels) == sorted(meshes)
+    assert all(label.text == str(label.piece) for label in labels)
+    w, h = scene.size
+    triad = render.axes_box(scene.size)
+    for n, label in enumerate(labels):
+        left, top, right, bottom = label.box
+        assert 0 <= left < right <= w and 0 <= top < bottom <= h
+        assert not boxes_overlap(label.box, triad)
+        for other in labels[n + 1:]:
+            assert not boxes_overlap(label.box, other.box), (label.piece, other.piece)
+        # the label names a point on its own piece, seen from the camera
+        assert seen_piece(meshes, scene.offsets, label.anchor, scene) == label.piece, label.piece
+        for other in labels:  # no box hides another label's anchor dot
+            if other is not label:
+                ox, oy = other.anchor
+                assert not (left <= ox <= right and top <= oy <= bottom), (label.piece, other.piece)
+
+
+def test_place_labels_in_a_crowd():
+    from interlock.show.render import LabelRequest, place_labels
+
+    requests = [LabelRequest(n, str(n), (200.0 + (n % 3), 150.0), (30.0, 20.0), fits=True) for n in range(1, 41)]
+    placed = place_labels(requests, (400, 300))
+    assert len(placed) == 40
+    for n, label in enumerate(placed):
+        assert label.box[0] >= 0 and label.box[2] <= 400 and label.box[1] >= 0 and label.box[3] <= 300
+        for other in placed[n + 1:]:
+            assert not boxes_overlap(label.box, other.box)
+        for other in placed:  # the anchors are a few pixels apart: every box moves off them, with a leader
+            if other is not label:
+                assert not (label.box[0] <= other.anchor[0] <= label.box[2]
+                            and label.box[1] <= other.anchor[1] <= label.box[3])
+    assert all(label.leader for label in placed)
+    alone = place_labels([LabelRequest(1, "1", (100.0, 100.0), (30.0, 20.0), fits=True)], (400, 300))[0]
+    assert not alone.leader and alone.box == (85.0, 90.0, 115.0, 110.0)  # centred on its anchor
+    # a label that does not fit its piece never covers its own anchor
+    off = place_labels([LabelRequest(1, "1", (100.0, 100.0), (30.0, 20.0), fits=False)], (400, 300))[0]
+    assert off.leader and not (off.box[0] <= 100 <= off.box[2] and off.box[1] <= 100 <= off.box[3])
+
+
+def axis_pixels(image, color, box) -> np.ndarray:
+    """(n, 2) x, y of the pixels within ``box`` close to ``color`` (0..1 RGB)."""
+    left, top, right, bottom = (int(round(v)) for v in box)
+    rgb = np.asarray(image.convert("RGB"), dtype=int)[top:bottom, left:right]
+    target = np.array([int(round(c * 255)) for c in color])
+    ys, xs = np.nonzero(np.abs(rgb - target).max(axis=2) <= 24)
+    return np.stack([xs + left, ys + top], axis=1)
+
+
+def test_axis_triad_points_along_the_puzzle_axes():
+    from PIL import Image
+
+    from interlock.show import render
+
+    _, right, up = render._camera_frame(render.VIEW_DIRECTION)
+    image = render.draw_axes(Image.new("RGB", (480, 420), (255, 255, 255)), right, up)
+    box = render.axes_box(image.size)
+    origin = np.array([(box[0] + box[2]) / 2, (box[1] + box[3]) / 2])
+    for axis, color in enumerate(render.AXIS_COLORS):
+        found = axis_pixels(image, color, box)
+        assert len(found) > 30, "xyz"[axis]
+        unit = np.zeros(3)
+        unit[axis] = 1
+        expected = np.array([unit @ right, -(unit @ up)])
+        mean = found.mean(axis=0) - origin
+        cos = mean @ expected / np.linalg.norm(mean) / np.linalg.norm(expected)
+        assert cos > 0.97, "xyz"[axis]
+    z = axis_pixels(image, render.AXIS_COLORS[2], box)
+    assert z[:, 1].mean() < origin[1] and abs(z[:, 0].mean() - origin[0]) < 4  # z points straight up
+
+
+def test_every_picture_shows_the_axis_triad(tmp_path):
+    from _render_helpers import toy_meshes, toy_puzzle
+    from PIL import Image
+
+    from interlock.show import render
+
+    puzzle = toy_puzzle()
+    folder = tmp_path / "pictures"
+    render.render_all(toy_meshes(puzzle), puzzle, folder, jobs=1)
+    gif = Image.open(folder / "disassembly.gif")
+    gif.seek(0)
+    pictures = {
+        "assembled": Image.open(folder / "assembled.png").crop((0, 0, *render.STILL_SIZE)),
+        "exploded": Image.open(folder / "exploded.png").crop((0, 0, *render.STILL_SIZE)),
+        "pieces (first tile)": Image.open(folder / "pieces.png").crop((0, 0, *render.TILE_SIZE)),
+        "disassembly.gif": gif.convert("RGB"),
+        "disassembly.png (first tile)": Image.open(folder / "disassembly.png").crop((0, 0, *render.TILE_SIZE)),
+    }
+    source = Image.open(folder / "source.png")
+    panel = (source.width // 2, source.height)  # the source has two panels (mesh, voxels) or one
+    pictures["source"] = source.crop((0, 0, *panel)) if source.width > 1.5 * source.height else source
+    for name, image in pictures.items():
+        box = render.axes_box(image.size)
+        for axis, color in enumerate(render.AXIS_COLORS):
+            assert len(axis_pixels(image, color, box)) > 8, f"{name}: no {'xyz'[axis]} arrow"

@@ -423,30 +423,36 @@ def axes_box(size: tuple[int, int]) -> tuple[float, float, float, float]:
 def draw_axes(image: Image.Image, right: np.ndarray, up: np.ndarray) -> Image.Image:
     """Draw the x, y, z axis triad of the puzzle frame in the lower left corner of ``image`` (in place):
     an arrow per axis, as the camera with screen axes ``right`` and ``up`` (world unit vectors) sees it
-    under parallel projection, and its letter at the tip. Returns ``image``."""
+    under parallel projection, and its letter at the tip, over a thin white halo. Returns ``image``."""
     draw = ImageDraw.Draw(image)
     left, top, box_right, bottom = axes_box(image.size)
     length = max(AXIS_MIN_PX, AXIS_SHARE * image.height)
     origin = np.array([(left + box_right) / 2, (top + bottom) / 2])
     width = max(2, int(round(length / 16)))
     font = _font(max(11, int(round(length * 0.42))))
+    arrows = []
     for axis, color in enumerate(AXIS_COLORS):
         unit = np.zeros(3)
         unit[axis] = 1.0
         screen = np.array([float(unit @ right), -float(unit @ up)])  # pixels: y grows downwards
-        rgb = tuple(int(round(c * 255)) for c in color)
         tip = origin + screen * length
-        draw.line([tuple(origin), tuple(tip)], fill=rgb, width=width)
         norm = float(np.linalg.norm(screen))
-        if norm > 0.2:  # an axis seen end-on gets no head (there is none in the standard views)
+        head = []
+        text_at = tip + np.array([0.3, -0.3]) * length
+        if norm > 0.2:  # an axis seen end-on gets no head (none is, from the pictures' camera)
             along, side = screen / norm, np.array([-screen[1], screen[0]]) / norm
-            head = 0.28 * length
-            draw.polygon([tuple(tip + along * 2), tuple(tip - along * head + side * head * 0.45),
-                          tuple(tip - along * head - side * head * 0.45)], fill=rgb)
+            size = 0.28 * length
+            head = [tuple(tip + along * 2), tuple(tip - along * size + side * size * 0.45),
+                    tuple(tip - along * size - side * size * 0.45)]
             text_at = tip + along * (0.32 * length)
-        else:
-            text_at = tip + np.array([0.3, -0.3]) * length
-        draw.text(tuple(text_at), "xyz"[axis], fill=rgb, font=font, anchor="mm")
+        arrows.append((tuple(int(round(c * 255)) for c in color), tip, head, text_at, "xyz"[axis]))
+    for _, tip, _, _, _ in arrows:  # halos first, so no arrow hides another
+        draw.line([tuple(origin), tuple(tip)], fill=(255, 255, 255), width=width + 4)
+    for rgb, tip, head, text_at, letter in arrows:
+        draw.line([tuple(origin), tuple(tip)], fill=rgb, width=width)
+        if head:
+            draw.polygon(head, fill=rgb)
+        draw.text(tuple(text_at), letter, fill=rgb, font=font, anchor="mm")
     draw.ellipse([tuple(origin - width), tuple(origin + width)], fill=(40, 40, 40))
     return image
 
@@ -873,19 +879,21 @@ def disassembly_frames(pieces: list[_Piece], puzzle: Puzzle, size: tuple[int, in
 
 
 def gif_palette(colors: list[tuple[float, float, float]]) -> Image.Image:
-    """A 256-entry palette image: shades of every piece colour, then greys.
+    """A 256-entry palette image: shades of every piece colour, the axis triad's colours, then greys.
 
     Lights are white and there is no specular term, so every lit pixel of a piece is its colour
     times one factor; shades of the piece colours therefore cover the frames far better than a
     palette guessed from sample frames, and the same pieces always give the same palette.
     """
     greys = 32
-    shades = max(3, min(16, (256 - greys) // max(1, len(colors))))
+    reserved = greys + len(AXIS_COLORS)
+    shades = max(3, min(16, (256 - reserved) // max(1, len(colors))))
     entries: list[tuple[int, int, int]] = []
-    for color in colors[: (256 - greys) // shades]:
+    for color in colors[: (256 - reserved) // shades]:
         for n in range(shades):
             level = 0.22 + 0.8 * n / (shades - 1)
             entries.append(tuple(int(round(min(1.0, c * level) * 255)) for c in color))
+    entries += [tuple(int(round(c * 255)) for c in color) for color in AXIS_COLORS]
     entries += [(v, v, v) for v in np.linspace(0, 255, greys).round().astype(int)]
     entries += [(255, 255, 255)] * (256 - len(entries))
     image = Image.new("P", (1, 1))
