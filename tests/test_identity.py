@@ -7,11 +7,13 @@ the palette's own OKLab code): about 1 is a just-noticeable difference, above 10
 
 from __future__ import annotations
 
+import io
 from itertools import combinations
 
 import numpy as np
 import pytest
 from identity_fixtures import voronoi_labels, voronoi_puzzle
+from PIL import Image
 
 from interlock.show.palette import assign_colors, contact_pairs, piece_colors, puzzle_colors
 
@@ -345,3 +347,118 @@ def test_every_picture_shows_the_axis_triad(tmp_path):
         box = render.axes_box(image.size)
         for axis, color in enumerate(render.AXIS_COLORS):
             assert len(axis_pixels(image, color, box)) > 8, f"{name}: no {'xyz'[axis]} arrow"
+
+
+# --------------------------------------------------------------------------------------------
+# Viewer: piece numbers in the scene, refit when exploded, axis triad (headless Chromium)
+
+
+@pytest.fixture(scope="module")
+def many_piece_page(tmp_path_factory):
+    """The viewer of a 20-piece block in headless Chromium (playwright), loaded and drawn."""
+    from _render_helpers import toy_meshes
+    from test_viewer import CHROMIUM_ARGS, _chromium
+
+    from interlock.show import viewer
+
+    sync_api = pytest.importorskip("playwright.sync_api", reason="the playwright Python package is not installed")
+    executable = _chromium()
+    puzzle = voronoi_puzzle(6, 20, seed=4, pitch=5.0)
+    meshes = toy_meshes(puzzle, inset=0.1)
+    page_file = viewer.write_viewer(meshes, puzzle, tmp_path_factory.mktemp("viewer20"))
+    data = viewer.viewer_data(meshes, puzzle)
+    with sync_api.sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=executable, args=CHROMIUM_ARGS, headless=True)
+        page = browser.new_page(viewport={"width": 1000, "height": 700})
+        errors: list[str] = []
+        page.on("pageerror", lambda e: errors.append(str(e)))
+        page.goto(page_file.resolve().as_uri())
+        page.wait_for_function("window.interlock !== undefined", timeout=15000)
+        page.wait_for_timeout(500)
+        yield page, puzzle, meshes, data, errors
+        browser.close()
+
+
+def _overlap(a: dict, b: dict) -> bool:
+    return abs(a["x"] - b["x"]) * 2 < a["width"] + b["width"] and abs(a["y"] - b["y"]) * 2 < a["height"] + b["height"]
+
+
+def _inside(rect: dict, x: float, y: float) -> bool:
+    return rect["x"] <= x <= rect["x"] + rect["width"] and rect["y"] <= y <= rect["y"] + rect["height"]
+
+
+@pytest.mark.external
+def test_viewer_shows_piece_numbers_in_the_scene(many_piece_page):
+    page, puzzle, meshes, data, errors = many_piece_page
+    assert errors == []
+    view = page.locator("#view").bounding_box()
+    labels = page.evaluate("window.interlock.labels()")
+    assert [label["id"] for label in labels] == list(range(1, 21))
+    assert [label["text"] for label in labels] == ["1 key"] + [str(n) for n in range(2, 21)]
+    shown = [label for label in labels if label["shown"]]
+    front = [label for label in shown if not label["behind"]]
+    # every piece's number is in the scene, faded when its point is behind other pieces; a faded one
+    # gives way where it would cover one in front
+    assert len(front) >= 5 and len(shown) >= 15
+    for label in labels:
+        if not label["shown"]:
+            assert label["gaveWay"] and label["behind"] and any(_overlap(label, other) for other in front), label
+    for label in shown:
+        assert _inside(view, label["x"], label["y"]), label
+    # a number in front of the scene names the piece under it: a click there picks that piece
+    for label in front[:3]:
+        point = page.evaluate(f"window.interlock.pickablePoint({label['id']})")
+        assert point is not None
+    # the anchors lie inside their pieces
+    for piece in data["pieces"]:
+        anchor = np.array(piece["anchor"])
+        cell = np.floor((anchor - puzzle.origin) / puzzle.pitch).astype(int)
+        assert puzzle.labels[tuple(cell)] == piece["id"]
+    # the numbers follow the checkbox
+    page.locator("#numbers").uncheck()
+    page.wait_for_function("window.interlock.labels().every(l => !l.shown)", timeout=15000)
+    page.locator("#numbers").check()
+    page.wait_for_function("window.interlock.labels().some(l => l.shown)", timeout=15000)
+
+
+@pytest.mark.external
+def test_viewer_refits_when_exploded(many_piece_page):
+    page, puzzle, meshes, data, errors = many_piece_page
+    home = page.evaluate("window.interlock.framing()")
+    # fully exploded, the layout is far larger than the assembly the home camera frames
+    corners = np.array([np.asarray(meshes[p["id"]].bounds) + np.array(p["explode"]) for p in data["pieces"]])
+    exploded_radius = np.linalg.norm(corners[:, 1].max(axis=0) - corners[:, 0].min(axis=0)) / 2
+    assert exploded_radius > 1.6 * data["radius"]
+    page.locator("#explode").fill("1000")
+    page.wait_for_function("window.interlock.state().explode === 1", timeout=15000)
+    page.wait_for_timeout(300)
+    framing = page.evaluate("window.interlock.framing()")
+    assert framing["distance"] > 1.3 * home["distance"]  # the camera stepped back
+    assert min(framing["lo"]) >= -1.0 and max(framing["hi"]) <= 1.0  # every piece inside the frame
+    assert max(framing["hi"][0], -framing["lo"][0], framing["hi"][1], -framing["lo"][1]) > 0.7  # and it is used
+    view = page.locator("#view").bounding_box()
+    labels = [label for label in page.evaluate("window.interlock.labels()") if label["shown"]]
+    assert len(labels) >= 15 and all(_inside(view, label["x"], label["y"]) for label in labels)
+    page.locator("#explode").fill("0")
+    page.wait_for_function("window.interlock.state().explode === 0", timeout=15000)
+    page.wait_for_timeout(300)
+    back = page.evaluate("window.interlock.framing()")
+    assert back["distance"] < framing["distance"]
+    assert min(back["lo"]) >= -1.0 and max(back["hi"]) <= 1.0
+
+
+@pytest.mark.external
+def test_viewer_shows_the_axis_triad(many_piece_page):
+    page, *_ = many_piece_page
+    view = page.locator("#view").bounding_box()
+    axes = {a["axis"]: a for a in page.evaluate("window.interlock.axes()")}
+    assert sorted(axes) == ["x", "y", "z"]
+    for label in axes.values():  # in the lower left corner of the view
+        assert _inside(view, label["x"], label["y"])
+        assert label["x"] < view["x"] + 130 and label["y"] > view["y"] + view["height"] - 130
+    assert axes["z"]["y"] < axes["x"]["y"] and axes["z"]["y"] < axes["y"]["y"]  # z points up on screen
+    assert axes["x"]["x"] > axes["z"]["x"]  # +x to the right, as in the pictures' view
+    image = Image.open(io.BytesIO(page.locator("#view").screenshot()))
+    corner = np.asarray(image.convert("RGB"), dtype=int)[-100:, :100]
+    for color in ((0xC7, 0x1F, 0x1F), (0x1A, 0x85, 0x1A), (0x1F, 0x47, 0xCC)):
+        assert (np.abs(corner - np.array(color)).max(axis=2) < 40).sum() > 20, color

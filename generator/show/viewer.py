@@ -3,9 +3,12 @@
 One self-contained file: three.js r147 and its OrbitControls (vendored, minified, MIT; see
 ``assets/README.md``) and the viewer script are inlined, and every piece's geometry is embedded as
 base64 little-endian float32 vertices and uint32 triangle indices. It offers orbit / zoom / pan,
-an explode slider (pieces move along their removal directions, as in ``exploded.png``), back / play
-/ next buttons that play the disassembly (as in ``disassembly.gif``), click-to-inspect (number,
-voxels, direction) and a checkbox per piece. The output is byte-deterministic.
+an explode slider (pieces move along their removal directions, as in ``exploded.png``; the camera
+refits so every piece stays in the frame), back / play / next buttons that play the disassembly (as in
+``disassembly.gif``), click-to-inspect (number, voxels, direction), a checkbox per piece, the piece
+numbers in the scene (each pinned to a point inside its piece, faded when another piece is in front)
+and an x/y/z axis triad of the puzzle frame (z up) that turns with the camera. The output is
+byte-deterministic.
 """
 
 from __future__ import annotations
@@ -40,6 +43,13 @@ html, body { margin: 0; height: 100%; font: 14px/1.35 system-ui, sans-serif; col
 .swatch { display: inline-block; width: 11px; height: 11px; margin: 0 3px; border: 1px solid #333;
           vertical-align: -1px; }
 #help { color: #666; font-size: 12px; }
+#labels, #axes-labels { position: absolute; top: 0; bottom: 0; left: 272px; width: calc(100% - 272px);
+                        pointer-events: none; overflow: hidden; }
+.piece-label { position: absolute; display: none; transform: translate(-50%, -50%); padding: 0 4px;
+               font: bold 12px/16px system-ui, sans-serif; background: #fff; border: 2px solid #333;
+               border-radius: 5px; white-space: nowrap; }
+.piece-label.behind { opacity: 0.35; }
+.axis-label { position: absolute; transform: translate(-50%, -50%); font: bold 13px system-ui, sans-serif; }
 """
 
 
@@ -55,6 +65,18 @@ def _script(text: str) -> str:
     if "</script" in text.lower():
         raise ValueError("inline script contains </script")
     return f"<script>{text}</script>\n"
+
+
+def label_anchor(puzzle: Puzzle, piece: int, mesh: trimesh.Trimesh) -> np.ndarray:
+    """Where the viewer pins a piece's number (model coordinates): the centre of the piece's cell nearest
+    the centre of its cells (so it lies inside the piece, also for a hollow or bent piece); the middle of
+    the mesh's box for a piece without cells."""
+    cells = puzzle.piece_voxels(piece)
+    if not len(cells):
+        return np.asarray(mesh.bounds, dtype=float).mean(axis=0)
+    middle = cells.mean(axis=0)
+    nearest = cells[int(np.argmin(((cells - middle) ** 2).sum(axis=1)))]
+    return np.asarray(puzzle.origin, dtype=float) + puzzle.pitch * (nearest + 0.5)
 
 
 def viewer_data(meshes: Mapping[int, trimesh.Trimesh], puzzle: Puzzle, colors: PieceColors | None = None) -> dict:
@@ -83,6 +105,7 @@ def viewer_data(meshes: Mapping[int, trimesh.Trimesh], puzzle: Puzzle, colors: P
             "color": rgb_to_hex(colors[pid - 1]),
             "explode": [round(float(v), 4) for v in explode[pid]],
             "slide": [round(float(v), 4) for v in slide],
+            "anchor": [round(float(v), 4) for v in label_anchor(puzzle, pid, mesh)],
             "positions": _b64(mesh.vertices, "<f4"),
             "index": _b64(mesh.faces, "<u4"),
         })
@@ -104,6 +127,8 @@ def viewer_html(meshes: Mapping[int, trimesh.Trimesh], puzzle: Puzzle, title: st
     data = json.dumps(viewer_data(meshes, puzzle, colors), separators=(",", ":"), sort_keys=True).replace("</", "<\\/")
     heading = html.escape(f"{title}: {len(meshes)} pieces")
     body = f"""<canvas id="view"></canvas>
+<div id="labels"></div>
+<div id="axes-labels"></div>
 <div id="panel">
   <h1>{heading}</h1>
   <div class="row">Explode <input id="explode" type="range" min="0" max="1000" value="0"></div>
@@ -111,6 +136,7 @@ def viewer_html(meshes: Mapping[int, trimesh.Trimesh], puzzle: Puzzle, title: st
     <button id="next">next &#9654;</button> <button id="home" title="reset the camera">home</button></div>
   <div class="row" id="stepinfo"></div>
   <div class="row" id="info"></div>
+  <div class="row"><label><input id="numbers" type="checkbox" checked> piece numbers</label></div>
   <div class="row" id="pieces"></div>
   <div class="row" id="help">Drag to orbit, right-drag or shift-drag to pan, wheel to zoom; click a piece.</div>
 </div>
