@@ -462,3 +462,41 @@ def test_viewer_shows_the_axis_triad(many_piece_page):
     corner = np.asarray(image.convert("RGB"), dtype=int)[-100:, :100]
     for color in ((0xC7, 0x1F, 0x1F), (0x1A, 0x85, 0x1A), (0x1F, 0x47, 0xCC)):
         assert (np.abs(corner - np.array(color)).max(axis=2) < 40).sum() > 20, color
+
+
+def test_make_writes_one_colouring_everywhere(tmp_path):
+    """Through ``interlock.make`` and ``Result.write``: the SCAD file, the 3MF plate, the viewer and the pictures'
+    legend carry the puzzle's colouring (neighbour-aware), the same per piece."""
+    import ast
+    import json
+    import re
+    import zipfile
+
+    from lxml import html as lxml_html
+
+    import interlock
+    from interlock.show.palette import hex_to_rgb, rgb_uint8
+
+    result = interlock.make(pieces=6, voxels=8, seed=1)
+    folder = result.write(tmp_path / "out", formats=("scad", "3mf"))
+    puzzle = result.puzzle
+    expected = [tuple(int(v) for v in row) for row in rgb_uint8(puzzle_colors(puzzle.labels, puzzle.key))]
+
+    def as_bytes(rgb):
+        return tuple(int(round(float(c) * 255)) for c in rgb[:3])
+
+    scad = (folder / "puzzle.scad").read_text()
+    block = re.search(r"^piece_colors = (\[.*?\]);", scad, re.MULTILINE | re.DOTALL).group(1)
+    assert [as_bytes(rgb) for rgb in ast.literal_eval(block)] == expected
+    model = zipfile.ZipFile(folder / "plate-1.3mf").read("3D/3dmodel.model").decode()
+    plate = {int(n): as_bytes(hex_to_rgb(h))
+             for n, h in re.findall(r'<base name="piece-(\d+)[^"]*" displaycolor="(#[0-9A-F]{6})FF"', model)}
+    assert plate == {p: expected[p - 1] for p in plate} and plate
+    tree = lxml_html.fromstring((folder / "viewer.html").read_text())
+    data = json.loads(tree.xpath("//script[@id='puzzle-data']")[0].text)
+    assert [as_bytes(hex_to_rgb(p["color"])) for p in data["pieces"]] == expected
+    legend = np.asarray(Image.open(folder / "assembled.png").convert("RGB"))
+    for n, rgb in enumerate(expected):  # the legend's swatches: column at STILL_SIZE[0] + 8, rows 22 px apart
+        from interlock.show.render import STILL_SIZE
+
+        assert tuple(int(v) for v in legend[30 + 22 * n + 8, STILL_SIZE[0] + 8]) == rgb, n + 1
