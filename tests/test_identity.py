@@ -103,6 +103,13 @@ def test_face_neighbours_get_far_apart_colours(size, count, seed):
     assert ciede2000(lab[pairs[:, 0]], lab[pairs[:, 1]]).min() > ANY_PAIR_DE2000
 
 
+def test_many_pieces_keep_neighbours_apart():
+    labels = voronoi_labels(20, 200, 1)  # measured: CIEDE2000 18.7 for the closest neighbours (piece order: 5)
+    colors = puzzle_colors(labels, key=1)
+    assert len(set(colors)) == 200
+    assert neighbour_differences(labels, colors).min() > NEIGHBOUR_DE2000
+
+
 def test_colouring_is_deterministic_and_keeps_the_key_red():
     labels = voronoi_labels(12, 45, 7)
     assert puzzle_colors(labels, key=1) == puzzle_colors(labels.copy(), key=1)

@@ -15,11 +15,13 @@ Two steps, both deterministic:
   that face-neighbours are far apart: pieces in contact are what the eye must tell apart. It is a
   bottleneck assignment on the contact graph. First a DSatur-style greedy pass: repeatedly the piece
   with the most coloured neighbours (then the most neighbours, then the lowest id) takes the unused
-  colour farthest from its coloured neighbours' colours. Then pairwise swaps improve it: the cost is
+  colour farthest from its coloured neighbours' colours. Then swaps improve it: the cost is
   ``sum over contacts of (D0 / distance)**8``, a smooth stand-in for the closest pair (one close pair
-  outweighs many far ones), and the best improving swap is applied until none improves. On random
-  3D partitions of 20 to 100 pieces (mean degree 7 to 10) the closest neighbour pair is 0.17 to 0.21
-  in OKLab, against 0.07 to 0.11 for colours in piece order. networkx's ``greedy_color`` solves a
+  outweighs many far ones); each step tries every swap of a piece of the 12 closest contacts with any
+  other piece and applies the best one that lowers the cost, until none does (each step is O(K), with
+  the per-piece contact costs kept up to date). On random 3D partitions of 40 to 500 pieces (mean
+  degree 7 to 10) the closest neighbour pair is 0.19 to 0.21 in OKLab (CIEDE2000 16 to 20), against
+  0.07 to 0.11 (CIEDE2000 8 to 11) for colours in piece order; 500 pieces take about a second. networkx's ``greedy_color`` solves a
   different problem (fewest colour classes) and is not used; the graph is small (K nodes), so plain
   numpy serves. Lab values are rounded to 1e-9 before use, so the choice does not depend on the last
   bits of a platform's cube root.
@@ -160,6 +162,9 @@ PieceColors = tuple[tuple[float, float, float], ...]
 #: for the order of costs, it keeps the numbers near 1).
 _COST_SCALE = 0.1
 _COST_POWER = 8
+#: Swaps are tried for the pieces of this many closest contacts (each against every piece), so a step costs
+#: O(K) per such piece rather than O(K^2) for all pairs.
+_WORST_CONTACTS = 12
 
 
 def contact_pairs(labels: np.ndarray) -> np.ndarray:
@@ -229,9 +234,9 @@ def _greedy(distance: np.ndarray, adjacent: np.ndarray, key: int) -> np.ndarray:
     free = np.ones(count, dtype=bool)
     free[0] = False
     degree = adjacent.sum(axis=1)
+    saturation = adjacent[key].astype(np.int64)  # coloured neighbours of each piece
     for _ in range(count - 1):
         open_ = colour < 0
-        saturation = (adjacent & ~open_[None, :]).sum(axis=1)
         # most coloured neighbours, then most neighbours, then lowest id (lexsort: last key is primary)
         order = np.lexsort((np.arange(count), -degree, -saturation))
         piece = int(next(p for p in order if open_[p]))
@@ -244,12 +249,14 @@ def _greedy(distance: np.ndarray, adjacent: np.ndarray, key: int) -> np.ndarray:
             pick = int(choices[0])
         colour[piece] = pick
         free[pick] = False
+        saturation += adjacent[piece]
     return colour
 
 
 def _improve(distance: np.ndarray, adjacent: np.ndarray, edges: np.ndarray, colour: np.ndarray,
              key: int) -> np.ndarray:
-    """Apply the best colour swap between two pieces (never the key) while one lowers the cost."""
+    """Apply the best colour swap between a piece of the closest contacts and any other piece (never the
+    key) while one lowers the cost; see the module docstring."""
     count = len(distance)
     if count < 3 or not len(edges):
         return colour
@@ -258,26 +265,33 @@ def _improve(distance: np.ndarray, adjacent: np.ndarray, edges: np.ndarray, colo
     cost[off] = (_COST_SCALE / distance[off]) ** _COST_POWER  # the diagonal (a colour with itself) stays 0
     movable = np.ones(count, dtype=bool)
     movable[key] = False
-    allowed = movable[:, None] & movable[None, :] & np.triu(off)
-    both = np.concatenate([edges, edges[:, ::-1]])
-    both = both[np.lexsort((both[:, 1], both[:, 0]))]
-    sources, starts = np.unique(both[:, 0], return_index=True)
+    neighbours = [np.flatnonzero(row) for row in adjacent]
+    # load[p, c]: the cost of piece p's contacts if p had colour c (the others keep theirs); kept up to date
+    # after each swap, in a fixed order of operations, so the same input gives the same bits
     load = np.zeros((count, count))
+    for p in range(count):
+        if len(neighbours[p]):
+            load[p] = cost[colour[neighbours[p]]].sum(axis=0)
     for _ in range(8 * count):
-        # load[p, c]: the cost of piece p's contacts if p had colour c (the others keep theirs); summed in
-        # one fixed order, so the same input gives the same bits
-        load[sources] = np.add.reduceat(cost[colour[both[:, 1]]], starts, axis=0)
+        closest = np.argsort(distance[colour[edges[:, 0]], colour[edges[:, 1]]], kind="stable")[:_WORST_CONTACTS]
+        rows = np.unique(edges[closest])
+        rows = rows[movable[rows]]
+        if not len(rows):
+            break
         mine = load[np.arange(count), colour]
-        swapped = load[:, colour]  # [a, b]: a with b's colour
-        # a swap of neighbours keeps their shared contact's cost, which the two loads counted as 0 (a
-        # colour against itself) after the swap and twice before it; add it back
-        pair = cost[colour[:, None], colour[None, :]]
-        gain = swapped + swapped.T - mine[:, None] - mine[None, :] + 2 * adjacent * pair
-        gain[~allowed] = 0.0
+        # gain[i, b]: the change of the total cost when rows[i] and b swap colours. A swap of neighbours
+        # keeps their shared contact's cost, which the two loads counted as 0 (a colour against itself)
+        # after the swap and twice before it; it is added back.
+        gain = (load[rows][:, colour] + load[:, colour[rows]].T - mine[rows][:, None] - mine[None, :]
+                + 2 * adjacent[rows] * cost[colour[rows]][:, colour])
+        gain[:, ~movable] = 0.0
+        gain[np.arange(len(rows)), rows] = 0.0
         best = int(np.argmin(gain))
         if gain.flat[best] >= -1e-9 * max(1.0, float(mine.sum())):
             break
-        a, b = divmod(best, count)
+        a, b = int(rows[best // count]), best % count
+        for piece, old, new in ((a, colour[a], colour[b]), (b, colour[b], colour[a])):
+            load[neighbours[piece]] += cost[new] - cost[old]
         colour[a], colour[b] = colour[b], colour[a]
     return colour
 
