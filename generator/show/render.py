@@ -44,6 +44,7 @@ import os
 import sys
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -401,6 +402,7 @@ class _Scene:
 # 2D overlays
 
 
+@lru_cache(maxsize=32)
 def _font(size: int) -> ImageFont.FreeTypeFont:
     return ImageFont.load_default(size=size)
 
@@ -457,18 +459,26 @@ def draw_axes(image: Image.Image, right: np.ndarray, up: np.ndarray) -> Image.Im
     return image
 
 
-def visible_anchor(ids: np.ndarray, piece: int) -> tuple[tuple[float, float], float] | None:
-    """Where to pin a label on ``piece`` in a :meth:`_Scene.piece_ids` picture: the pixel of its largest
-    visible part farthest from that part's border (pixel x right, y down), and that distance (pixels);
-    None when no pixel of the piece is seen. Deterministic (the first such pixel in row order)."""
+def visible_anchor(ids: np.ndarray, piece: int, where: tuple[slice, slice] | None = None
+                   ) -> tuple[tuple[float, float], float] | None:
+    """Where to pin a label on ``piece`` in a :meth:`_Scene.piece_ids` picture: the pixel of its visible
+    part farthest from that part's border (pixel x right, y down), and that distance (pixels); None when
+    no pixel of the piece is seen. ``where``: the piece's pixel box (``scipy.ndimage.find_objects``), when
+    known. Deterministic (the first such pixel in row order)."""
     from scipy import ndimage
 
-    mask = ids == piece
+    if where is None:
+        found = ndimage.find_objects(np.where(ids == piece, 1, 0))
+        where = found[0] if found else None
+    if where is None:
+        return None
+    top, left = where[0].start, where[1].start
+    mask = ids[where] == piece  # the piece's box only: cheap
     if not mask.any():
         return None
     distance = ndimage.distance_transform_edt(np.pad(mask, 1))[1:-1, 1:-1]
     row, col = np.unravel_index(int(np.argmax(distance)), distance.shape)
-    return (float(col) + 0.5, float(row) + 0.5), float(distance[row, col])
+    return (float(col + left) + 0.5, float(row + top) + 0.5), float(distance[row, col])
 
 
 @dataclass(frozen=True)
@@ -597,12 +607,16 @@ def pin_labels(scene: "_Scene", pieces: list[_Piece], texts: Mapping[int, str], 
     on the piece's largest visible part (:func:`visible_anchor`; a hidden piece at its projected centre,
     with a leader line), placed by :func:`place_labels` in piece order, clear of the axis triad and the
     caption strip at the top."""
+    from scipy import ndimage
+
     ids = scene.piece_ids()
+    boxes = ndimage.find_objects(ids)  # each piece's pixel box, in one pass
     by_id = {p.pid: p for p in pieces}
     requests = []
     for pid, text in texts.items():
         size = label_size(text, font_size)
-        seen = visible_anchor(ids, pid)
+        where = boxes[pid - 1] if pid - 1 < len(boxes) else None
+        seen = None if where is None else visible_anchor(ids, pid, where)
         if seen is None:
             offset = scene.offsets.get(pid, np.zeros(3))
             anchor = scene.project((by_id[pid].bounds[0] + by_id[pid].bounds[1]) / 2 + offset)
