@@ -57,7 +57,8 @@ class Result:
     def write(self, folder: str | Path, formats: Sequence[str] | str = default_of(WriteOptions, "formats"),
               render: bool = True, force: bool = False, plate: tuple[float, float] = default_of(WriteOptions, "plate"),
               plate_margin: float = default_of(WriteOptions, "plate_margin"),
-              progress: Callable[..., Any] | None = None) -> Path:
+              progress: Callable[..., Any] | None = None,
+              labels: bool = default_of(WriteOptions, "labels")) -> Path:
         """Write the output folder atomically, as ``interlock make`` does.
 
         Parameters
@@ -76,6 +77,10 @@ class Result:
             Free border in mm kept on every side of the plate.
         progress : callable, optional
             Makes progress bars, e.g. ``tqdm.tqdm``.
+        labels : bool
+            Engrave each piece's number, 0.4 mm deep, on a face hidden when assembled, in every format
+            (:mod:`interlock.solids.labels`; voxel surface only). A piece with no room is skipped with a
+            warning in ``summary["warnings"]`` and report.md.
 
         Returns
         -------
@@ -87,7 +92,7 @@ class Result:
         OutputError
             When the folder cannot or must not be written; nothing is left behind.
         BadInputError
-            For an unknown format or a bad plate.
+            For an unknown format or a bad plate, or ``labels`` on a smooth puzzle.
         """
         from .export.formats import parse_formats, with_needed
         from .pipeline import write
@@ -96,7 +101,7 @@ class Result:
         folder = Path(folder)
         self.summary = write(self._computed, folder,
                              WriteOptions(formats=chosen, plate=tuple(plate), plate_margin=float(plate_margin),
-                                          render=render, force=force),
+                                          render=render, force=force, labels=bool(labels)),
                              bar_factory=progress)
         return folder
 

@@ -170,7 +170,11 @@ def build_parser() -> argparse.ArgumentParser:
                       help=f"voxel: pieces are unions of cubes; smooth: pieces keep the model's surface outside "
                            f"(default {make_default('surface')})")
     make.add_argument("--min-wall", type=_positive_float, default=make_default("min_wall"), metavar="MM",
-                      help=f"smooth surface: thinnest wall behind a cut in mm (default {make_default('min_wall'):g})")
+                      help=f"smooth surface: thinnest wall behind a cut in mm; also the thinnest wall left behind "
+                           f"an engraved number (--labels) (default {make_default('min_wall'):g})")
+    make.add_argument("--labels", action="store_true",  # issue 20
+                      help="engrave each piece's number, shallow, on a face hidden when assembled (a face it "
+                           "shares with another piece), in every format; voxel surface only")
     make.add_argument("--formats", default=None,
                       help=f"comma list of {','.join(ALL_FORMATS)} or 'all' (default {','.join(DEFAULT_FORMATS)})")
     plate = write_default("plate")
@@ -309,7 +313,7 @@ def _limit_memory(megabytes: float) -> None:
 
 
 def _cmd_make(args: argparse.Namespace) -> int:
-    from .options import MakeOptions, WriteOptions, check_make_options, check_write_options
+    from .options import MakeOptions, WriteOptions, check_labels, check_make_options, check_write_options
     from .pipeline import check_destination, compute, default_out_dir, write
 
     options = MakeOptions(
@@ -321,9 +325,10 @@ def _cmd_make(args: argparse.Namespace) -> int:
     output = WriteOptions(formats=parse_formats(args.formats) if args.formats is not None
                           else default_of(WriteOptions, "formats"),
                           plate=args.plate, plate_margin=args.plate_margin, render=not args.no_render,
-                          force=args.force, jobs=args.jobs)
+                          force=args.force, jobs=args.jobs, labels=args.labels)
     check_make_options(options)
     check_write_options(output)
+    check_labels(options.surface, output.labels)
     early = _early_destination(args)
     if early is not None:  # before loading anything: "already exists" should not wait for a big mesh
         check_destination(early, output.force, args.model)

@@ -46,7 +46,7 @@ def param(name: str, value: object = None) -> str:
 
 
 #: How a bare reference reads for Python callers, where the parameter's name alone would not.
-_PYTHON_BARE = {"render": "render=False", "force": "force=True", "out": "folder", "repair": "repair=True"}
+_PYTHON_BARE = {"render": "render=False", "force": "force=True", "out": "folder", "repair": "repair=True", "labels": "labels=True"}
 
 
 def _as_python(match: re.Match) -> str:

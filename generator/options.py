@@ -106,6 +106,9 @@ class WriteOptions:
     jobs : int or None
         Processes for the per-piece work (meshes, solids, STEP files, pictures); None: every core.
         The files are the same bytes for any value.
+    labels : bool
+        Engrave each piece's number on a face hidden when assembled, in every format
+        (:mod:`interlock.solids.labels`); voxel surface only.
     """
 
     formats: tuple[str, ...] = DEFAULT_FORMATS
@@ -114,6 +117,7 @@ class WriteOptions:
     render: bool = True
     force: bool = False
     jobs: int | None = None
+    labels: bool = False  # issue 20: engraved piece numbers (interlock.solids.labels)
 
 
 def default_of(options_class: type, name: str) -> Any:
@@ -214,6 +218,19 @@ def check_write_options(options: WriteOptions) -> None:
     if not (_finite(margin) and 0 <= margin < min(width, depth) / 2):
         raise BadInputError(f"{param('plate_margin', format(margin, 'g'))} must be 0 or more and less than half "
                             f"the plate (default {DEFAULT_MARGIN:g} mm)")
+
+
+def check_labels(surface: str, labels: bool) -> None:
+    """Engraved numbers (``labels``) are cut on the voxel surface only (issue 20).
+
+    Raises
+    ------
+    BadInputError
+        For ``labels`` with ``surface="smooth"``.
+    """
+    if labels and surface == "smooth":
+        raise BadInputError(f"{param('labels')} is not supported with {param('surface', repr('smooth'))} yet; "
+                            f"drop {param('labels')} or use {param('surface', repr('voxel'))}")
 
 
 def check_clearance(clearance: float, pitch: float, extents, label: str | None = None) -> None:

@@ -608,6 +608,9 @@ def write(computed: Computed, destination: Path, options: WriteOptions,
     from .solids.erosion import piece_mesh
 
     check_write_options(options)
+    from .options import check_labels
+
+    check_labels(computed.options.surface, options.labels)  # issue 20: --labels is voxel-only
     model = computed.options.model
     check_destination(destination, options.force, Path(model) if isinstance(model, (str, os.PathLike)) else None)
     if computed.smooth is not None:  # smooth surface (issue 15)
@@ -620,9 +623,16 @@ def write(computed: Computed, destination: Path, options: WriteOptions,
     with atomic_output(destination, options.force) as work:
         with watch.stage("solids"):
             meshes = build_per_piece(piece_mesh, puzzle, clearance, bar_factory, "meshes", options.jobs)
+        labelled = None
+        if options.labels:  # issue 20: engraved piece numbers, the same boxes in every format
+            from .solids.labels import engrave_all, engrave_mesh, plan_labels
+
+            with watch.stage("solids"):
+                labelled = plan_labels(puzzle.labels, puzzle.pitch, clearance, computed.options.min_wall)
+                meshes = engrave_all(engrave_mesh, meshes, labelled[0], puzzle, clearance, options.jobs)
         job = ExportJob(puzzle=puzzle, clearance=clearance, folder=work, meshes=meshes, plate=options.plate,
                         plate_margin=options.plate_margin, stage=watch.stage, bar_factory=bar_factory,
-                        jobs=options.jobs)
+                        jobs=options.jobs, engravings=labelled[0] if labelled else None)
         for _ in write_formats(job, options.formats):
             pass
         source = {"file": loaded.source_file, "sha256": loaded.sha256}
@@ -635,10 +645,19 @@ def write(computed: Computed, destination: Path, options: WriteOptions,
             made_by["up"] = opts.up
         if opts.repair:
             made_by["repair"] = True
+        if labelled is not None:  # issue 20: what verify needs to re-derive the engraved meshes
+            from .solids.labels import labels_record
+
+            made_by["labels"] = labels_record(*labelled, min_wall=opts.min_wall)
         extra = {"generator": made_by, "mesh_volume": float(grid.mesh_volume)}
         document = puzzle_document(puzzle, clearance, source, job.piece_files, computed.volumes, extra=extra)
         write_puzzle_json(work / "puzzle.json", document)
         summary = build_summary(computed, watch, destination)
+        if labelled is not None:  # issue 20
+            from .solids.labels import labels_summary
+
+            summary["labels"], skipped_warnings = labels_summary(*labelled, pitch=puzzle.pitch, clearance=clearance)
+            summary["warnings"] = list(summary["warnings"]) + skipped_warnings
         if job.plates is not None:
             summary["plates"] = job.plates
         with watch.stage("solids"):

@@ -452,7 +452,7 @@ def _manifold(mesh) -> "object | None":
 
 
 def _shape_problem(mesh, cells: np.ndarray, pitch: float, clearance: float, origin: np.ndarray,
-                   slack: float, solids: dict | None, pid: int) -> str | None:
+                   slack: float, solids: dict | None, pid: int, engraving=None) -> str | None:
     """Why ``mesh`` is not the piece its voxels and the clearance define, or None.
 
     The exact piece is :func:`interlock.solids.erosion.piece_mesh` (the voxels' union shrunk by the
@@ -465,7 +465,12 @@ def _shape_problem(mesh, cells: np.ndarray, pitch: float, clearance: float, orig
     found = _manifold(mesh)
     if found is None:
         return "not a closed 2-manifold solid"
-    expected = _manifold(piece_mesh(cells, pitch, clearance, origin))
+    exact = piece_mesh(cells, pitch, clearance, origin)
+    if engraving is not None:  # --labels (issue 20): the piece with its number cut out
+        from ..solids.labels import engrave_mesh
+
+        exact = engrave_mesh(exact, engraving, pitch, clearance, origin)
+    expected = _manifold(exact)
     if expected is None:  # pragma: no cover - piece_mesh always gives a closed solid
         return "its voxels give no solid to compare with"
     common = (found ^ expected).volume()
@@ -500,7 +505,7 @@ def _gaps_check(solids: dict, labels: np.ndarray, clearance: float, pitch: float
 
 
 def _mesh_check(folder: Path, piece: dict, origin: np.ndarray, pitch: float, clearance: float | None = None,
-                solids: dict | None = None) -> Check:
+                solids: dict | None = None, engraving=None) -> Check:
     pid = piece["id"]
     name = piece.get("files", {}).get("stl")
     if name is None:
@@ -539,12 +544,16 @@ def _mesh_check(folder: Path, piece: dict, origin: np.ndarray, pitch: float, cle
     parts = [f"{len(mesh.faces)} faces, watertight, volume {volume:.6g} mm^3"]
     if "volume" in piece:
         expected = float(piece["volume"])
+        less = ""
+        if engraving is not None and clearance is not None:  # --labels: the recorded volume is before the cut
+            expected -= engraving.volume(pitch, clearance)
+            less = f" less the engraved '{engraving.text}' ({engraving.volume(pitch, clearance):.4g} mm^3)"
         tolerance = max(1e-6 * abs(expected), slack)
         if abs(volume - expected) > tolerance:
             return Check("meshes", False, f"{label}: volume {volume:.9g} mm^3 differs from puzzle.json's "
                                           f"{expected:.9g} by {abs(volume - expected) / expected:.2e} "
                                           f"(allowed {tolerance / expected:.1e})")
-        parts.append(f"matching puzzle.json's {expected:.6g}")
+        parts.append(f"matching puzzle.json's {float(piece['volume']):.6g}{less}")
     voxels = np.asarray(piece["voxels"], dtype=np.int64)
     lo = origin + pitch * voxels.min(axis=0)
     hi = origin + pitch * (voxels.max(axis=0) + 1)
@@ -556,7 +565,7 @@ def _mesh_check(folder: Path, piece: dict, origin: np.ndarray, pitch: float, cle
         return Check("meshes", False, f"{label}: sticks out of its voxels' box by {by:.6g} mm")
     parts.append("inside its voxels' box")
     if clearance is not None:
-        problem = _shape_problem(mesh, voxels, pitch, clearance, origin, slack, solids, pid)
+        problem = _shape_problem(mesh, voxels, pitch, clearance, origin, slack, solids, pid, engraving)
         if problem is not None:
             return Check("meshes", False, f"{label}: {problem}")
         parts.append("the shape its voxels define")
@@ -595,8 +604,20 @@ def verify_directory(path: Path) -> list[Check]:
     smooth = record.raw.get("surface") == "smooth"
     exact = not smooth and 0 < record.clearance < puzzle.pitch / 2
     solids: dict = {}
-    meshes = [_mesh_check(file.parent, piece, origin, puzzle.pitch, record.clearance if exact else None, solids)
-              for piece in pieces]
+    engravings: dict = {}
+    labels_record = (record.raw.get("generator") or {}).get("labels") if isinstance(record.raw.get("generator"),
+                                                                                    dict) else None
+    if exact and labels_record:  # --labels (issue 20): the meshes carry engraved numbers
+        from ..solids.labels import recorded_engravings
+
+        try:
+            engravings = recorded_engravings(labels_record, puzzle.labels, puzzle.pitch, record.clearance)
+        except ValueError as err:
+            checks.append(Check("labels", False, str(err)))
+            return checks
+        checks.append(Check("labels", True, f"{len(engravings)} engraved piece numbers re-derived from the voxels"))
+    meshes = [_mesh_check(file.parent, piece, origin, puzzle.pitch, record.clearance if exact else None, solids,
+                          engravings.get(piece["id"])) for piece in pieces]
     checks += meshes
     if exact and all(c.ok for c in meshes) and len(solids) == len(pieces):
         checks.append(_gaps_check(solids, puzzle.labels, record.clearance, puzzle.pitch))

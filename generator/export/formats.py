@@ -70,6 +70,7 @@ class ExportJob:
     bar_factory: Callable[..., Any] | None = None
     jobs: int | None = None
     smooth_source: str | None = None
+    engravings: dict[int, Any] | None = None  # issue 20, --labels
 
     def __post_init__(self) -> None:
         for piece in range(1, self.puzzle.piece_count + 1):
@@ -86,7 +87,12 @@ class ExportJob:
         from ..solids.brep import piece_solid
 
         with self.stage("solids"):
-            return build_per_piece(piece_solid, self.puzzle, self.clearance, self.bar_factory, "solids", self.jobs)
+            solids = build_per_piece(piece_solid, self.puzzle, self.clearance, self.bar_factory, "solids", self.jobs)
+            if self.engravings:  # --labels (issue 20): the same boxes as the meshes, cut by OCP
+                from ..solids.labels import engrave_all, engrave_solid
+
+                solids = engrave_all(engrave_solid, solids, self.engravings, self.puzzle, self.clearance, self.jobs)
+            return solids
 
     @cached_property
     def layout(self) -> Any:
@@ -147,13 +153,13 @@ def _smooth(job: ExportJob) -> Any:
 def _write_scad(job: ExportJob) -> None:
     from .scad import write_scad
 
-    write_scad(job.puzzle, job.clearance, job.folder, layout=job.layout, smooth=_smooth(job))
+    write_scad(job.puzzle, job.clearance, job.folder, layout=job.layout, smooth=_smooth(job), engravings=job.engravings)
 
 
 def _write_freecad(job: ExportJob) -> None:
     from .freecad import write_freecad_macro
 
-    write_freecad_macro(job.puzzle, job.clearance, job.folder, smooth=_smooth(job))
+    write_freecad_macro(job.puzzle, job.clearance, job.folder, smooth=_smooth(job), engravings=job.engravings)
 
 
 def _write_fcstd(job: ExportJob) -> None:

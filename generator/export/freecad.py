@@ -99,12 +99,77 @@ def _smooth(doc, bodies):
 '''
 
 
-def macro_source(puzzle: Puzzle, clearance: float, smooth: SmoothSurface | None = None) -> str:
+#: The labelled macro's extra definitions (``--labels``, issue 20; ``@TABLE@`` is the boxes per piece).
+_LABELS_DEFS = '''# ---------------------------------------------------------------------------------------------------------
+# ENGRAVED PIECE NUMBERS: piece -> boxes cut from a face the piece shares with another piece (hidden when
+# assembled). A box is (lo, hi), each corner three (h, s, o) terms: the coordinate along that axis is
+# pitch * h / 2 + clearance * s + o (mm) in grid coordinates, so the cut follows pitch and clearance.
+LABEL_BOXES = @TABLE@
+
+
+def _term(h, s, o):
+    text = "%s.pitch * %d / 2" % (SHEET, h)
+    if s:
+        text += " %s %s.clearance * %d" % ("-" if s < 0 else "+", SHEET, abs(s))
+    if o:
+        text += " %s %r" % ("-" if o < 0 else "+", abs(o))
+    return text
+
+
+def _engrave(doc, bodies):
+    """Each piece body minus its engraved number (a Part::Cut); returns [(cut, rgb, hidden objects)]."""
+    out = []
+    for (piece, name, label, _rgb, _boxes), (body, rgb, parts) in zip(PIECES, bodies):
+        cuts = LABEL_BOXES.get(piece)
+        if not cuts:
+            out.append((body, rgb, parts))
+            continue
+        tools = []
+        for i, (lo, hi) in enumerate(cuts):
+            box = doc.addObject("Part::Box", "%s_label%02d" % (name, i + 1))
+            box.Label = "%s label box %d" % (label, i + 1)
+            for prop, k in (("Length", 0), ("Width", 1), ("Height", 2)):
+                box.setExpression(prop, "(%s) - (%s)" % (_term(*hi[k]), _term(*lo[k])))
+            for k, axis in enumerate(AXES):
+                box.setExpression(".Placement.Base." + axis, "%s.origin_%s + %s" % (SHEET, axis, _term(*lo[k])))
+            tools.append(box)
+        tool = tools[0]
+        if len(tools) > 1:
+            tool = doc.addObject("Part::MultiFuse", name + "_label")
+            tool.Shapes = tools
+            tool.Label = label + " label"
+        cut = doc.addObject("Part::Cut", name + "_labelled")
+        cut.Base = body
+        cut.Tool = tool
+        cut.Refine = False
+        body.Label = label + " unlabelled"  # labels are unique: free the piece's name first
+        cut.Label = label
+        out.append((cut, rgb, list(parts) + [body] + tools + ([tool] if tool not in tools else [])))
+    doc.recompute()
+    return out
+
+
+'''
+
+
+def _labels_table(engravings) -> str:
+    """The macro's LABEL_BOXES literal: piece -> [(lo, hi)] of (half, sign, offset) terms."""
+    rows = []
+    for piece in sorted(engravings):
+        boxes = ",\n        ".join(repr(box) for box in engravings[piece].terms())
+        rows.append(f"    {piece}: [\n        {boxes}],")
+    return "{\n" + "\n".join(rows) + "\n}"
+
+
+def macro_source(puzzle: Puzzle, clearance: float, smooth: SmoothSurface | None = None,
+                 engravings=None) -> str:
     """The text of ``puzzle_freecad.py`` for a puzzle eroded by ``clearance`` mm (the sheet's default).
 
     With ``smooth`` each piece's boxes are its cells eroded against the other pieces only and the piece is
     their fusion in common with the model ``smooth.source`` (beside the macro); without it the output is
-    the voxel macro, unchanged.
+    the voxel macro, unchanged. ``engravings`` (``--labels``: piece id ->
+    :class:`interlock.solids.labels.Engraving`) cuts each piece's number with a ``Part::Cut``; without it the
+    macro is as before, byte for byte.
     """
     count = puzzle.piece_count
     colors = piece_colors(count)
@@ -131,20 +196,23 @@ def macro_source(puzzle: Puzzle, clearance: float, smooth: SmoothSurface | None 
         "PIECES": "[\n" + "\n".join(entries) + "\n]",
         "SMOOTH_DEFS": "" if smooth is None else _SMOOTH_DEFS.replace("@SOURCE@", repr(str(smooth.source))),
         "SMOOTH_CALL": "" if smooth is None else "    bodies = _smooth(doc, bodies)\n",
+        "LABELS_DEFS": _LABELS_DEFS.replace("@TABLE@", _labels_table(engravings)) if engravings else "",
+        "LABELS_CALL": "    bodies = _engrave(doc, bodies)\n" if engravings else "",
     }
     return render_template("puzzle_freecad.py.in", values)
 
 
 def write_freecad_macro(puzzle: Puzzle, clearance: float, out_dir: Path | str,
-                        smooth: SmoothSurface | None = None) -> Path:
-    """Write ``puzzle_freecad.py`` into ``out_dir`` and return its path (``smooth``: see :func:`macro_source`)."""
+                        smooth: SmoothSurface | None = None, engravings=None) -> Path:
+    """Write ``puzzle_freecad.py`` into ``out_dir`` and return its path (``smooth``, ``engravings``: see
+    :func:`macro_source`)."""
     if not 0.0 < clearance < puzzle.pitch / 2.0:
         raise BadInputError(f"clearance {clearance:g} mm must lie strictly between 0 and pitch/2 = "
                             f"{puzzle.pitch / 2:g} mm")
     out = Path(out_dir) / "puzzle_freecad.py"
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(macro_source(puzzle, clearance, smooth), encoding="utf-8")
+        out.write_text(macro_source(puzzle, clearance, smooth, engravings), encoding="utf-8")
     except OSError as err:
         raise OutputError(f"cannot write {out}: {err.strerror or err}") from err
     return out

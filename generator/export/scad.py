@@ -219,10 +219,39 @@ def _module_name(piece: int, count: int) -> str:
     return piece_stem(piece, count).replace("-", "_")
 
 
+def _term_expr(half: int, sign: int, offset: float) -> str:
+    """An engraving coordinate ``pitch*half/2 + clearance*sign + offset`` (:class:`interlock.solids.labels.Engraving`)."""
+    text = f"pitch*{int(half)}/2"
+    if sign:
+        text += f" {'-' if sign < 0 else '+'} clearance*{abs(int(sign))}"
+    if offset:
+        text += f" {'-' if offset < 0 else '+'} {_num(abs(offset))}"
+    return text
+
+
+def _engraved(lines: list[str], engraving) -> list[str]:
+    """A piece module's ``lines`` with its engraved number cut out (``--labels``, issue 20): ``difference() {
+    piece; if (labels) union() { boxes } }``, the boxes of :mod:`interlock.solids.labels`."""
+    body = ["    " + line if line else line for line in lines[2:-2]]
+    cut = [f"        // engraved \"{engraving.text}\": {engraving.describe()}, {_num(engraving.depth)} mm deep "
+           f"(hidden when assembled)", "        if (labels) union() {"]
+    for lo, hi in engraving.terms():
+        cut.append("            _box([" + ", ".join(_term_expr(*t) for t in lo) + "], ["
+                   + ", ".join(_term_expr(*t) for t in hi) + "]);")
+    cut.append("        }")
+    return lines[:2] + ["    difference() {"] + body + cut + ["    }"] + lines[-2:]
+
+
+#: The Customizer switch of a labelled file (``@@LABELS_SETTING@@``; empty without labels).
+_LABELS_SETTING = """// Cut the engraved piece numbers (on a face each piece shares with another, hidden when assembled)
+labels = true;
+"""
+
+
 def _piece_module(piece: int, count: int, cells: np.ndarray,
-                  labels: np.ndarray | None = None) -> tuple[str, str]:
+                  labels: np.ndarray | None = None, engraving=None) -> tuple[str, str]:
     """(module source, bounding-box expression) of one piece; with ``labels`` the smooth piece (the model cut
-    by the piece's cells eroded against the other pieces only)."""
+    by the piece's cells eroded against the other pieces only); with ``engraving`` its number cut out."""
     if labels is None:
         boxes = eroded_boxes(cells)
         edges = convex_edges(cells)
@@ -246,6 +275,8 @@ def _piece_module(piece: int, count: int, cells: np.ndarray,
         hi = ", ".join(coordinate_expr(boxes.hi_cell[m, k], boxes.hi_sign[m, k]) for k in range(3))
         lines.append(f"{pad}_box([{lo}], [{hi}]);")
     lines += ["    }", "}", ""] if labels is None else ["        }", "    }", "}", ""]
+    if engraving is not None:
+        lines = _engraved(lines, engraving)
 
     rlo, rhi = _refined_corners(boxes)
     bmin, bmax = rlo.min(axis=0), rhi.max(axis=0)
@@ -255,12 +286,13 @@ def _piece_module(piece: int, count: int, cells: np.ndarray,
 
 
 def scad_source(puzzle: Puzzle, clearance: float, layout: PlateLayout | None = None,
-                smooth: SmoothSurface | None = None) -> str:
+                smooth: SmoothSurface | None = None, engravings: Mapping[int, object] | None = None) -> str:
     """The text of ``puzzle.scad`` for a puzzle eroded by ``clearance`` mm (the file's default).
 
     With ``smooth`` (a smooth puzzle) every piece is the model ``smooth.source`` cut by its cells eroded
     against the other pieces, and the plate layout and bounding boxes come from ``smooth.meshes``; without it
-    the output is the voxel file, unchanged.
+    the output is the voxel file, unchanged. ``engravings`` (``--labels``: piece id -> :class:`interlock.solids.labels.Engraving`,
+    voxel puzzles) cuts each piece's engraved number; without it the file is as before.
     """
     count = puzzle.piece_count
     if not 0.0 < clearance < puzzle.pitch / 2.0:
@@ -274,7 +306,8 @@ def scad_source(puzzle: Puzzle, clearance: float, layout: PlateLayout | None = N
     modules, bboxes = [], []
     labels = None if smooth is None else np.asarray(puzzle.labels)
     for piece in range(1, count + 1):
-        source, bbox = _piece_module(piece, count, puzzle.piece_voxels(piece), labels)
+        source, bbox = _piece_module(piece, count, puzzle.piece_voxels(piece), labels,
+                                     (engravings or {}).get(piece))
         if smooth is not None:
             # the printed piece's box (at the export clearance) in grid coordinates: a plate seats it on z = 0
             bounds = np.asarray(smooth.meshes[piece].bounds, dtype=np.float64) - np.asarray(puzzle.origin, float)
@@ -314,6 +347,7 @@ def scad_source(puzzle: Puzzle, clearance: float, layout: PlateLayout | None = N
         "PIECE_MODULES": "\n".join(modules),
         "DISPATCH": dispatch,
         "SMOOTH": "" if smooth is None else _SMOOTH_SCAD.replace("@SOURCE@", _scad_string(smooth.source)),
+        "LABELS_SETTING": _LABELS_SETTING if engravings else "",
     }
     return render_template("puzzle.scad.in", values)
 
@@ -342,17 +376,19 @@ def parameter_sets(pitch: float, clearance: float) -> dict:
 
 
 def write_scad(puzzle: Puzzle, clearance: float, out_dir: Path | str,
-               layout: PlateLayout | None = None, smooth: SmoothSurface | None = None) -> list[Path]:
+               layout: PlateLayout | None = None, smooth: SmoothSurface | None = None,
+               engravings: Mapping[int, object] | None = None) -> list[Path]:
     """Write ``puzzle.scad`` and its OpenSCAD parameter sets ``puzzle.params.json`` into ``out_dir``; returns
     both paths.
 
     ``layout`` is the print-plate layout to embed (pass the one used for ``plate.3mf``); it is computed with
     the default plate when omitted (and left empty when a piece does not fit on that plate). ``smooth``
-    makes the smooth file (see :func:`scad_source`); ``smooth.source`` must be in ``out_dir``.
+    makes the smooth file (see :func:`scad_source`); ``smooth.source`` must be in ``out_dir``. ``engravings`` cuts
+    the engraved piece numbers (see :func:`scad_source`).
     """
     out = Path(out_dir) / "puzzle.scad"
     params = Path(out_dir) / "puzzle.params.json"
-    text = scad_source(puzzle, clearance, layout, smooth=smooth)
+    text = scad_source(puzzle, clearance, layout, smooth=smooth, engravings=engravings)
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(text, encoding="utf-8")

@@ -52,6 +52,7 @@ __all__ = [
     "plan_labels",
     "engrave_mesh",
     "engrave_solid",
+    "engrave_all",
 ]
 
 #: How deep the numbers are cut (mm): shallow, a couple of layers.
@@ -437,3 +438,55 @@ def engrave_solid(solid, engraving: Engraving | None, pitch: float, clearance: f
     if len(found) != 1 or not BRepCheck_Analyzer(found[0]).IsValid():
         raise ValueError(f"piece {engraving.piece}: the engraved solid is not one valid solid ({len(found)} solids)")
     return Solid(found[0])
+
+
+def engrave_all(engrave, shapes: dict, engravings: dict, puzzle, clearance: float, jobs: int | None = None) -> dict:
+    """``engrave(shape, engravings.get(piece), ...)`` for every piece of ``shapes`` (id -> mesh or solid), on up
+    to ``jobs`` processes (:func:`interlock.parallel.map_ordered`: the same results as one process)."""
+    from ..parallel import map_ordered
+
+    pieces = sorted(shapes)
+    done = map_ordered(lambda piece: engrave(shapes[piece], engravings.get(piece), puzzle.pitch, clearance,
+                                             puzzle.origin), pieces, jobs=jobs)
+    return dict(zip(pieces, done))
+
+
+def labels_record(engravings: dict[int, Engraving], skipped: list[int], min_wall: float,
+                  depth: float = LABEL_DEPTH_MM) -> dict:
+    """What puzzle.json records of the labels (under ``generator.labels``): enough for
+    :func:`recorded_engravings` to re-derive every engraving from the puzzle alone."""
+    return {"depth": float(depth), "min_wall": float(min_wall), "pieces": sorted(int(p) for p in engravings)}
+
+
+def recorded_engravings(record: dict | None, labels: ArrayLike, pitch: float, clearance: float) -> dict[int, Engraving]:
+    """The engravings a puzzle.json ``generator.labels`` record stands for (empty without one).
+
+    Raises
+    ------
+    ValueError
+        When the record is malformed or names other pieces than the plan gives (the file was edited, or made
+        by a version that placed labels differently).
+    """
+    if not record:
+        return {}
+    try:
+        depth, min_wall = float(record["depth"]), float(record["min_wall"])
+        pieces = sorted(int(p) for p in record["pieces"])
+    except (KeyError, TypeError, ValueError) as err:
+        raise ValueError(f"generator.labels is not a labels record ({err})") from None
+    engravings, _ = plan_labels(labels, pitch, clearance, min_wall, depth)
+    if sorted(engravings) != pieces:
+        raise ValueError(f"generator.labels lists pieces {pieces} but their placement gives {sorted(engravings)}")
+    return engravings
+
+
+def labels_summary(engravings: dict[int, Engraving], skipped: list[int], pitch: float,
+                   clearance: float) -> tuple[dict, list[str]]:
+    """The run summary's ``labels`` entry and one warning line per skipped piece."""
+    rows = [{"piece": p, "text": e.text, "face": e.describe(), "digit_height_mm": round(5 * e.pixel, 3),
+             "depth_mm": e.depth, "volume_mm3": round(e.volume(pitch, clearance), 6)}
+            for p, e in sorted(engravings.items())]
+    warnings = [f"piece {p}: no hidden contact face has room for its engraved number (digits at least "
+                f"{5 * LABEL_PIXEL_MIN_MM:g} mm tall, walls behind them at least the minimum wall), so it is not "
+                f"labelled" for p in skipped]
+    return {"engraved": rows, "skipped": list(skipped)}, warnings
