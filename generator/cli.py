@@ -354,6 +354,9 @@ def _cmd_make(args: argparse.Namespace) -> int:
         for warning in computed.warnings:
             print(f"interlock: warning: {render(warning, cli=True)}", file=sys.stderr)
     summary = write(computed, destination[0], output, bar_factory=bars)
+    if not args.quiet:  # write-time warnings (issue 20: pieces --labels found no room on)
+        for warning in summary["warnings"][len(computed.warnings):]:
+            print(f"interlock: warning: {warning}", file=sys.stderr)
     if args.json:
         print(json.dumps(summary, indent=2, default=str))
     elif not args.quiet:

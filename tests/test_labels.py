@@ -344,3 +344,11 @@ def test_freecad_document_is_valid_and_engraved(tmp_path):
             expected = (eroded_volume(puzzle.piece_voxels(piece), puzzle.pitch, clearance)
                         - engravings[piece].volume(puzzle.pitch, clearance))
             assert info["volume"] == pytest.approx(expected, rel=1e-6), (when, label)
+
+
+def test_report_lists_the_engraved_numbers(demo_runs):
+    result, plain, labelled, _ = demo_runs
+    text = (labelled / "report.md").read_text()
+    assert "## Engraved numbers" in text and "## Engraved numbers" not in (plain / "report.md").read_text()
+    rows = [line for line in text.splitlines() if line.startswith("| ") and " face towards piece" in line]
+    assert len(rows) == result.puzzle.piece_count

@@ -98,6 +98,7 @@ class Summary(TypedDict, total=False):
     partition: dict            # the partitioner's own statistics
     timings: dict[str, float]  # stage -> seconds, in stage order
     out_dir: str | None        # None until written
+    labels: dict               # --labels (issue 20): interlock.solids.labels.labels_summary
     files: list[str]           # relative to the output folder
     images: list[str]          # embedded in this order
     smooth: dict               # smooth surface only: cells, lost volume, triangles, decimation
@@ -227,6 +228,19 @@ def _plate_lines(plates: Mapping | None) -> list[str]:
     return lines
 
 
+def labels_markdown(labels: Mapping) -> list[str]:
+    """The report's "Engraved numbers" section (``--labels``): where each piece's number is cut."""
+    rows = [(r["piece"], r["text"], r["face"], f"{float(r['digit_height_mm']):g}", f"{float(r['depth_mm']):g}")
+            for r in labels.get("engraved") or []]
+    lines = ["## Engraved numbers", "",
+             "Each number is cut into a face the piece shares with another piece, so it is hidden when the puzzle "
+             "is assembled; it helps to sort the pieces before assembly.", ""]
+    lines += _md_table(["piece", "number", "face", "digits mm", "depth mm"], rows, "rrlrr") + [""]
+    if labels.get("skipped"):
+        lines += [f"Not labelled (no room): pieces {', '.join(str(p) for p in labels['skipped'])}.", ""]
+    return lines
+
+
 def report_markdown(summary: Mapping, out_dir: Path = Path(".")) -> str:
     """The report as Markdown text (see :func:`write_report`)."""
     out_dir = Path(out_dir)
@@ -244,6 +258,8 @@ def report_markdown(summary: Mapping, out_dir: Path = Path(".")) -> str:
         lines += ["## Warnings", ""] + [f"- {_cell(w)}" for w in warnings] + [""]
     if summary.get("first_print"):
         lines += first_print_markdown(summary)
+    if summary.get("labels"):  # issue 20
+        lines += labels_markdown(summary["labels"])
     if source:
         rows = [("file", markdown(source["file"]))] if "file" in source else []
         if "sha256" in source:
