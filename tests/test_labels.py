@@ -18,7 +18,8 @@ from interlock.cli import main as cli_main
 from interlock.errors import BadInputError
 from interlock.export.freecad import build_fcstd, write_freecad_macro
 from interlock.export.scad import scad_source
-from interlock.options import check_labels
+from interlock.options import WriteOptions, check_labels
+from interlock.pipeline import write
 from interlock.puzzle import DisassemblyStep, Puzzle, piece_label
 from interlock.solids.brep import piece_solid
 from interlock.solids.erosion import eroded_volume, piece_mesh
@@ -184,8 +185,9 @@ def demo_runs(tmp_path_factory):
     formats = ("stl", "step", "scad", "3mf", "freecad")
     plain = result.write(base / "plain", formats=formats, render=False)
     labelled = result.write(base / "labelled", formats=formats, render=False, labels=True)
-    labelled_serial = base / "serial"
-    interlock.make(None, pieces=6, voxels=10).write(labelled_serial, formats=formats, render=False, labels=True)
+    labelled_serial = base / "serial"  # computed again, and written on one process (the others on every core)
+    again = interlock.make(None, pieces=6, voxels=10)
+    write(again._computed, labelled_serial, WriteOptions(formats=formats, render=False, labels=True, jobs=1))
     return result, plain, labelled, labelled_serial
 
 
@@ -352,3 +354,11 @@ def test_report_lists_the_engraved_numbers(demo_runs):
     assert "## Engraved numbers" in text and "## Engraved numbers" not in (plain / "report.md").read_text()
     rows = [line for line in text.splitlines() if line.startswith("| ") and " face towards piece" in line]
     assert len(rows) == result.puzzle.piece_count
+
+
+def test_cli_flag_engraves(tmp_path, capsys):
+    out = tmp_path / "cli"
+    assert cli_main(["make", "--labels", "--formats", "stl", "--no-render", "-q", "-o", str(out)]) == 0
+    record = _json(out)["generator"]["labels"]
+    assert record["pieces"] == list(range(1, 7))
+    assert interlock.verify(out).ok
