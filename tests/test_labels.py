@@ -362,3 +362,45 @@ def test_cli_flag_engraves(tmp_path, capsys):
     record = _json(out)["generator"]["labels"]
     assert record["pieces"] == list(range(1, 7))
     assert interlock.verify(out).ok
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_random_partitions_keep_every_invariant(seed):
+    """Any labelling (here a random Voronoi split of a 7x6x5 block, pitch 4 mm): each engraving lies on the
+    piece's cells with another piece across, leaves min_wall behind, and the mesh loses exactly its volume."""
+    rng = np.random.default_rng(seed)
+    shape = (7, 6, 5)
+    sites = rng.integers(0, shape, size=(9, 3))
+    grid = np.stack(np.meshgrid(*[np.arange(s) for s in shape], indexing="ij"), axis=-1)
+    labels = 1 + np.abs(grid[..., None, :] - sites).sum(axis=-1).argmin(axis=-1)
+    pitch, origin = 4.0, np.array([-3.0, 5.0, 1.0])
+    engravings, skipped = plan_labels(labels, pitch, CLEARANCE, MIN_WALL)
+    assert sorted(list(engravings) + skipped) == sorted(int(p) for p in np.unique(labels))
+    assert engravings  # 4 mm cells: most pieces have a 2x2 contact rectangle
+    for piece, engraving in engravings.items():
+        a, n = engraving.axis, engraving.normal
+        u0, u1, v0, v1 = engraving.rect
+        u, v = (a + 1) % 3, (a + 2) % 3
+        layer = engraving.boundary - 1 if n > 0 else engraving.boundary
+        need = int(np.ceil((2 * CLEARANCE + LABEL_DEPTH_MM + MIN_WALL) / pitch))
+        for du in range(u0, u1):
+            for dv in range(v0, v1):
+                cell = np.zeros(3, dtype=int)
+                cell[u], cell[v], cell[a] = du, dv, layer
+                assert labels[tuple(cell)] == piece
+                across = cell.copy()
+                across[a] += n
+                assert 0 <= across[a] < shape[a] and labels[tuple(across)] not in (0, piece)
+                for k in range(need):  # the wall behind
+                    behind = cell.copy()
+                    behind[a] -= n * k
+                    assert labels[tuple(behind)] == piece
+        boxes = engraving.boxes(pitch, CLEARANCE, origin)
+        rect_lo = origin[[u, v]] + pitch * np.array([u0, v0]) + CLEARANCE
+        rect_hi = origin[[u, v]] + pitch * np.array([u1, v1]) - CLEARANCE
+        assert np.all(boxes[:, 0][:, [u, v]] >= rect_lo - 1e-9) and np.all(boxes[:, 1][:, [u, v]] <= rect_hi + 1e-9)
+        cells = np.argwhere(labels == piece)
+        mesh = piece_mesh(cells, pitch, CLEARANCE, origin)
+        cut = engrave_mesh(mesh, engraving, pitch, CLEARANCE, origin)
+        assert cut.is_watertight and cut.is_volume
+        assert mesh.volume - cut.volume == pytest.approx(engraving.volume(pitch, CLEARANCE), rel=1e-9)
