@@ -33,7 +33,8 @@ Engraving only removes material, so it never blocks a slide: it reduces contact 
 and the disassembly are decided on the voxels (:mod:`interlock.core.verify`), which the engraving does not
 change, so ``puzzle.json`` is the same with or without labels (it only records that they were cut).
 
-Cost (measured, demo model at 20 voxels, 30 pieces, one core): placing all numbers 0.9 s, the mesh cuts 0.4 s,
+Cost (measured, demo model at 20 voxels, 30 pieces, one core): placing all numbers 0.4 s (a 100^3 grid in 60
+pieces: 2 s; planes are tried largest first and stop once none can beat the best rectangle), the mesh cuts 0.3 s,
 the OCP cuts of the STEP solids about 0.5 s per piece (0.3 s for a 100-face piece, 1.2 s for a 600-face one; the
 Boolean scales with the piece's faces), so ``--labels`` mostly adds to the STEP stage.
 """
@@ -44,6 +45,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike
+from scipy import ndimage
 
 __all__ = [
     "LABEL_DEPTH_MM",
@@ -238,29 +240,30 @@ def _axes_of_text(axis: int, normal: int, orientation: int) -> tuple[np.ndarray,
     return right, up
 
 
-def _candidates(labels: np.ndarray, piece: int, pitch: float, clearance: float, min_wall: float,
-                depth: float, columns: int):
-    """Every fitting place of ``piece``'s number: tuples sortable into the order of preference."""
-    mine = labels == piece
-    idx = np.argwhere(mine)
-    lo, hi = idx.min(axis=0), idx.max(axis=0) + 1
+def _candidates(window: np.ndarray, corner: np.ndarray, piece: int, pitch: float, clearance: float,
+                min_wall: float, depth: float, columns: int):
+    """The fitting places of ``piece``'s number that may be the best: tuples sortable into the order of
+    preference (places smaller than one already found are left out).
+
+    ``window`` is the labels around the piece's bounding box with one more cell on every side (0 beyond the
+    grid); its index 0 is grid cell ``corner``. The places are in grid coordinates.
+    """
+    mine = window == piece
     need = depth + min_wall + 2.0 * clearance  # material behind the face, along the inward normal
     cells_needed = int(np.ceil(need / pitch - 1e-12))
+    inset = 2.0 * (clearance + LABEL_MARGIN_MM)
     out = []
+    planes = []
     for axis in range(3):
-        u_ax, v_ax = (axis + 1) % 3, (axis + 2) % 3
         for normal in (1, -1):
-            shifted = np.roll(labels, -normal, axis=axis)  # label of the neighbour at +normal
-            edge = [slice(None)] * 3
-            edge[axis] = slice(-1, None) if normal > 0 else slice(0, 1)
-            shifted[tuple(edge)] = 0  # outside the grid: nobody
-            across = shifted
+            # the label across each face at +normal; the roll wraps only on the border, where mine is False
+            across = np.roll(window, -normal, axis=axis)
             contact = mine & (across > 0) & (across != piece)
             if not contact.any():
                 continue
             # run of the piece's cells from each cell along -normal (the wall behind a face at +normal)
-            run = np.zeros(labels.shape, dtype=np.int64)
-            order = range(labels.shape[axis]) if normal > 0 else range(labels.shape[axis] - 1, -1, -1)
+            run = np.zeros(window.shape, dtype=np.int64)
+            order = range(window.shape[axis]) if normal > 0 else range(window.shape[axis] - 1, -1, -1)
             previous = None
             for k in order:
                 sl = [slice(None)] * 3
@@ -269,23 +272,34 @@ def _candidates(labels: np.ndarray, piece: int, pitch: float, clearance: float, 
                 run[tuple(sl)] = here if previous is None else here * (previous + 1)
                 previous = run[tuple(sl)]
             usable = contact & (run >= cells_needed)
-            for k in range(int(lo[axis]), int(hi[axis])):
+            for k in np.flatnonzero(usable.any(axis=tuple(a for a in range(3) if a != axis))):
                 sl = [slice(None)] * 3
-                sl[axis] = k
+                sl[axis] = int(k)
                 plane = usable[tuple(sl)]
-                # the 2D slice keeps the other two axes in increasing order; put them as (u, v), cropped to the piece
-                mask = (plane if axis != 1 else plane.T)[lo[u_ax]:hi[u_ax], lo[v_ax]:hi[v_ax]]
-                if not mask.any():
-                    continue
-                boundary = k + 1 if normal > 0 else k
-                for a0, a1, b0, b1 in _maximal_rectangles(mask):
-                    u0, u1, v0, v1 = a0 + int(lo[u_ax]), a1 + int(lo[u_ax]), b0 + int(lo[v_ax]), b1 + int(lo[v_ax])
-                    inset = 2.0 * (clearance + LABEL_MARGIN_MM)
-                    pixel, orientation = _fit((u1 - u0) * pitch - inset, (v1 - v0) * pitch - inset, columns)
-                    if pixel <= 0.0:
-                        continue
-                    area = (u1 - u0) * (v1 - v0)
-                    out.append((-area, -pixel, axis, -normal, boundary, u0, v0, u1, v1, orientation))
+                # the 2D slice keeps the other two axes in increasing order; put them as (u, v)
+                planes.append((axis, normal, int(k), plane if axis != 1 else plane.T))
+    # largest planes first: a plane with fewer contact cells than the best rectangle found cannot hold the choice
+    planes.sort(key=lambda item: (-int(item[3].sum()), item[0], -item[1], item[2]))
+    best = 0
+    for axis, normal, k, mask in planes:
+        if int(mask.sum()) < best:
+            break
+        u_ax, v_ax = (axis + 1) % 3, (axis + 2) % 3
+        layer = k + int(corner[axis])
+        boundary = layer + 1 if normal > 0 else layer
+        rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+        du, dv = int(rows[0]), int(cols[0])  # the mask cropped to its contact cells
+        for a0, a1, b0, b1 in _maximal_rectangles(mask[du:int(rows[-1]) + 1, dv:int(cols[-1]) + 1]):
+            area = (a1 - a0) * (b1 - b0)
+            if area < best:
+                continue
+            u0, u1 = a0 + du + int(corner[u_ax]), a1 + du + int(corner[u_ax])
+            v0, v1 = b0 + dv + int(corner[v_ax]), b1 + dv + int(corner[v_ax])
+            pixel, orientation = _fit((u1 - u0) * pitch - inset, (v1 - v0) * pitch - inset, columns)
+            if pixel <= 0.0:
+                continue
+            best = max(best, area)
+            out.append((-area, -pixel, axis, -normal, boundary, u0, v0, u1, v1, orientation))
     return out
 
 
@@ -361,10 +375,14 @@ def plan_labels(labels: ArrayLike, pitch: float, clearance: float, min_wall: flo
         raise ValueError("the label depth and the minimum wall must be positive")
     engravings: dict[int, Engraving] = {}
     skipped: list[int] = []
-    for piece in range(1, int(labels.max()) + 1):
-        if not (labels == piece).any():
+    padded = np.pad(labels, 1)  # 0 beyond the grid: nobody
+    for index, box in enumerate(ndimage.find_objects(np.asarray(labels, dtype=np.int64))):
+        if box is None:
             continue
-        found = _candidates(labels, piece, pitch, clearance, min_wall, depth, text_columns(str(piece)))
+        piece = index + 1
+        window = padded[tuple(slice(b.start, b.stop + 2) for b in box)]  # the box and one more cell around it
+        corner = np.array([b.start - 1 for b in box], dtype=np.int64)
+        found = _candidates(window, corner, piece, pitch, clearance, min_wall, depth, text_columns(str(piece)))
         if not found:
             skipped.append(piece)
             continue
