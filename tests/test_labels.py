@@ -29,6 +29,8 @@ from interlock.solids.labels import (
     LABEL_PIXEL_MAX_MM,
     LABEL_PIXEL_MIN_MM,
     _axes_of_text,
+    _fit,
+    _up_axis,
     engrave_mesh,
     engrave_solid,
     plan_labels,
@@ -72,12 +74,20 @@ def test_unknown_character_is_refused():
 
 @pytest.mark.parametrize("axis", [0, 1, 2])
 @pytest.mark.parametrize("normal", [1, -1])
-@pytest.mark.parametrize("orientation", [0, 1])
-def test_text_reads_the_right_way_round_from_outside(axis, normal, orientation):
-    right, up = _axes_of_text(axis, normal, orientation)
+@pytest.mark.parametrize("rank", [0, 1])
+def test_text_reads_the_right_way_round_from_outside(axis, normal, rank):
+    up_axis = _up_axis(axis, rank)
+    assert up_axis != axis
+    right, up = _axes_of_text(axis, normal, up_axis)
     outward = np.zeros(3, dtype=np.int64)
     outward[axis] = normal
-    assert np.array_equal(np.cross(right, up), outward)
+    assert np.array_equal(np.cross(right, up), outward) and up[up_axis] == 1
+
+
+@pytest.mark.parametrize("axis", [0, 1])
+def test_on_a_square_vertical_face_the_text_stands_upright(axis):
+    pixel, rank = _fit(20.0, 20.0, 3, axis)
+    assert pixel == LABEL_PIXEL_MAX_MM and _up_axis(axis, rank) == 2
 
 
 # --- placement ------------------------------------------------------------------------------------------------

@@ -20,9 +20,10 @@ Where (design notes)
   thinner than ``min_wall`` (the make option that bounds walls behind cuts).
 * Size: the pixel edge is as large as fits, up to :data:`LABEL_PIXEL_MAX_MM`; a rectangle where it would be
   below :data:`LABEL_PIXEL_MIN_MM` does not fit. The text runs along the rectangle's longer way (the larger
-  pixel), reading the right way round seen from outside the face.
+  pixel), reading the right way round seen from outside the face, with its top towards +z on a vertical face
+  (+y on a horizontal one) when both ways give the same size.
 * Choice (deterministic): the fitting rectangle of the largest area, then the larger pixel, then the lowest
-  (axis, sign, plane, corner, orientation). A piece with no fitting rectangle is skipped (the caller warns).
+  (axis, sign, plane, corner, way up). A piece with no fitting rectangle is skipped (the caller warns).
 
 Why it is safe
 --------------
@@ -219,25 +220,37 @@ def _maximal_rectangles(mask: np.ndarray) -> set[tuple[int, int, int, int]]:
     return found
 
 
-def _fit(width: float, height: float, columns: int) -> tuple[float, int]:
-    """(pixel edge, orientation) for text of ``columns`` x 5 pixels in a ``width`` x ``height`` area (mm):
-    orientation 0 runs along the width, 1 along the height; pixel 0 when nothing fits."""
-    along_u = min(LABEL_PIXEL_MAX_MM, width / columns, height / _ROWS)
-    along_v = min(LABEL_PIXEL_MAX_MM, height / columns, width / _ROWS)
-    pixel, orientation = (along_u, 0) if along_u >= along_v else (along_v, 1)
-    return (pixel, orientation) if pixel >= LABEL_PIXEL_MIN_MM else (0.0, orientation)
+def _fit(width: float, height: float, columns: int, axis: int) -> tuple[float, int]:
+    """(pixel edge, rank) for text of ``columns`` x 5 pixels on a face with normal ``axis``, in a ``width`` (along
+    u = (axis + 1) % 3) x ``height`` (along v = (axis + 2) % 3) area in mm; pixel 0 when nothing fits.
 
-
-def _axes_of_text(axis: int, normal: int, orientation: int) -> tuple[np.ndarray, np.ndarray]:
-    """(right, up) unit vectors of the text on a face with outward ``normal`` along ``axis``: right x up is the
-    outward normal, so the digits read the right way round seen from outside the face."""
+    Rank 0 is the preferred way up (+z on a vertical face, +y on a horizontal one), rank 1 the other; the text
+    takes the way that gives the larger pixel, the preferred one on a tie (see :func:`_up_axis`)."""
     u, v = (axis + 1) % 3, (axis + 2) % 3
-    right, up = np.zeros(3, dtype=np.int64), np.zeros(3, dtype=np.int64)
-    if orientation == 0:  # text along u
-        right[u], up[v] = normal, 1
-    else:  # text along v
-        right[v], up[u] = 1, -normal
-    return right, up
+    pixels = {v: min(LABEL_PIXEL_MAX_MM, width / columns, height / _ROWS),  # up along v: the text runs along u
+              u: min(LABEL_PIXEL_MAX_MM, height / columns, width / _ROWS)}
+    preferred = 2 if axis != 2 else 1
+    other = u if preferred == v else v
+    rank = 0 if pixels[preferred] >= pixels[other] else 1
+    pixel = pixels[preferred if rank == 0 else other]
+    return (pixel, rank) if pixel >= LABEL_PIXEL_MIN_MM else (0.0, rank)
+
+
+def _up_axis(axis: int, rank: int) -> int:
+    """The in-plane axis the text's up points along (positive way) for a :func:`_fit` rank."""
+    preferred = 2 if axis != 2 else 1
+    return preferred if rank == 0 else 3 - axis - preferred
+
+
+def _axes_of_text(axis: int, normal: int, up_axis: int) -> tuple[np.ndarray, np.ndarray]:
+    """(right, up) unit vectors of the text on a face with outward ``normal`` along ``axis``: up is +``up_axis``
+    and right = up x outward, so right x up is the outward normal and the digits read the right way round
+    seen from outside the face."""
+    up = np.zeros(3, dtype=np.int64)
+    up[up_axis] = 1
+    outward = np.zeros(3, dtype=np.int64)
+    outward[axis] = normal
+    return np.cross(up, outward), up
 
 
 def _candidates(window: np.ndarray, corner: np.ndarray, piece: int, pitch: float, clearance: float,
@@ -295,20 +308,20 @@ def _candidates(window: np.ndarray, corner: np.ndarray, piece: int, pitch: float
                 continue
             u0, u1 = a0 + du + int(corner[u_ax]), a1 + du + int(corner[u_ax])
             v0, v1 = b0 + dv + int(corner[v_ax]), b1 + dv + int(corner[v_ax])
-            pixel, orientation = _fit((u1 - u0) * pitch - inset, (v1 - v0) * pitch - inset, columns)
+            pixel, rank = _fit((u1 - u0) * pitch - inset, (v1 - v0) * pitch - inset, columns, axis)
             if pixel <= 0.0:
                 continue
             best = max(best, area)
-            out.append((-area, -pixel, axis, -normal, boundary, u0, v0, u1, v1, orientation))
+            out.append((-area, -pixel, axis, -normal, boundary, u0, v0, u1, v1, rank))
     return out
 
 
 def _engraving(labels: np.ndarray, piece: int, choice: tuple, depth: float) -> Engraving:
-    _, neg_pixel, axis, neg_normal, boundary, u0, v0, u1, v1, orientation = choice
+    _, neg_pixel, axis, neg_normal, boundary, u0, v0, u1, v1, rank = choice
     normal, pixel = -neg_normal, -neg_pixel
     text = str(piece)
     u_ax, v_ax = (axis + 1) % 3, (axis + 2) % 3
-    right, up = _axes_of_text(axis, normal, orientation)
+    right, up = _axes_of_text(axis, normal, _up_axis(axis, rank))
     rects = text_boxes(text)
     width, height = text_columns(text) * pixel, _ROWS * pixel
     m = len(rects)
