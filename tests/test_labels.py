@@ -231,6 +231,15 @@ def test_written_files_lose_exactly_the_engraved_volume(demo_runs):
         step_after = import_step(str(labelled / "pieces" / f"piece-{piece:02d}.step"))
         assert step_after.is_valid
         assert step_before.volume - step_after.volume == pytest.approx(cut, rel=1e-6)
+    # the 3MF plates hold the engraved meshes too (rigid moves keep volumes)
+    total_cut = sum(e.volume(puzzle.pitch, CLEARANCE) for e in engravings.values())
+
+    def plate_volume(folder: Path) -> float:
+        plates = sorted(folder.glob("plate*.3mf"))
+        assert plates
+        return sum(g.volume for plate in plates for g in trimesh.load(plate, force="scene").dump())
+
+    assert plate_volume(plain) - plate_volume(labelled) == pytest.approx(total_cut, rel=1e-5)
     report = interlock.verify(labelled)
     assert report.ok, [(c.name, c.detail) for c in report.failed]
     assert any(c.name == "labels" and c.ok for c in report.checks)
