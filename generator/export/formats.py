@@ -74,6 +74,7 @@ class ExportJob:
     jobs: int | None = None
     smooth_source: str | None = None
     colors: tuple = ()
+    engravings: dict[int, Any] | None = None  # issue 20, --labels
 
     def __post_init__(self) -> None:
         if not self.colors:
@@ -99,7 +100,12 @@ class ExportJob:
         from ..solids.brep import piece_solid
 
         with self.stage("solids"):
-            return build_per_piece(piece_solid, self.puzzle, self.clearance, self.bar_factory, "solids", self.jobs)
+            solids = build_per_piece(piece_solid, self.puzzle, self.clearance, self.bar_factory, "solids", self.jobs)
+            if self.engravings:  # --labels (issue 20): the same boxes as the meshes, cut by OCP
+                from ..solids.labels import engrave_all, engrave_solid
+
+                solids = engrave_all(engrave_solid, solids, self.engravings, self.puzzle, self.clearance, self.jobs)
+            return solids
 
     @cached_property
     def layout(self) -> Any:
@@ -160,13 +166,15 @@ def _smooth(job: ExportJob) -> Any:
 def _write_scad(job: ExportJob) -> None:
     from .scad import write_scad
 
-    write_scad(job.puzzle, job.clearance, job.folder, layout=job.layout, smooth=_smooth(job), colors=job.colors)
+    write_scad(job.puzzle, job.clearance, job.folder, layout=job.layout, smooth=_smooth(job), colors=job.colors,
+               engravings=job.engravings)
 
 
 def _write_freecad(job: ExportJob) -> None:
     from .freecad import write_freecad_macro
 
-    write_freecad_macro(job.puzzle, job.clearance, job.folder, smooth=_smooth(job), colors=job.colors)
+    write_freecad_macro(job.puzzle, job.clearance, job.folder, smooth=_smooth(job), colors=job.colors,
+                        engravings=job.engravings)
 
 
 def _write_fcstd(job: ExportJob) -> None:
