@@ -71,11 +71,13 @@ def _crop(cover, pitch: float):
 @dataclass
 class SmoothComputed:
     """What a smooth run computed beyond a voxel run: ``meshes`` the printed pieces (trimesh, assembled
-    position), ``core_labels`` the core cells each piece owns, ``info`` the summary's ``smooth`` section."""
+    position), ``core_labels`` the core cells each piece owns, ``info`` the summary's ``smooth`` section,
+    ``obstacles`` the unowned cells the pieces are eroded against (:class:`interlock.solids.smooth.SmoothPieces`)."""
 
     meshes: dict[int, trimesh.Trimesh]
     core_labels: np.ndarray
     info: dict = field(default_factory=dict)
+    obstacles: np.ndarray | None = None
 
 
 class SmoothExportJob(ExportJob):
@@ -190,7 +192,8 @@ def compute_smooth(options, loaded, watch, bar_factory: Callable | None = None):
     }
     return Computed(options=options, loaded=loaded, grid=grid, puzzle=puzzle, checks=checks, volumes=pieces.volumes,
                     timings=dict(watch.seconds),
-                    smooth=SmoothComputed(meshes=pieces.meshes, core_labels=result.core_labels, info=info))
+                    smooth=SmoothComputed(meshes=pieces.meshes, core_labels=result.core_labels, info=info,
+                                          obstacles=pieces.obstacles))
 
 
 def write_smooth(computed, destination: Path, options, bar_factory: Callable | None = None):
@@ -215,7 +218,7 @@ def write_smooth(computed, destination: Path, options, bar_factory: Callable | N
             write_source_stl(loaded.mesh, work / SOURCE_STL)
         job = SmoothExportJob(puzzle=puzzle, clearance=computed.options.clearance, folder=work, meshes=smooth.meshes,
                               plate=options.plate, stage=watch.stage, bar_factory=bar_factory,
-                              smooth_source=SOURCE_STL)
+                              smooth_source=SOURCE_STL, smooth_obstacles=smooth.obstacles)
         for _ in write_formats(job, formats):
             pass
         if "step" in formats:

@@ -6,6 +6,7 @@ Data flows one way: ``load`` -> ``voxelize`` (VoxelGrid) -> ``partition`` (Puzzl
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -15,6 +16,54 @@ MAX_CELLS = 2**24
 #: Smooth puzzles: a cell owned by no piece counts as holding model material (and the pieces around it are
 #: eroded against it as against another piece) when the model fills more than this share of it.
 MATERIAL_SHARE = 1e-6
+
+
+def diagonal_flank_cells(labels: np.ndarray) -> np.ndarray:
+    """Smooth puzzles: the unowned cells (label 0) that flank an edge or corner contact of two different pieces.
+
+    Two cells ``a`` (piece P) and ``b`` (piece Q != P) that differ by one in two or three coordinates meet only
+    along an edge or at a corner; the cells of the box they span, other than ``a`` and ``b``, are its flanks.
+    Eroding P and Q against each other's grown boxes keeps them ``clearance`` apart in the max-norm only, so
+    where a flank is owned by no piece and the model's surface is kept, the two printed pieces come within
+    sqrt(2)·clearance of each other. The smooth pieces are therefore also eroded against these flanks (as
+    against a dropped cell), which keeps 2·clearance there; it only removes material, never blocking cells.
+
+    Parameters
+    ----------
+    labels
+        (X, Y, Z) int array, 0 for no piece.
+
+    Returns
+    -------
+    numpy.ndarray
+        (X, Y, Z) bool mask of the flank cells.
+    """
+    labels = np.asarray(labels)
+    shape = labels.shape
+    padded = np.pad(labels, 1)
+    out = np.zeros(shape, dtype=bool)
+
+    def window(offset) -> np.ndarray:
+        return padded[tuple(slice(1 + o, 1 + o + n) for o, n in zip(offset, shape))]
+
+    for d in itertools.product((-1, 0, 1), repeat=3):
+        if sum(v != 0 for v in d) < 2 or d < (0, 0, 0):
+            continue  # each diagonal pair once (d and -d span the same box)
+        a = labels
+        b = window(d)
+        contact = (a > 0) & (b > 0) & (a != b)
+        if not contact.any():
+            continue
+        cells = np.argwhere(contact)
+        for flank in itertools.product(*[(0, v) if v else (0,) for v in d]):
+            if flank == (0, 0, 0) or flank == d:
+                continue
+            f = cells + np.asarray(flank)
+            inside = np.all((f >= 0) & (f < np.asarray(shape)), axis=1)
+            f = f[inside]
+            free = labels[tuple(f.T)] == 0
+            out[tuple(f[free].T)] = True
+    return out
 
 
 @dataclass(frozen=True)

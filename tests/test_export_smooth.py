@@ -7,6 +7,7 @@ import os
 import re
 import subprocess
 
+import numpy as np
 import pytest
 import smooth_fixtures as sf
 import trimesh
@@ -16,6 +17,7 @@ from interlock.core.verify_geometry import piece_region
 from interlock.export.freecad import build_fcstd, macro_source, write_freecad_macro
 from interlock.export.scad import SmoothSurface, scad_source, write_scad
 from interlock.export.threemf import write_plate_3mf
+from interlock.puzzle import diagonal_flank_cells
 from interlock.solids.erosion import region_boxes
 from interlock.solids.plate import layout_plates
 
@@ -37,6 +39,22 @@ def test_region_boxes_are_the_contract_region():
             boxes = region_boxes(sf.LABELS, piece)
             expected = piece_region(sf.LABELS, piece, sf.PITCH, (0.0, 0.0, 0.0), clearance).volume()
             assert boxes.volumes(sf.PITCH, clearance).sum() == pytest.approx(expected, rel=1e-12)
+
+
+def test_region_boxes_keep_clearance_from_unowned_flanks_and_dropped_cells():
+    """With unowned cells (a corner of the grid emptied, one cell dropped) the CAD files' boxes still give the
+    verifier's region: eroded against the flanks of edge contacts and against the cells holding material."""
+    labels = sf.LABELS.copy()
+    labels[0, 0, :] = 0  # outside the model: flanks of the edge contacts of cells (1, 0, z) and (0, 1, z)
+    labels[3, 3, 2] = 0  # a dropped cell holding model material
+    material = np.zeros(labels.shape, dtype=bool)
+    material[3, 3, 2] = True
+    obstacles = material | diagonal_flank_cells(labels)
+    assert obstacles[0, 0].any()
+    for piece in range(1, 5):
+        boxes = region_boxes(labels, piece, obstacles)
+        expected = piece_region(labels, piece, sf.PITCH, (0.0, 0.0, 0.0), 0.2, material).volume()
+        assert boxes.volumes(sf.PITCH, 0.2).sum() == pytest.approx(expected, rel=1e-12)
 
 
 def test_scad_smooth_pieces_cut_the_model_and_voxel_files_do_not(meshes):

@@ -20,7 +20,7 @@ from interlock.core.partition import PartitionOptions
 from interlock.core.smooth_partition import assign_shell, checks, smooth_partition
 from interlock.core.verify import verify_puzzle
 from interlock.core.voxelize import grid_shape
-from interlock.puzzle import DIRECTION_VECTORS, piece_label
+from interlock.puzzle import DIRECTION_VECTORS, diagonal_flank_cells, piece_label
 from interlock.solids.mesh_brep import mesh_solid
 from interlock.solids.smooth import build_smooth_pieces
 
@@ -326,3 +326,27 @@ def test_bunny_smooth_puzzles_verify(voxels, pieces, tmp_path):
     report = interlock.verify(tmp_path / "b")  # the printed geometry itself: gaps, slides, blocking graphs
     assert report.ok, [(c.name, c.detail) for c in report.failed]
     assert {"gaps", "slides", "interlocking (geometry)", "coverage"} <= {c.name for c in report.checks}
+
+
+def test_diagonal_flank_cells_are_the_unowned_cells_beside_edge_and_corner_contacts():
+    labels = np.zeros((5, 5, 5), dtype=np.int32)
+    labels[0, 0, 0], labels[1, 1, 0] = 1, 2  # an edge contact of two pieces, both flanks unowned
+    labels[3, 3, 3], labels[4, 4, 4] = 3, 3  # one piece touching itself at a corner: no flank
+    flanks = diagonal_flank_cells(labels)
+    assert sorted(map(tuple, np.argwhere(flanks))) == [(0, 1, 0), (1, 0, 0)]
+    labels[0, 1, 0] = 1  # an owned flank is not a flank cell; the other stays
+    assert sorted(map(tuple, np.argwhere(diagonal_flank_cells(labels)))) == [(1, 0, 0)]
+    corner = np.zeros((2, 2, 2), dtype=np.int32)
+    corner[0, 0, 0], corner[1, 1, 1] = 1, 2
+    assert int(diagonal_flank_cells(corner).sum()) == 6
+
+
+def test_default_model_smooth_pieces_keep_two_clearances_beside_cells_outside_the_model(tmp_path):
+    """The built-in model's pieces meet along edges beside cells outside the model (its chamfers reach those
+    edges): eroded against those cells too, every pair stays 2 x clearance apart (it was sqrt(2) x before)."""
+    result = interlock.make(None, surface="smooth")
+    result.write(tmp_path / "d", formats=("stl",), render=False)
+    assert diagonal_flank_cells(result.puzzle.labels).any()
+    report = interlock.verify(tmp_path / "d")
+    assert report.ok, [(c.name, c.detail) for c in report.failed]
+    assert "gaps" in {c.name for c in report.checks}

@@ -27,8 +27,9 @@ Checks (each one :class:`~interlock.core.verify.Check`; volumes in mm^3, lengths
 ``inside cells``
     ``vol(P - R(P)) <= tol(P)``: the voxel labels really describe the piece, and its faces towards other
     pieces are eroded by at least ``clearance``. ``R(P)`` is the piece's cells minus, grown by ``clearance``,
-    the cells of the other pieces and the cells owned by none that hold model material (dropped cells,
-    ``vol(S ∩ cell) > MATERIAL_SHARE * pitch^3``). A mirrored, rotated, moved or substituted piece sticks out
+    the cells of the other pieces, the cells owned by none that hold model material (dropped cells,
+    ``vol(S ∩ cell) > MATERIAL_SHARE * pitch^3``) and the cells owned by none that flank an edge or corner
+    contact of two pieces (``interlock.puzzle.diagonal_flank_cells``). A mirrored, rotated, moved or substituted piece sticks out
     of its region (or of the model) and fails here.
 ``cover``
     ``vol(S - union of all owned cells) <= tol(S) + lost_volume``: the owned cells cover the model but for
@@ -42,8 +43,9 @@ Checks (each one :class:`~interlock.core.verify.Check`; volumes in mm^3, lengths
     every pair of pieces whose cells are neighbours (26-neighbourhood) or whose bounding boxes come within
     ``2 * clearance`` is at least ``2 * clearance - gap_tol`` apart (manifold3d ``min_gap``). Under the
     definitions the gap is exactly ``2 * clearance`` across a face shared by two pieces and at least that
-    where two pieces' cells meet along an edge or at a corner beside a dropped cell (both sides are eroded
-    against it too); beside a cell that holds no model material the model's own surface keeps them apart.
+    where two pieces' cells meet along an edge or at a corner (both sides are eroded against the unowned
+    cells beside such a contact too: the model's surface alone need not keep them apart there, it may reach
+    the shared edge).
 ``slides``
     each disassembly step moves its piece to infinity without collision. The swept volume of ``P`` along
     ``d`` is exact: ``sweep(P) = P ∪ {x + t d: x on a triangle of P facing +d, t >= 0}`` (a point of the
@@ -90,7 +92,7 @@ import scipy.sparse
 from scipy import ndimage
 from scipy.sparse.csgraph import connected_components
 
-from ..puzzle import DIRECTION_VECTORS, MATERIAL_SHARE, DisassemblyStep
+from ..puzzle import DIRECTION_VECTORS, MATERIAL_SHARE, DisassemblyStep, diagonal_flank_cells
 from ..puzzle_file import PuzzleRecord
 from .verify import Check, stages_interlocking_check
 
@@ -182,15 +184,18 @@ def cells_solid(cells: np.ndarray, pitch: float, origin: Sequence[float], grow: 
 
 def piece_region(labels: np.ndarray, piece: int, pitch: float, origin: Sequence[float],
                  clearance: float, unowned_material: np.ndarray | None = None) -> manifold3d.Manifold:
-    """``R(P)``: the piece's cells minus, grown by ``clearance``, every cell owned by another piece and every
-    cell of ``unowned_material`` (owned by none but holding model material).
+    """``R(P)``: the piece's cells minus, grown by ``clearance``, every cell owned by another piece, every
+    cell of ``unowned_material`` (owned by none but holding model material) and every unowned cell flanking an
+    edge or corner contact of two pieces (:func:`interlock.puzzle.diagonal_flank_cells`).
 
     Only cells among the 26 neighbours of the piece's cells can reach it (``clearance`` is below half the
     pitch).
     """
     labels = np.asarray(labels)
     mine = labels == piece
-    others = (labels > 0) if unowned_material is None else ((labels > 0) | unowned_material)
+    others = (labels > 0) | diagonal_flank_cells(labels)
+    if unowned_material is not None:
+        others |= unowned_material
     near = ndimage.binary_dilation(mine, structure=np.ones((3, 3, 3), dtype=bool)) & others & ~mine
     own = cells_solid(np.argwhere(mine), pitch, origin)
     if not near.any():
@@ -486,7 +491,7 @@ def verify_smooth(record: PuzzleRecord, folder: Path) -> list[Check]:
             smallest = min(smallest, gap)
             if gap < need:
                 why = (" (sqrt(2) x clearance: eroded in the max-norm only where they meet diagonally, e.g. not "
-                       "against a dropped cell beside them)" if abs(gap - math.sqrt(2) * clearance) <= gap_tol
+                       "against an unowned cell beside them)" if abs(gap - math.sqrt(2) * clearance) <= gap_tol
                        else "")
                 close.append(f"pieces {a} and {b} are {gap:.6g} mm apart, less than 2 x clearance = "
                              f"{2 * clearance:g} mm{why}")

@@ -73,6 +73,7 @@ class ExportJob:
     bar_factory: Callable[..., Any] | None = None
     jobs: int | None = None
     smooth_source: str | None = None
+    smooth_obstacles: Any = None  # smooth runs: unowned cells the pieces are eroded against (bool mask)
     colors: tuple = ()
     engravings: dict[int, Any] | None = None  # issue 20, --labels
 
@@ -160,7 +161,7 @@ def _smooth(job: ExportJob) -> Any:
         return None
     from .scad import SmoothSurface
 
-    return SmoothSurface(job.smooth_source, job.meshes)
+    return SmoothSurface(job.smooth_source, job.meshes, job.smooth_obstacles)
 
 
 def _write_scad(job: ExportJob) -> None:

@@ -177,7 +177,7 @@ def macro_source(puzzle: Puzzle, clearance: float, smooth: SmoothSurface | None 
         colors = puzzle_colors(puzzle.labels, puzzle.key)
     entries = []
     for piece in range(1, count + 1):
-        boxes = eroded_boxes(puzzle.piece_voxels(piece)) if smooth is None else region_boxes(puzzle.labels, piece)
+        boxes = eroded_boxes(puzzle.piece_voxels(piece)) if smooth is None else region_boxes(puzzle.labels, piece, smooth.obstacles)
         rows = []
         for m in range(len(boxes)):
             rows.append("(" + ", ".join(_tuple(v[m]) for v in (boxes.lo_cell, boxes.lo_sign, boxes.hi_cell,

@@ -63,11 +63,13 @@ class SmoothSurface:
     used only for the numbers a CAD file cannot cheaply re-derive (bounding boxes and the plate layout).
     Each piece is then written as ``intersection() { import(source); <its cells eroded by `clearance`
     against the other pieces> }`` (the FreeCAD macro: the same boxes, fused, ``Part::Common`` with the
-    model), so ``clearance`` and ``bevel`` stay live.
+    model), so ``clearance`` and ``bevel`` stay live. ``obstacles`` (bool mask, or None for none) are the cells
+    owned by no piece that the pieces are eroded against as well (:class:`interlock.solids.smooth.SmoothPieces`).
     """
 
     source: str
     meshes: Mapping[int, object]
+    obstacles: object = None
 
 
 def template_path(name: str) -> Path:
@@ -249,15 +251,16 @@ labels = true;
 
 
 def _piece_module(piece: int, count: int, cells: np.ndarray,
-                  labels: np.ndarray | None = None, engraving=None) -> tuple[str, str]:
+                  labels: np.ndarray | None = None, engraving=None,
+                  obstacles: np.ndarray | None = None) -> tuple[str, str]:
     """(module source, bounding-box expression) of one piece; with ``labels`` the smooth piece (the model cut
     by the piece's cells eroded against the other pieces only); with ``engraving`` its number cut out."""
     if labels is None:
         boxes = eroded_boxes(cells)
         edges = convex_edges(cells)
     else:
-        boxes = region_boxes(labels, piece)
-        edges = _convex_runs(*region_occupancy(labels, piece))
+        boxes = region_boxes(labels, piece, obstacles)
+        edges = _convex_runs(*region_occupancy(labels, piece, obstacles))
     lines = [f"// {piece_label(piece, count)}: {len(cells)} cells, {len(boxes)} boxes, {len(edges)} convex edges",
              f"module {_module_name(piece, count)}() {{", "    _bevelled(["]
     edge_rows = []
@@ -310,7 +313,7 @@ def scad_source(puzzle: Puzzle, clearance: float, layout: PlateLayout | None = N
     labels = None if smooth is None else np.asarray(puzzle.labels)
     for piece in range(1, count + 1):
         source, bbox = _piece_module(piece, count, puzzle.piece_voxels(piece), labels,
-                                     (engravings or {}).get(piece))
+                                     (engravings or {}).get(piece), None if smooth is None else smooth.obstacles)
         if smooth is not None:
             # the printed piece's box (at the export clearance) in grid coordinates: a plate seats it on z = 0
             bounds = np.asarray(smooth.meshes[piece].bounds, dtype=np.float64) - np.asarray(puzzle.origin, float)

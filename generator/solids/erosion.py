@@ -438,14 +438,16 @@ def _touch_axis(g: np.ndarray, axis: int) -> np.ndarray:
     return np.moveaxis(out, 0, axis)
 
 
-def region_occupancy(labels: ArrayLike, piece: int) -> tuple[np.ndarray, np.ndarray]:
+def region_occupancy(labels: ArrayLike, piece: int, obstacles: ArrayLike | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The region of a smooth piece on the 3x-refined grid: its cells minus every other piece's cells grown by the clearance.
 
     Same sub-boxes and return convention as :func:`refined_occupancy`: a sub-box of one of the piece's cells
     is kept iff none of the cells it touches (the cell itself and, for a face / edge / corner sub-box, its
     neighbours across that face / edge / corner) belongs to another piece. Faces towards unowned cells (label
     0, outside the model) are not moved, so the region is the contract's ``cells(P) - grown(other pieces)``
-    for every ``0 < clearance < pitch / 2``; cutting it by the model gives the printed piece.
+    for every ``0 < clearance < pitch / 2``; cutting it by the model gives the printed piece. ``obstacles``
+    (bool mask like ``labels``) are unowned cells the piece keeps its clearance from as well (the smooth
+    pieces' dropped cells and the flanks of edge and corner contacts, :class:`interlock.solids.smooth.SmoothPieces`).
     """
     labels = np.asarray(labels)
     cells = _as_cells(np.argwhere(labels == piece))
@@ -455,6 +457,9 @@ def region_occupancy(labels: ArrayLike, piece: int) -> tuple[np.ndarray, np.ndar
     window = padded[lo[0] + 1:hi[0] + 1, lo[1] + 1:hi[1] + 1, lo[2] + 1:hi[2] + 1]
     mine = window == piece
     foreign = (window > 0) & ~mine
+    if obstacles is not None:
+        foreign |= np.pad(np.asarray(obstacles, dtype=bool), 1)[lo[0] + 1:hi[0] + 1, lo[1] + 1:hi[1] + 1,
+                                                                lo[2] + 1:hi[2] + 1] & ~mine
     own = mine
     for axis in range(3):
         own = np.repeat(own, 3, axis=axis)
@@ -462,9 +467,9 @@ def region_occupancy(labels: ArrayLike, piece: int) -> tuple[np.ndarray, np.ndar
     return own & ~foreign, 3 * lo
 
 
-def region_boxes(labels: ArrayLike, piece: int) -> ParametricBoxes:
+def region_boxes(labels: ArrayLike, piece: int, obstacles: ArrayLike | None = None) -> ParametricBoxes:
     """The region of :func:`region_occupancy` as few disjoint parametric boxes (order as :func:`eroded_boxes`)."""
-    kept, offset = region_occupancy(labels, piece)
+    kept, offset = region_occupancy(labels, piece, obstacles)
     boxes = _boxes_from_grid(kept)
     lo_cell, lo_sign = _split_boundary(boxes[:, 0] + offset)
     hi_cell, hi_sign = _split_boundary(boxes[:, 1] + offset)

@@ -3,12 +3,13 @@ another piece (the smooth-surface contract), one connected solid with no wall th
 cuts.
 
 Printed piece P' = (S ∩ union of P's cell boxes) minus the union, over the cells that touch P
-(26-neighbourhood) and are owned by another piece or hold model material but are owned by none (dropped cells,
-:data:`interlock.puzzle.MATERIAL_SHARE`), of their boxes grown by ``clearance`` on all sides. Faces shared with
+(26-neighbourhood) and are owned by another piece, or are owned by none but hold model material (dropped cells,
+:data:`interlock.puzzle.MATERIAL_SHARE`) or flank an edge or corner contact of two pieces
+(:func:`interlock.puzzle.diagonal_flank_cells`), of their boxes grown by ``clearance`` on all sides. Faces shared with
 another piece are then eroded by exactly ``clearance`` (gap 2·clearance); the model's own surface is kept as it
 is. Eroding against dropped cells too keeps 2·clearance where two pieces meet along an edge or a corner beside
-a dropped cell (against the other piece alone, each side would be eroded in the max-norm only, leaving
-sqrt(2)·clearance there). The boxes
+a dropped cell or a cell outside the model (against the other piece alone, each side would be eroded in the
+max-norm only, leaving sqrt(2)·clearance there). The boxes
 are merged into runs along z (a run of cells of one owner is one box; grown, a run of cells is the grown box of
 the run). S ∩ (P's cells) is computed once per piece; a rebuild after dropped cells subtracts their boxes from
 it and the grown boxes of the neighbours again ((S ∩ A) − B == S ∩ (A − B)), so S itself, the big mesh, is
@@ -43,7 +44,7 @@ import trimesh
 from scipy import ndimage
 
 from ..errors import UnreachableError, param
-from ..puzzle import MATERIAL_SHARE, piece_stem
+from ..puzzle import MATERIAL_SHARE, diagonal_flank_cells, piece_stem
 
 __all__ = ["MIN_WALL_PASSES", "SmoothPieces", "build_smooth_pieces", "clip_cells", "piece_body", "thin_cut_cells",
            "to_trimesh"]
@@ -60,7 +61,8 @@ class SmoothPieces:
     """The printed pieces: ``labels`` the cells each piece owns in the end (cells dropped for thin walls are 0),
     ``meshes`` watertight trimesh meshes and ``volumes`` their volumes (mm^3) per piece, ``fragment_volume``
     the volume of dropped fragments, ``wall_dropped`` the (n, 3) cells dropped for thin walls and
-    ``wall_volume`` their model volume."""
+    ``wall_volume`` their model volume; ``obstacles`` the cells owned by no piece that the pieces are eroded
+    against (holding model material, or flanking an edge or corner contact), for the CAD exporters."""
 
     labels: np.ndarray
     meshes: dict[int, trimesh.Trimesh]
@@ -69,6 +71,7 @@ class SmoothPieces:
     wall_dropped: np.ndarray
     wall_volume: float
     manifolds: dict[int, manifold3d.Manifold] = field(default_factory=dict, repr=False)
+    obstacles: np.ndarray | None = field(default=None, repr=False)
 
 
 def _runs(mask: np.ndarray) -> np.ndarray:
@@ -106,7 +109,8 @@ def piece_body(solid: manifold3d.Manifold, labels: np.ndarray, piece: int, pitch
 
     ``anchor`` is a point (mm) whose body is kept; None keeps the largest body. ``clipped`` is S ∩ the piece's
     cells when already known (:func:`clip_cells`). ``unowned_material`` marks the cells owned by no piece that
-    hold model material (the piece is eroded against them too). Returns an empty Manifold when the piece owns
+    hold model material (the piece is eroded against them too, as against the unowned flanks of its edge and
+    corner contacts, :func:`interlock.puzzle.diagonal_flank_cells`). Returns an empty Manifold when the piece owns
     no material.
     """
     origin = np.asarray(origin, dtype=float)
@@ -114,7 +118,10 @@ def piece_body(solid: manifold3d.Manifold, labels: np.ndarray, piece: int, pitch
     if clipped is None:
         clipped = clip_cells(solid, own, pitch, origin)
     near = ndimage.binary_dilation(own, structure=_BLOCK)
-    others = near & ~own & ((labels > 0) if unowned_material is None else ((labels > 0) | unowned_material))
+    obstacles = (labels > 0) | diagonal_flank_cells(labels)
+    if unowned_material is not None:
+        obstacles |= unowned_material
+    others = near & ~own & obstacles
     cut = _boxes(_runs(others), pitch, origin, clearance)
     body = manifold3d.Manifold.batch_boolean([clipped, *cut], manifold3d.OpType.Subtract) if cut else clipped
     parts = body.decompose()
@@ -280,4 +287,5 @@ def build_smooth_pieces(solid: manifold3d.Manifold, labels: np.ndarray, core: np
     meshes = {p: to_trimesh(bodies[p]) for p in range(1, count + 1)}
     volumes = {p: float(bodies[p].volume()) for p in range(1, count + 1)}
     return SmoothPieces(labels=labels, meshes=meshes, volumes=volumes, fragment_volume=float(sum(fragments.values())),
-                        wall_dropped=dropped_arr, wall_volume=wall_volume, manifolds=bodies)
+                        wall_dropped=dropped_arr, wall_volume=wall_volume, manifolds=bodies,
+                        obstacles=unowned | diagonal_flank_cells(labels))
