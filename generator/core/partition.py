@@ -76,7 +76,7 @@ from __future__ import annotations
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy import ndimage
@@ -130,6 +130,10 @@ STALL_UNDO = 0.2
 EXACT_MAX_VOXELS = 160
 EXACT_AFTER_RESTARTS = 16
 EXACT_BUDGET = 120.0
+#: [records] Models of at most this many voxels first try the exact *extension* there (a grown puzzle of
+#: fewer pieces, its last pieces re-cut exactly into one more: partition_exact.reach_by_extension); it
+#: pins the first pieces, so it stays cheap above EXACT_MAX_VOXELS (6^3 cube: 216).
+EXTEND_MAX_VOXELS = 400
 
 
 @dataclass(frozen=True)
@@ -654,13 +658,15 @@ class _Partitioner:
         self.depth_power = DEPTH_POWER
         self.key_direction = DIRECTION_NAMES.index(options.key_direction)
         self.stats = {"restarts": 0, "backups": 0, "failed_pieces": 0}
+        self.grid = grid   # [records] for the growth runs of grown()
+        self.exact_allowed = True   # [records] False in the growth runs that the exact extension starts from
 
     # -- driver -----------------------------------------------------------------------------------------
     def run(self) -> list[tuple[np.ndarray, int]]:
         options = self.options
         deadline = time.monotonic() + options.time_limit
         restart = 0
-        exact = self.total <= EXACT_MAX_VOXELS
+        exact = self.total <= EXTEND_MAX_VOXELS and self.exact_allowed   # [records]
         while True:
             rng = np.random.default_rng([options.seed, restart])
             if self.total <= PORTFOLIO_MAX_VOXELS:
@@ -692,11 +698,18 @@ class _Partitioner:
         remaining = deadline - time.monotonic()
         if remaining <= 0:
             return None
-        from .partition_exact import solve_puzzle  # imports OR-Tools (~1 s): only when the exact solver runs
+        # imports OR-Tools (~1 s): only when the exact solver runs
+        from .partition_exact import reach_by_extension, solve_puzzle
 
-        result = solve_puzzle(self.filled, count, self.key_direction, budget=EXACT_BUDGET,
-                              time_limit=remaining, seed=self.options.seed)
-        self.stats["exact"] = result.status
+        # [records] begin: a grown puzzle of fewer pieces, extended exactly; then the whole-grid model.
+        result = reach_by_extension(self.filled, count, self.key_direction, self.grown, deadline,
+                                    seed=self.options.seed)
+        self.stats["extension"] = result.status
+        if result.status != "found" and self.total <= EXACT_MAX_VOXELS and time.monotonic() < deadline:
+            result = solve_puzzle(self.filled, count, self.key_direction, budget=EXACT_BUDGET,
+                                  time_limit=deadline - time.monotonic(), seed=self.options.seed)
+            self.stats["exact"] = result.status
+        # [records] end
         if result.status == "infeasible":
             raise UnreachableError(
                 f"could not cut {count} pieces (best: {self.best} pieces from {self.total} voxels): an "
@@ -709,6 +722,20 @@ class _Partitioner:
         pieces = [(np.flatnonzero(flat == n + 1), d) for n, d in enumerate(result.directions)]
         pieces.append((np.flatnonzero(flat == count), -1))
         return pieces
+
+    def grown(self, count: int, time_limit: float) -> tuple[np.ndarray, tuple[int, ...]] | None:
+        """[records] A ``count``-piece puzzle by the growth search alone (labels on the padded grid,
+        directions), or None when it is not found within ``time_limit`` seconds."""
+        search = _Partitioner(self.grid, replace(self.options, pieces=count, time_limit=time_limit), None)
+        search.exact_allowed = False
+        try:
+            pieces = search.run()
+        except UnreachableError:
+            return None
+        labels = np.zeros(self.geometry.size, dtype=np.int32)
+        for index, (cells, _) in enumerate(pieces, start=1):
+            labels[cells] = index
+        return labels.reshape(self.filled.shape), tuple(d for _, d in pieces[:-1])
 
     def attempt(self, rng: np.random.Generator, deadline: float) -> list[tuple[np.ndarray, int]] | None:
         """One search from scratch; None when it backs up past the key or runs out of patience."""

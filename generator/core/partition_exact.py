@@ -29,7 +29,8 @@ import os
 import select
 import signal
 import threading
-from collections.abc import Iterator
+import time
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 
@@ -49,6 +50,8 @@ class ExactResult:
     status: str
     labels: np.ndarray | None = None
     directions: tuple[int, ...] = ()
+    #: CP-SAT deterministic seconds the search took (0 when it did not run).
+    deterministic_time: float = 0.0
 
 
 class _Cells:
@@ -81,16 +84,22 @@ class _Cells:
 
 
 def solve_puzzle(filled: np.ndarray, pieces: int, key_direction: int, budget: float, time_limit: float,
-                 seed: int = 0) -> ExactResult:
+                 seed: int = 0, fixed: np.ndarray | None = None,
+                 fixed_directions: tuple[int, ...] = ()) -> ExactResult:
     """Cut the voxels of ``filled`` into a ``pieces``-piece recursive interlocking puzzle whose key
     slides along ``key_direction`` (a direction index), or prove that there is none.
 
     ``budget`` is in CP-SAT deterministic seconds, ``time_limit`` in wall-clock seconds.
+    ``fixed`` (labels on the grid, 0 = free) pins its cells to pieces 1..m, which then leave first along
+    ``fixed_directions`` (m entries; the first must be ``key_direction``); the free cells are cut into
+    pieces m+1..K. "infeasible" then means: no puzzle extends these pieces.
     """
     cells = _Cells(filled)
     if cells.count < pieces:
         return ExactResult("infeasible")
     model = _PuzzleModel(cells, pieces, key_direction)
+    if fixed is not None:
+        model.pin(np.asarray(fixed)[tuple(cells.coords.T)], fixed_directions)
     solver = cp_model.CpSolver()
     solver.parameters.max_deterministic_time = float(budget)
     solver.parameters.max_time_in_seconds = max(0.01, float(time_limit))
@@ -102,17 +111,93 @@ def solve_puzzle(filled: np.ndarray, pieces: int, key_direction: int, budget: fl
     solver.parameters.catch_sigint_signal = False
     with _stopped_by_signals(solver):
         status = solver.Solve(model.model)
+    spent = float(solver.response_proto.deterministic_time)
     if status == cp_model.INFEASIBLE:
-        return ExactResult("infeasible")
+        return ExactResult("infeasible", deterministic_time=spent)
     if status not in (cp_model.OPTIMAL, cp_model.FEASIBLE):
-        return ExactResult("unknown")
+        return ExactResult("unknown", deterministic_time=spent)
     labels = np.zeros(filled.shape, dtype=np.int32)
     assigned = [next(p for p, var in enumerate(model.member[v]) if solver.BooleanValue(var))
                 for v in range(cells.count)]
     labels[tuple(cells.coords.T)] = np.asarray(assigned) + 1
     directions = tuple(next(e for e in range(6) if solver.BooleanValue(model.direction[p][e]))
                        for p in range(pieces - 1))
-    return ExactResult("found", labels, directions)
+    return ExactResult("found", labels, directions, spent)
+
+
+#: Extension of a (K-1)-piece puzzle to K pieces: the tries keep all but the last u + 1 pieces, for u in
+#: EXTEND_UNDO, and cut the cells of the others into u + 2 pieces exactly; each try may take
+#: EXTEND_BUDGET deterministic seconds. On the 4^3 cube the 8th piece came at u = 2 (1.8 deterministic
+#: s), on 5^3 the 13th at u = 1 (0.2 s), where the whole-grid model found neither in 120.
+EXTEND_UNDO = (0, 1, 2, 3, 4)
+EXTEND_BUDGET = 15.0
+#: How many pieces below K the chain of extensions may start (from a grown puzzle of K - depth pieces).
+EXTEND_DEPTH = 3
+
+#: A grower: (pieces, wall seconds) -> labels (1..pieces on the grid) and the directions of pieces
+#: 1..pieces-1 of a recursive interlocking puzzle, or None when none was found in time.
+Grower = Callable[[int, float], "tuple[np.ndarray, tuple[int, ...]] | None"]
+
+
+def extend_puzzle(filled: np.ndarray, labels: np.ndarray, directions: tuple[int, ...], key_direction: int,
+                  budget: float, deadline: float, seed: int = 0,
+                  undo: tuple[int, ...] = EXTEND_UNDO) -> ExactResult:
+    """Cut a puzzle of K pieces into one of K + 1 with the same first pieces.
+
+    ``labels``/``directions`` describe a K-piece puzzle of ``filled``. For each u in ``undo`` the first
+    K - 1 - u pieces stay as they are (pinned) and the cells of the last u + 1 are cut exactly into u + 2
+    pieces (:func:`solve_puzzle` with ``fixed``), within ``budget`` deterministic seconds per try and the
+    wall-clock ``deadline`` (``time.monotonic()``). The first try that succeeds is the answer
+    ("found"); "unknown" otherwise (an infeasible try only rules out that u).
+    """
+    count = int(labels.max())
+    spent = 0.0
+    for u in undo:
+        keep = count - 1 - u
+        if keep < 1:
+            break
+        remaining = deadline - time.monotonic()
+        if remaining <= 0:
+            break
+        fixed = np.where(labels <= keep, labels, 0)
+        result = solve_puzzle(filled, count + 1, key_direction, budget=budget, time_limit=remaining, seed=seed,
+                              fixed=fixed, fixed_directions=tuple(directions[:keep]))
+        spent += result.deterministic_time
+        if result.status == "found":
+            return ExactResult("found", result.labels, result.directions, spent)
+    return ExactResult("unknown", deterministic_time=spent)
+
+
+def reach_by_extension(filled: np.ndarray, pieces: int, key_direction: int, grow: Grower, deadline: float,
+                       seed: int = 0, depth: int = EXTEND_DEPTH, budget: float = EXTEND_BUDGET) -> ExactResult:
+    """A ``pieces``-piece puzzle from a grown puzzle with fewer pieces and exact extensions.
+
+    ``grow`` cuts a puzzle of K - 1, K - 2, ... K - ``depth`` pieces (the first it manages, each given a
+    share of the time left); :func:`extend_puzzle` then adds one piece at a time up to K. "found" or
+    "unknown" (this never proves anything). Deterministic for a given ``seed`` as long as neither the
+    grower nor the solver hits the wall-clock ``deadline``.
+    """
+    total = 0.0
+    lowest = max(3, pieces - depth)
+    for start in range(pieces - 1, lowest - 1, -1):
+        remaining = deadline - time.monotonic()
+        if remaining <= 1.0:
+            break
+        base = grow(start, remaining / (2 * (start - lowest + 1)))
+        if base is None:
+            continue
+        labels, directions = base
+        spent = 0.0
+        for _ in range(start, pieces):
+            result = extend_puzzle(filled, labels, directions, key_direction, budget, deadline, seed)
+            spent += result.deterministic_time
+            if result.status != "found":
+                break
+            labels, directions = result.labels, result.directions
+        else:
+            return ExactResult("found", labels, tuple(directions), total + spent)
+        total += spent
+    return ExactResult("unknown", deterministic_time=total)
 
 
 @contextmanager
@@ -184,6 +269,19 @@ class _PuzzleModel:
         self._slides()
         self._interlocking()
         self._connected()
+
+    def pin(self, labels: np.ndarray, directions: tuple[int, ...]) -> None:
+        """Pin cell v to piece labels[v] (1-based; 0 = free) and pieces 1..m to ``directions``."""
+        m = self.model
+        first_free = len(directions)
+        for p, e in enumerate(directions):
+            m.Add(self.direction[p][e] == 1)
+        for v, label in enumerate(labels.tolist()):
+            if label > 0:
+                m.Add(self.member[v][label - 1] == 1)
+            else:
+                for p in range(first_free):
+                    m.Add(self.member[v][p] == 0)
 
     def both(self, a, b):
         """A literal implying a and b, where either may be a Python constant (None when that is
@@ -257,51 +355,51 @@ class _PuzzleModel:
                         m.AddBoolOr([lit for lit in lits if lit is not False])
                 whole = self._strongly_connected(axis, in_place)
                 without_key = self._strongly_connected(axis, in_place[1:])
-                options = [lit for lit in (whole, without_key) if lit is not False]
-                if any(lit is True for lit in options):
+                if whole is True or without_key is True:
                     continue
+                options = [lit for lit in (whole, without_key) if lit is not False]
                 m.AddBoolOr(options)
+                if whole is not False:
+                    # Implied: along the axis of its slide the key is not blocked one way, so the
+                    # graph with the key cannot be strongly connected.
+                    for sign in range(2):
+                        m.AddImplication(self.direction[stage][2 * axis + sign], whole.Not())
 
     def _strongly_connected(self, axis: int, nodes: list[int]):
-        """A literal implying that the blocking graph along ``axis`` on ``nodes`` is strongly connected."""
+        """A literal implying that the blocking graph along ``axis`` on ``nodes`` is strongly connected
+        (True for one node, False when it cannot be).
+
+        Every node but the root (the last piece) is reached from the root along edges, and reaches it:
+        each chooses a parent with an edge from it (forward) or to it (backward) and a smaller level
+        (an integer), so the parents form two trees rooted at the root. This takes about n^2 literals
+        per tree, where step-by-step reachability takes n^3."""
         m = self.model
         edges = self.blocks[axis]
+        if len(nodes) == 1:
+            return True
         root = nodes[-1]
         result = m.NewBoolVar("")
-        conditions = 0
         for forward in (True, False):
-            reached: dict[int, object] = {n: (n == root) for n in nodes}
-            for _ in range(len(nodes) - 1):
-                step: dict[int, object] = {}
-                for n in nodes:
-                    if reached[n] is True:
-                        step[n] = True
-                        continue
-                    reasons = [] if reached[n] is False else [reached[n]]
-                    for q in nodes:
-                        edge = edges.get((q, n) if forward else (n, q), False)
-                        lit = self.both(reached[q], edge) if q != n else None
-                        if lit is True:
-                            reasons = None
-                            break
-                        if lit is not None:
-                            reasons.append(lit)
-                    if reasons is None:
-                        step[n] = True
-                    elif not reasons:
-                        step[n] = False
-                    else:
-                        lit = m.NewBoolVar("")
-                        m.AddBoolOr([lit.Not(), *reasons])
-                        step[n] = lit
-                reached = step
+            level = {n: (0 if n == root else m.NewIntVar(1, len(nodes) - 1, "")) for n in nodes}
             for n in nodes:
-                if reached[n] is False:
+                if n == root:
+                    continue
+                parents = []
+                for q in nodes:
+                    if q == n:
+                        continue
+                    edge = edges.get((q, n) if forward else (n, q), False)
+                    if edge is False:
+                        continue
+                    parent = m.NewBoolVar("")
+                    m.AddImplication(parent, edge)
+                    if q != root:
+                        m.Add(level[q] < level[n]).OnlyEnforceIf(parent)
+                    parents.append(parent)
+                if not parents:
                     return False
-                if reached[n] is not True:
-                    m.AddImplication(result, reached[n])
-                    conditions += 1
-        return result if conditions else True
+                m.AddBoolOr([result.Not(), *parents])
+        return result
 
     def _connected(self) -> None:
         """Every piece is 6-connected: one root each, and every other voxel has a parent neighbour in its
