@@ -14,7 +14,7 @@ from scipy import ndimage
 
 from interlock.core.load import load_mesh
 from interlock.core.partition import PartitionOptions, partition
-from interlock.core.partition_exact import solve_puzzle
+from interlock.core.partition_exact import extend_puzzle, reach_by_extension, solve_puzzle
 from interlock.core.verify import verify_puzzle
 from interlock.core.voxelize import voxelize
 from interlock.puzzle import DIRECTION_NAMES, DisassemblyStep, VoxelGrid
@@ -156,3 +156,108 @@ def test_the_knight_at_12_voxels_has_no_puzzle_of_6_or_more_pieces() -> None:
     grid = voxelize(load_mesh(shared_model("wt_organic_knight.off"), size=120).mesh, voxels=12)
     assert grid.count == 58
     assert solve_puzzle(grid.filled, 7, UP, budget=600, time_limit=1200).status == "infeasible"
+
+
+def test_strong_connectivity_literal_is_exact() -> None:
+    """The parent-tree encoding of strong connectivity admits its literal exactly when the graph is
+    strongly connected: every digraph on 3 nodes and random ones on 4 and 5, edges fixed, against
+    scipy's strongly connected components."""
+    from ortools.sat.python import cp_model
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    from interlock.core.partition_exact import _PuzzleModel
+
+    rng = np.random.default_rng(7)
+    graphs = [np.array(bits).reshape(3, 3) for bits in itertools.product((0, 1), repeat=9)]
+    graphs += [rng.random((n, n)) < rng.uniform(0.2, 0.7) for n in (4, 5) for _ in range(60)]
+    admitted = 0
+    for adjacency in graphs:
+        n = len(adjacency)
+        adjacency = np.asarray(adjacency, dtype=bool) & ~np.eye(n, dtype=bool)
+        model = cp_model.CpModel()
+        stub = type("Stub", (), {})()
+        stub.model = model
+        edges = {}
+        for i in range(n):
+            for j in range(n):
+                if i != j:
+                    edges[(i, j)] = model.NewConstant(int(adjacency[i, j]))
+        stub.blocks = [edges]
+        literal = _PuzzleModel._strongly_connected(stub, 0, list(range(n)))
+        strong = connected_components(csr_matrix(adjacency), directed=True, connection="strong")[0] == 1
+        if literal is False:
+            assert not strong
+            continue
+        model.Add(literal == 1)
+        solver = cp_model.CpSolver()
+        solver.parameters.num_workers = 1
+        feasible = solver.Solve(model) in (cp_model.OPTIMAL, cp_model.FEASIBLE)
+        assert feasible == strong, adjacency.astype(int)
+        admitted += feasible
+    assert 0 < admitted < len(graphs)
+
+
+def _verified(labels: np.ndarray, directions, filled: np.ndarray, pieces: int) -> None:
+    checks = verify_puzzle(labels, steps_of(directions), filled)
+    assert all(c.ok for c in checks), [c for c in checks if not c.ok]
+    assert set(np.unique(labels[filled])) == set(range(1, pieces + 1))
+
+
+def test_pinned_cells_keep_their_pieces() -> None:
+    """With cells pinned, the answer keeps them in their pieces and directions; cells left free form
+    the new pieces, and the whole is a verified puzzle."""
+    filled = np.ones((3, 3, 4), dtype=bool)
+    base = solve_puzzle(filled, 4, UP, budget=20, time_limit=60)
+    assert base.status == "found"
+    fixed = np.where(base.labels <= 2, base.labels, 0)
+    result = solve_puzzle(filled, 5, UP, budget=30, time_limit=90, fixed=fixed, fixed_directions=base.directions[:2])
+    assert result.status == "found"
+    _verified(result.labels, result.directions, filled, 5)
+    assert np.array_equal(result.labels[fixed > 0], fixed[fixed > 0])
+    assert result.directions[:2] == base.directions[:2]
+
+
+def test_extension_adds_a_piece_and_keeps_the_first() -> None:
+    """extend_puzzle turns a verified K-piece puzzle into a verified (K+1)-piece one that starts with the
+    same key; the same input gives the same bytes."""
+    filled = np.ones((3, 3, 4), dtype=bool)
+    base = solve_puzzle(filled, 4, UP, budget=20, time_limit=60)
+    answers = [extend_puzzle(filled, base.labels, base.directions, UP, budget=20, deadline=time.monotonic() + 120)
+               for _ in range(2)]
+    first, again = answers
+    assert first.status == "found"
+    _verified(first.labels, first.directions, filled, 5)
+    assert np.array_equal(first.labels == 1, base.labels == 1)
+    assert first.labels.tobytes() == again.labels.tobytes() and first.directions == again.directions
+
+
+def test_extension_chain_reaches_k_from_a_grower_with_fewer_pieces() -> None:
+    """reach_by_extension asks the grower for K-1, K-2, ... pieces until one answers, then extends one
+    piece at a time to K."""
+    filled = np.ones((3, 3, 4), dtype=bool)
+    asked = []
+
+    def grow(count: int, time_limit: float):
+        asked.append(count)
+        if count > 3:
+            return None
+        found = solve_puzzle(filled, count, UP, budget=20, time_limit=60)
+        return found.labels, found.directions
+
+    result = reach_by_extension(filled, 5, UP, grow, deadline=time.monotonic() + 240)
+    assert asked == [4, 3]
+    assert result.status == "found"
+    _verified(result.labels, result.directions, filled, 5)
+
+
+@pytest.mark.slow
+def test_the_4_cube_reaches_8_pieces_through_the_extension() -> None:
+    """Song 2012's record on the 4^3 cube at seed 0: the growth search alone does not get 8 pieces; the
+    exact extension of its 7-piece puzzle does."""
+    filled = np.ones((4, 4, 4), dtype=bool)
+    grid = VoxelGrid(filled=filled, pitch=1.0, origin=np.zeros(3), mesh_volume=64.0)
+    puzzle = partition(grid, PartitionOptions(pieces=8, seed=0, time_limit=240))
+    directions = tuple(DIRECTION_NAMES.index(step.direction) for step in puzzle.disassembly)
+    _verified(puzzle.labels, directions, filled, 8)
+    assert puzzle.stats["extension"] == "found"
