@@ -261,3 +261,18 @@ def test_the_4_cube_reaches_8_pieces_through_the_extension() -> None:
     directions = tuple(DIRECTION_NAMES.index(step.direction) for step in puzzle.disassembly)
     _verified(puzzle.labels, directions, filled, 8)
     assert puzzle.stats["extension"] == "found"
+
+
+def test_symmetric_grids_keep_one_puzzle_of_each_mirror_set() -> None:
+    """On the 3^3 cube with the key up the 8 turns and mirrors that keep +z map puzzles onto puzzles;
+    the model keeps the one whose first sideways slide is +x, and still finds it."""
+    from interlock.core.partition_exact import _grid_symmetries
+
+    assert len(_grid_symmetries(np.ones((3, 3, 3), dtype=bool))) == 48
+    assert len(_grid_symmetries(np.ones((2, 3, 4), dtype=bool))) == 8
+    filled = np.ones((3, 3, 3), dtype=bool)
+    for seed in (0, 1, 2):
+        result = solve_puzzle(filled, 4, UP, budget=20, time_limit=60, seed=seed)
+        assert_verified(result, filled, 4)
+        sideways = [d for d in result.directions[1:] if d < 4]
+        assert not sideways or sideways[0] == DIRECTION_NAMES.index("+x")

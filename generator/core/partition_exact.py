@@ -10,8 +10,11 @@ to state the problem exactly and hand it to CP-SAT:
   piece lies on a ray from piece p along d_p);
 * every stage with three or more pieces left is interlocking with its key as the only movable part:
   for each axis, the blocking graph of the pieces in place is strongly connected, or is so without the
-  key (DESIA: then the key alone is the second component). Strong connectivity is written as forward
-  and backward reachability from the last piece in at most n - 1 steps.
+  key (DESIA: then the key alone is the second component). Strong connectivity is written as two
+  spanning trees rooted at the last piece, one along the edges and one against them: every other node
+  picks a parent with an edge from (to) it and a smaller integer level, so the parents cannot form a
+  cycle and every node is reached from (reaches) the root. That is about n^2 literals per tree; the
+  step-by-step reachability it replaced took n^3 per tree (the whole model grew like K^4).
 
 An INFEASIBLE answer is a proof that no such puzzle exists for this voxel model with that key direction.
 Proofs for m and m + 1 pieces rule out every larger count: a puzzle of K >= m + 2 pieces holds one of m
@@ -19,12 +22,26 @@ or m + 1 pieces (merge its last pieces into one; tests/test_partition_exact.py g
 The conditions are the definitions themselves, not the growth search's sufficient local ones, and the
 independent checker in :mod:`interlock.core.verify` re-checks every answer.
 
+Exact extension (records)
+-------------------------
+On the 4^3 and 5^3 cubes the whole-grid model rarely finds the record counts (8 and 13 pieces) within
+minutes, while the growth search reaches K - 1 in seconds but not K. :func:`extend_puzzle` joins the
+two: it keeps the first pieces of a (K-1)-piece puzzle (their cells *pinned* to them with
+``solve_puzzle(fixed=...)``) and cuts the cells of its last u + 1 pieces exactly into u + 2, for
+u = 0, 1, 2, ... The pinned pieces' slides stay free (the cells they slid past are the same), every
+stage's interlocking is still stated on all pieces in place, so an answer is a complete puzzle and the
+verifier checks it like any other. :func:`reach_by_extension` chains it from a grown puzzle of
+K - 1 (or K - 2, K - 3) pieces. Pinning removes most of the search, so it is also used above the
+whole-grid model's size limit (see EXTEND_MAX_VOXELS in :mod:`interlock.core.partition`). An
+"infeasible" try of the extension proves only that no puzzle keeps those pinned pieces.
+
 Budgets are CP-SAT *deterministic* time, so the same input gives the same puzzle on any machine; the
 wall-clock ``time_limit`` only decides when to give up.
 """
 
 from __future__ import annotations
 
+import itertools
 import os
 import select
 import signal
@@ -100,6 +117,8 @@ def solve_puzzle(filled: np.ndarray, pieces: int, key_direction: int, budget: fl
     model = _PuzzleModel(cells, pieces, key_direction)
     if fixed is not None:
         model.pin(np.asarray(fixed)[tuple(cells.coords.T)], fixed_directions)
+    else:
+        model.break_symmetry(filled, key_direction)
     solver = cp_model.CpSolver()
     solver.parameters.max_deterministic_time = float(budget)
     solver.parameters.max_time_in_seconds = max(0.01, float(time_limit))
@@ -200,6 +219,27 @@ def reach_by_extension(filled: np.ndarray, pieces: int, key_direction: int, grow
     return ExactResult("unknown", deterministic_time=total)
 
 
+def _grid_symmetries(filled: np.ndarray) -> list[tuple[int, ...]]:
+    """The axis permutations and flips that map ``filled`` onto itself, each as the image of every
+    direction index (a tuple of 6)."""
+    turns = []
+    for order in itertools.permutations(range(3)):
+        for flips in itertools.product((False, True), repeat=3):
+            image = np.transpose(filled, order)
+            for axis in range(3):
+                if flips[axis]:
+                    image = np.flip(image, axis)
+            if image.shape != filled.shape or not np.array_equal(image, filled):
+                continue
+            # Axis i of the image is axis order[i] of the grid, flipped when flips[i].
+            turn = [0] * 6
+            for i, source in enumerate(order):
+                for sign in (0, 1):
+                    turn[2 * source + sign] = 2 * i + (sign ^ int(flips[i]))
+            turns.append(tuple(turn))
+    return turns
+
+
 @contextmanager
 def _stopped_by_signals(solver: cp_model.CpSolver) -> Iterator[None]:
     """Stop ``solver`` as soon as a signal with a Python handler arrives.
@@ -282,6 +322,33 @@ class _PuzzleModel:
             else:
                 for p in range(first_free):
                     m.Add(self.member[v][p] == 0)
+
+    def break_symmetry(self, filled: np.ndarray, key_direction: int) -> None:
+        """Keep one puzzle of each set that a symmetry of the grid maps onto each other.
+
+        A symmetry T of ``filled`` (one of the 48 axis permutations and flips of the grid that map it
+        onto itself) that keeps the key direction maps every puzzle to a puzzle (labels moved by T,
+        directions turned by T). Those T form a group, so among the images of any puzzle one has the
+        lexicographically smallest direction sequence d_2, d_3, ...: requiring d <= T(d) for every T keeps
+        it and removes only images of kept puzzles. Proofs stay proofs (on the 4^3 cube with the key up:
+        the first sideways slide is +x, the first along y after it is +y)."""
+        m = self.model
+        for turn in _grid_symmetries(filled):
+            if turn[key_direction] != key_direction or turn == tuple(range(6)):
+                continue
+            equal_so_far = None
+            for p in range(1, self.pieces - 1):
+                here = sum(e * self.direction[p][e] for e in range(6))
+                image = sum(turn[e] * self.direction[p][e] for e in range(6))
+                before = m.Add(here <= image)
+                if equal_so_far is not None:
+                    before.OnlyEnforceIf(equal_so_far)
+                same = m.NewBoolVar("")
+                m.Add(here != image).OnlyEnforceIf(same.Not())
+                step = m.NewBoolVar("")
+                # step is forced once the prefix so far is equal and this entry too.
+                m.AddBoolOr([*([equal_so_far.Not()] if equal_so_far is not None else []), same.Not(), step])
+                equal_so_far = step
 
     def both(self, a, b):
         """A literal implying a and b, where either may be a Python constant (None when that is
