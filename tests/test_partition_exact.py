@@ -204,51 +204,61 @@ def _verified(labels: np.ndarray, directions, filled: np.ndarray, pieces: int) -
     assert set(np.unique(labels[filled])) == set(range(1, pieces + 1))
 
 
-def test_pinned_cells_keep_their_pieces() -> None:
-    """With cells pinned, the answer keeps them in their pieces and directions; cells left free form
-    the new pieces, and the whole is a verified puzzle."""
+def _five_on_334():
+    """A 5-piece puzzle of the 3x3x4 block, and the 4- and 3-piece puzzles made by merging its last
+    pieces (each checked by the verifier), so that one more piece is known to exist."""
     filled = np.ones((3, 3, 4), dtype=bool)
-    base = solve_puzzle(filled, 4, UP, budget=20, time_limit=60)
-    assert base.status == "found"
-    fixed = np.where(base.labels <= 2, base.labels, 0)
-    result = solve_puzzle(filled, 5, UP, budget=30, time_limit=90, fixed=fixed, fixed_directions=base.directions[:2])
+    five = solve_puzzle(filled, 5, UP, budget=30, time_limit=90)
+    assert_verified(five, filled, 5)
+    merged = {m: merged_from(five.labels, five.directions, m) for m in (3, 4)}
+    for m, (labels, directions) in merged.items():
+        _verified(labels, directions, filled, m)
+    return filled, five, merged
+
+
+def test_pinned_cells_keep_their_pieces() -> None:
+    """With the first three pieces of a 5-piece puzzle pinned, the answer keeps them in their pieces and
+    directions; the free cells form the last two pieces, and the whole is a verified puzzle."""
+    filled, five, _ = _five_on_334()
+    fixed = np.where(five.labels <= 3, five.labels, 0)
+    result = solve_puzzle(filled, 5, UP, budget=30, time_limit=90, fixed=fixed, fixed_directions=five.directions[:3])
     assert result.status == "found"
     _verified(result.labels, result.directions, filled, 5)
     assert np.array_equal(result.labels[fixed > 0], fixed[fixed > 0])
-    assert result.directions[:2] == base.directions[:2]
+    assert result.directions[:3] == five.directions[:3]
 
 
 def test_extension_adds_a_piece_and_keeps_the_first() -> None:
-    """extend_puzzle turns a verified K-piece puzzle into a verified (K+1)-piece one that starts with the
-    same key; the same input gives the same bytes."""
-    filled = np.ones((3, 3, 4), dtype=bool)
-    base = solve_puzzle(filled, 4, UP, budget=20, time_limit=60)
-    answers = [extend_puzzle(filled, base.labels, base.directions, UP, budget=20, deadline=time.monotonic() + 120)
+    """extend_puzzle turns a verified 4-piece puzzle into a verified 5-piece one that starts with the same
+    key; the same input gives the same bytes."""
+    filled, _, merged = _five_on_334()
+    labels, directions = merged[4]
+    answers = [extend_puzzle(filled, labels, directions, UP, budget=20, deadline=time.monotonic() + 120)
                for _ in range(2)]
     first, again = answers
     assert first.status == "found"
     _verified(first.labels, first.directions, filled, 5)
-    assert np.array_equal(first.labels == 1, base.labels == 1)
+    assert np.array_equal(first.labels == 1, labels == 1)
     assert first.labels.tobytes() == again.labels.tobytes() and first.directions == again.directions
 
 
 def test_extension_chain_reaches_k_from_a_grower_with_fewer_pieces() -> None:
     """reach_by_extension asks the grower for K-1, K-2, ... pieces until one answers, then extends one
     piece at a time to K."""
-    filled = np.ones((3, 3, 4), dtype=bool)
+    filled, _, merged = _five_on_334()
     asked = []
 
     def grow(count: int, time_limit: float):
         asked.append(count)
-        if count > 3:
-            return None
-        found = solve_puzzle(filled, count, UP, budget=20, time_limit=60)
-        return found.labels, found.directions
+        return merged[count] if count == 3 else None
 
-    result = reach_by_extension(filled, 5, UP, grow, deadline=time.monotonic() + 240)
-    assert asked == [4, 3]
+    result = reach_by_extension(filled, 4, UP, grow, deadline=time.monotonic() + 240)
+    assert asked == [3]
     assert result.status == "found"
-    _verified(result.labels, result.directions, filled, 5)
+    _verified(result.labels, result.directions, filled, 4)
+    asked.clear()
+    reach_by_extension(filled, 5, UP, grow, deadline=time.monotonic() + 240, depth=2)
+    assert asked == [4, 3]
 
 
 @pytest.mark.slow

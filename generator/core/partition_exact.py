@@ -114,11 +114,12 @@ def solve_puzzle(filled: np.ndarray, pieces: int, key_direction: int, budget: fl
     cells = _Cells(filled)
     if cells.count < pieces:
         return ExactResult("infeasible")
-    model = _PuzzleModel(cells, pieces, key_direction)
-    if fixed is not None:
-        model.pin(np.asarray(fixed)[tuple(cells.coords.T)], fixed_directions)
-    else:
+    if fixed is None:
+        model = _PuzzleModel(cells, pieces, key_direction)
         model.break_symmetry(filled, key_direction)
+    else:
+        model = _PuzzleModel(cells, pieces, key_direction, np.asarray(fixed)[tuple(cells.coords.T)],
+                             tuple(fixed_directions))
     solver = cp_model.CpSolver()
     solver.parameters.max_deterministic_time = float(budget)
     solver.parameters.max_time_in_seconds = max(0.01, float(time_limit))
@@ -284,44 +285,50 @@ def _stopped_by_signals(solver: cp_model.CpSolver) -> Iterator[None]:
 class _PuzzleModel:
     """The CP-SAT model of :func:`solve_puzzle`."""
 
-    def __init__(self, cells: _Cells, pieces: int, key_direction: int):
+    def __init__(self, cells: _Cells, pieces: int, key_direction: int, pinned: np.ndarray | None = None,
+                 pinned_directions: tuple[int, ...] = ()):
+        """``pinned`` gives each cell's piece (1-based; 0 = free) for the first len(pinned_directions)
+        pieces, which leave along ``pinned_directions``. Pinned memberships are Python constants, so
+        what they decide costs no literals (most of the model in an extension)."""
         self.model = m = cp_model.CpModel()
         self.cells = cells
         self.pieces = pieces
         voxels = range(cells.count)
-        # member[v][p]: voxel v is in piece p.
-        self.member = [[m.NewBoolVar(f"x{v}_{p}") for p in range(pieces)] for v in voxels]
+        pinned = [0] * cells.count if pinned is None else [int(label) for label in np.asarray(pinned).tolist()]
+        self.first_free = first_free = len(pinned_directions)
+        self.free = [v for v in voxels if pinned[v] == 0]
+        # member[v][p]: voxel v is in piece p (a literal, or a Python bool when pinned or impossible).
+        self.member: list[list] = []
         for v in voxels:
-            m.AddExactlyOne(self.member[v])
+            if pinned[v] > 0:
+                self.member.append([p == pinned[v] - 1 for p in range(pieces)])
+            else:
+                row = [False] * first_free + [m.NewBoolVar(f"x{v}_{p}") for p in range(first_free, pieces)]
+                m.AddExactlyOne(row[first_free:])
+                self.member.append(row)
         # later[v][p]: voxel v is in a piece removed after p (still in place once p has gone).
-        self.later = []
+        self.later: list[list] = []
         for v in voxels:
             row = []
             for p in range(pieces - 1):
-                lit = m.NewBoolVar("")
-                m.Add(lit == sum(self.member[v][q] for q in range(p + 1, pieces)))
-                row.append(lit)
+                if pinned[v] > 0:
+                    row.append(pinned[v] - 1 > p)
+                elif p < first_free:
+                    row.append(True)
+                else:
+                    lit = m.NewBoolVar("")
+                    m.Add(lit == sum(self.member[v][q] for q in range(p + 1, pieces)))
+                    row.append(lit)
             self.later.append(row)
         self.direction = [[m.NewBoolVar(f"d{p}_{e}") for e in range(6)] for p in range(pieces - 1)]
         for choice in self.direction:
             m.AddExactlyOne(choice)
         m.Add(self.direction[0][key_direction] == 1)
+        for p, e in enumerate(pinned_directions):
+            m.Add(self.direction[p][e] == 1)
         self._slides()
         self._interlocking()
         self._connected()
-
-    def pin(self, labels: np.ndarray, directions: tuple[int, ...]) -> None:
-        """Pin cell v to piece labels[v] (1-based; 0 = free) and pieces 1..m to ``directions``."""
-        m = self.model
-        first_free = len(directions)
-        for p, e in enumerate(directions):
-            m.Add(self.direction[p][e] == 1)
-        for v, label in enumerate(labels.tolist()):
-            if label > 0:
-                m.Add(self.member[v][label - 1] == 1)
-            else:
-                for p in range(first_free):
-                    m.Add(self.member[v][p] == 0)
 
     def break_symmetry(self, filled: np.ndarray, key_direction: int) -> None:
         """Keep one puzzle of each set that a symmetry of the grid maps onto each other.
@@ -373,23 +380,36 @@ class _PuzzleModel:
                 clear: dict[int, object] = {}
 
                 def ray_clear(v: int) -> object:
-                    # Literal implying: no later voxel beyond v along e (True at the end of a ray).
+                    # Literal (or bool) implying: no later voxel beyond v along e.
                     u = int(cells.next_along[v, e])
                     if u < 0:
                         return True
                     if v not in clear:
-                        rest = ray_clear(u)
-                        lit = m.NewBoolVar("")
-                        m.AddImplication(lit, self.later[u][p].Not())
-                        if rest is not True:
-                            m.AddImplication(lit, rest)
-                        clear[v] = lit
+                        here = self.later[u][p]
+                        rest = False if here is True else ray_clear(u)
+                        if rest is False or here is False:
+                            clear[v] = rest
+                        else:
+                            lit = m.NewBoolVar("")
+                            m.AddImplication(lit, here.Not())
+                            if rest is not True:
+                                m.AddImplication(lit, rest)
+                            clear[v] = lit
                     return clear[v]
 
                 for v in range(cells.count):
+                    member = self.member[v][p]
+                    if member is False:
+                        continue
                     ok = ray_clear(v)
-                    if ok is not True:
-                        m.AddBoolOr([self.member[v][p].Not(), self.direction[p][e].Not(), ok])
+                    if ok is True:
+                        continue
+                    clause = [self.direction[p][e].Not()]
+                    if member is not True:
+                        clause.append(member.Not())
+                    if ok is not False:
+                        clause.append(ok)
+                    m.AddBoolOr(clause)
 
     def _interlocking(self) -> None:
         m, cells, pieces = self.model, self.cells, self.pieces
@@ -402,11 +422,16 @@ class _PuzzleModel:
                 if u < 0:
                     continue
                 for i in range(pieces):
+                    if self.member[v][i] is False:
+                        continue
                     for j in range(pieces):
-                        if i != j:
+                        if i != j and self.member[u][j] is not False:
                             support.setdefault((i, j), []).append(self.both(self.member[v][i], self.member[u][j]))
             edges: dict[tuple[int, int], object] = {}
             for pair, lits in support.items():
+                if any(lit is True for lit in lits):
+                    edges[pair] = True
+                    continue
                 edge = m.NewBoolVar("")
                 m.AddBoolOr([edge.Not(), *lits])
                 edges[pair] = edge
@@ -419,7 +444,8 @@ class _PuzzleModel:
                     for outgoing in (True, False):
                         lits = [self.blocks[axis].get((q, j) if outgoing else (j, q), False)
                                 for j in in_place if j != q]
-                        m.AddBoolOr([lit for lit in lits if lit is not False])
+                        if not any(lit is True for lit in lits):
+                            m.AddBoolOr([lit for lit in lits if lit is not False])
                 whole = self._strongly_connected(axis, in_place)
                 without_key = self._strongly_connected(axis, in_place[1:])
                 if whole is True or without_key is True:
@@ -459,7 +485,8 @@ class _PuzzleModel:
                     if edge is False:
                         continue
                     parent = m.NewBoolVar("")
-                    m.AddImplication(parent, edge)
+                    if edge is not True:
+                        m.AddImplication(parent, edge)
                     if q != root:
                         m.Add(level[q] < level[n]).OnlyEnforceIf(parent)
                     parents.append(parent)
@@ -469,13 +496,16 @@ class _PuzzleModel:
         return result
 
     def _connected(self) -> None:
-        """Every piece is 6-connected: one root each, and every other voxel has a parent neighbour in its
-        piece with a smaller level."""
-        m, cells, pieces = self.model, self.cells, self.pieces
-        voxels = range(cells.count)
-        level = [m.NewIntVar(0, cells.count - 1, "") for _ in voxels]
-        roots = [[m.NewBoolVar("") for _ in range(pieces)] for _ in voxels]
-        for p in range(pieces):
+        """Every free piece is 6-connected: one root each, and every other voxel has a parent neighbour in
+        its piece with a smaller level. (Pinned pieces come connected from the puzzle they were cut in.)"""
+        m, cells = self.model, self.cells
+        free_pieces = range(self.first_free, self.pieces)
+        voxels = self.free
+        is_free = np.zeros(cells.count, dtype=bool)
+        is_free[voxels] = True
+        level = {v: m.NewIntVar(0, len(voxels) - 1, "") for v in voxels}
+        roots = {v: {p: m.NewBoolVar("") for p in free_pieces} for v in voxels}
+        for p in free_pieces:
             m.AddExactlyOne([roots[v][p] for v in voxels])
             for v in voxels:
                 m.AddImplication(roots[v][p], self.member[v][p])
@@ -495,11 +525,11 @@ class _PuzzleModel:
             parents = []
             for e in range(6):
                 u = int(cells.neighbour[v, e])
-                if u < 0:
+                if u < 0 or not is_free[u]:
                     continue
                 parent = m.NewBoolVar("")
                 parents.append(parent)
                 m.Add(level[u] + 1 <= level[v]).OnlyEnforceIf(parent)
-                for p in range(pieces):
+                for p in free_pieces:
                     m.AddBoolOr([parent.Not(), self.member[v][p].Not(), self.member[u][p]])
-            m.AddExactlyOne(parents + roots[v])
+            m.AddExactlyOne(parents + list(roots[v].values()))
