@@ -648,8 +648,10 @@ def _plan(quick: bool) -> _Plan:
                              render=(k == 10 and target[0] == 30), extra=extra))
         else:
             notes.append(f"Song case bunny {target} K={k} skipped: {BUNNY} is absent")
-    records = [Case("records", f"cube {n}^3", "cube", cube=n, time_limit=120, timeout=240, repeat=False,
-                    extra={"song_record": r, "k_start": 3, "k_max": None, "attempt_limit": 40})
+    # Each K gets the default --time-limit (the record counts come from the exact extension, which
+    # starts after the growth search's first restarts: about a minute on 4^3 and 5^3).
+    records = [Case("records", f"cube {n}^3", "cube", cube=n, time_limit=400, timeout=520, repeat=False,
+                    extra={"song_record": r, "k_start": 3, "k_max": None, "attempt_limit": 120})
                for n, r in SONG_RECORDS.items()]
     corpus = [Case("corpus", m.stem, str(m), pieces=k, seed=s, voxels=v, time_limit=10, timeout=90, exports=False,
                    extra={"voxels_asked": v})
