@@ -134,6 +134,7 @@ EXACT_BUDGET = 120.0
 #: fewer pieces, its last pieces re-cut exactly into one more: partition_exact.reach_by_extension); it
 #: pins the first pieces, so it stays cheap above EXACT_MAX_VOXELS (6^3 cube: 216).
 EXTEND_MAX_VOXELS = 400
+EXTEND_SHARE = 0.5
 
 
 @dataclass(frozen=True)
@@ -699,16 +700,23 @@ class _Partitioner:
         if remaining <= 0:
             return None
         # imports OR-Tools (~1 s): only when the exact solver runs
-        from .partition_exact import reach_by_extension, solve_puzzle
+        from .partition_exact import EXTEND_DEPTH, reach_by_extension, solve_puzzle
 
-        # [records] begin: a grown puzzle of fewer pieces, extended exactly; then the whole-grid model.
-        result = reach_by_extension(self.filled, count, self.key_direction, self.grown, deadline,
-                                    seed=self.options.seed)
-        self.stats["extension"] = result.status
-        if result.status != "found" and self.total <= EXACT_MAX_VOXELS and time.monotonic() < deadline:
+        # [records] begin: a grown puzzle of fewer pieces, extended exactly (only when the growth search
+        # came within EXTEND_DEPTH pieces, for at most EXTEND_SHARE of the time left); then the
+        # whole-grid model.
+        result = None
+        if self.best >= count - EXTEND_DEPTH:
+            result = reach_by_extension(self.filled, count, self.key_direction, self.grown,
+                                        time.monotonic() + EXTEND_SHARE * remaining, seed=self.options.seed)
+            self.stats["extension"] = result.status
+        if (result is None or result.status != "found") and self.total <= EXACT_MAX_VOXELS \
+                and time.monotonic() < deadline:
             result = solve_puzzle(self.filled, count, self.key_direction, budget=EXACT_BUDGET,
                                   time_limit=deadline - time.monotonic(), seed=self.options.seed)
             self.stats["exact"] = result.status
+        if result is None:
+            return None
         # [records] end
         if result.status == "infeasible":
             raise UnreachableError(
