@@ -82,6 +82,7 @@ import numpy as np
 from scipy import ndimage
 
 from ..errors import BadInputError, UnreachableError, param
+from .balance import rebalance
 from ..puzzle import DIRECTION_NAMES, DIRECTIONS, DisassemblyStep, Puzzle, VoxelGrid
 
 #: (axis, sign) of each direction index, in the order of DIRECTION_NAMES: +x -x +y -y +z -z.
@@ -143,6 +144,8 @@ class PartitionOptions:
     time_limit: float = 120.0
     alpha: float = 0.1
     accessibility_passes: int = 3
+    #: Even out the piece sizes once the puzzle is found (:mod:`interlock.core.balance`).
+    balance: bool = True
 
 
 ProgressCallback = Callable[[int, int], None]
@@ -1050,8 +1053,14 @@ def partition(grid: VoxelGrid, options: PartitionOptions, progress: ProgressCall
         labels_flat[cells] = index
         if direction >= 0:
             steps.append(DisassemblyStep(piece=index, direction=DIRECTION_NAMES[direction]))
-    labels = np.ascontiguousarray(search.geometry.unpad(labels_flat))
-    stats = dict(search.stats, **piece_size_spread([cells.size for cells, _ in pieces]),
-                 seconds=time.monotonic() - started)
+    stats = dict(search.stats)
+    padded = labels_flat.reshape(search.geometry.padded)
+    if options.balance and search.stats.get("exact") != "found":
+        # Even out the sizes (the plan leaves a big last piece; see interlock.core.balance).
+        stats["grown_" + "piece_cv"] = piece_size_spread([cells.size for cells, _ in pieces])["piece_cv"]
+        padded, stats["balance_moves"] = rebalance(padded, [d for _, d in pieces[:-1]])
+    labels = np.ascontiguousarray(padded[1:-1, 1:-1, 1:-1])
+    sizes = np.bincount(labels.ravel(), minlength=len(pieces) + 1)[1:]
+    stats.update(piece_size_spread(sizes.tolist()), seconds=time.monotonic() - started)
     return Puzzle(labels=labels, pitch=grid.pitch, origin=np.asarray(grid.origin, dtype=float),
                   disassembly=tuple(steps), seed=options.seed, stats=stats)
