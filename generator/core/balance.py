@@ -37,7 +37,10 @@ from collections import deque
 import numpy as np
 
 #: A search through a remainder to rejoin the neighbours of a moved voxel visits at most this many voxels.
-CONNECT_BUDGET = 200
+CONNECT_BUDGET = 12
+#: A move is made only when the donor is bigger than the receiver by at least this share of the mean
+#: size (and by 2 voxels): sizes end within about this share of each other, with far fewer moves.
+TOLERANCE = 0.2
 #: At most this many sweeps over the piece boundaries (each sweep moves about one layer of voxels).
 MAX_SWEEPS = 60
 
@@ -86,6 +89,7 @@ class _Balancer:
         self.dirs = [-1] + list(directions) + [-1]
         self.sizes = np.bincount(labels.ravel(), minlength=self.count + 1).tolist()
         self.counts: dict[tuple, int] = {}
+        self.gap = max(2, int(np.ceil(TOLERANCE * sum(self.sizes[1:]) / self.count)))
         flat = labels.ravel()
         # Count every witnessing pair once, from each voxel and each of its six face neighbours.
         coords = np.flatnonzero(flat)
@@ -141,13 +145,14 @@ class _Balancer:
                 return False
         return True
 
-    def _connected_without(self, v: int, inside) -> bool:
-        """Do the face neighbours of v for which ``inside(label)`` holds stay connected once v is gone?"""
-        lab = self.labels
-        rest = tuple(bool(lab[v + o]) and inside(lab[v + o]) for o in self.around)
+    def _connected_without(self, v: int, around: list[int], low: int, high: int) -> bool:
+        """Do the face neighbours of v with a label in [low, high] stay face-connected once v is gone?
+        ``around`` holds the labels of the 26 cells around v."""
+        rest = tuple(low <= lb <= high for lb in around)
         if _local_ok(rest):
             return True
-        targets = {v + o for o in self.offsets if lab[v + o] and inside(lab[v + o])}
+        lab = self.labels
+        targets = {v + o for o in self.offsets if low <= lab[v + o] <= high}
         start = targets.pop()
         seen = {v, start}
         queue = deque([start])
@@ -157,7 +162,7 @@ class _Balancer:
             budget -= 1
             for o in self.offsets:
                 w = u + o
-                if w in seen or not lab[w] or not inside(lab[w]):
+                if w in seen or not low <= lab[w] <= high:
                     continue
                 if w in targets:
                     targets.discard(w)
@@ -170,7 +175,7 @@ class _Balancer:
     def try_move(self, v: int, j: int) -> bool:
         lab = self.labels
         m = lab[v]
-        if not 1 <= j < m or self.sizes[m] - self.sizes[j] < 2:
+        if not 1 <= j < m or self.sizes[m] - self.sizes[j] < self.gap:
             return False
         # v must touch P_j (a label read when the sweep was planned may have changed since).
         if not any(lab[v + o] == j for o in self.offsets):
@@ -197,11 +202,12 @@ class _Balancer:
                 return False
         # P_m - v, and every remainder R_i - v for j <= i < m (the neighbourhood pattern of R_i changes
         # only where i passes a label found around v).
-        if not self._connected_without(v, lambda lb: lb == m):
+        around = [lab[v + o] for o in self.around]
+        if not self._connected_without(v, around, m, m):
             return False
-        thresholds = {j} | {lab[v + o] for o in self.around if j < lab[v + o] < m}
-        for i in sorted(thresholds):
-            if not self._connected_without(v, lambda lb, i=i: lb > i):
+        last = self.count
+        for i in sorted({j} | {lb for lb in around if j < lb < m}):
+            if not self._connected_without(v, around, i + 1, last):
                 return False
         for key, change in delta.items():
             counts[key] = counts.get(key, 0) + change
@@ -222,12 +228,13 @@ class _Balancer:
             keep = (ly > 0) & (ly < flat[x])
             x, ly = x[keep], ly[keep]
             gap = sizes[flat[x]] - sizes[ly]
-            keep = gap >= 2
+            keep = gap >= self.gap
             candidates.append(np.stack([-gap[keep], x[keep], ly[keep]], axis=1))
         if not candidates:
             return 0
-        table = np.concatenate(candidates)
-        table = table[np.lexsort((table[:, 2], table[:, 1], table[:, 0]))]
+        # np.unique sorts the rows: largest gap first, then voxel, then receiver; a voxel touching its
+        # receiver on several faces is tried once.
+        table = np.unique(np.concatenate(candidates), axis=0)
         moved = 0
         for _, v, j in table.tolist():
             if self.try_move(v, j):

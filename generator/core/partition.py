@@ -1058,7 +1058,9 @@ def partition(grid: VoxelGrid, options: PartitionOptions, progress: ProgressCall
     if options.balance and search.stats.get("exact") != "found":
         # Even out the sizes (the plan leaves a big last piece; see interlock.core.balance).
         stats["grown_" + "piece_cv"] = piece_size_spread([cells.size for cells, _ in pieces])["piece_cv"]
+        balance_started = time.monotonic()
         padded, stats["balance_moves"] = rebalance(padded, [d for _, d in pieces[:-1]])
+        stats["balance_seconds"] = round(time.monotonic() - balance_started, 3)
     labels = np.ascontiguousarray(padded[1:-1, 1:-1, 1:-1])
     sizes = np.bincount(labels.ravel(), minlength=len(pieces) + 1)[1:]
     stats.update(piece_size_spread(sizes.tolist()), seconds=time.monotonic() - started)

@@ -1,0 +1,74 @@
+"""Balanced piece sizes (issue 16, item 4): :func:`interlock.core.balance.rebalance` after the growth search."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from interlock.core.balance import rebalance
+from interlock.core.partition import PartitionOptions, partition
+from interlock.core.verify import verify_puzzle
+from interlock.puzzle import DIRECTION_NAMES, VoxelGrid
+
+
+def grid(filled: np.ndarray) -> VoxelGrid:
+    return VoxelGrid(filled=filled.astype(bool), pitch=1.0, origin=np.zeros(3))
+
+
+def l_shape() -> np.ndarray:
+    filled = np.zeros((8, 8, 6), dtype=bool)
+    filled[:, :4, :] = True
+    filled[:4, :, :] = True
+    return filled
+
+
+def sizes_of(puzzle) -> np.ndarray:
+    return np.bincount(puzzle.labels.ravel())[1:].astype(float)
+
+
+@pytest.mark.parametrize(("shape", "pieces"), [(np.ones((12, 12, 12), bool), 24), (np.ones((10, 10, 10), bool), 10),
+                                               (l_shape(), 8)])
+def test_balanced_by_default_and_still_verified(shape: np.ndarray, pieces: int) -> None:
+    balanced = partition(grid(shape), PartitionOptions(pieces=pieces, seed=0, time_limit=60))
+    grown = partition(grid(shape), PartitionOptions(pieces=pieces, seed=0, time_limit=60, balance=False))
+    checks = verify_puzzle(balanced.labels, balanced.disassembly, shape)
+    assert all(c.ok for c in checks), [c for c in checks if not c.ok]
+    assert balanced.piece_count == pieces
+    # Same search, same disassembly order; only voxels moved between pieces.
+    assert balanced.disassembly == grown.disassembly
+    sizes, before = sizes_of(balanced), sizes_of(grown)
+    mean = sizes.mean()
+    assert sizes.min() >= 0.5 * mean
+    assert sizes[-1] <= 1.5 * mean
+    assert sizes.std() < before.std()
+    # The grown plan keeps a big last piece; balancing is what brings it down.
+    assert before[-1] > 1.5 * mean
+    assert balanced.stats["balance_moves"] > 0
+    assert balanced.stats["piece_cv"] == round(sizes.std() / mean, 3)
+    assert balanced.stats["grown_piece_cv"] == round(before.std() / mean, 3)
+
+
+def test_rebalance_is_deterministic_and_leaves_its_input_alone() -> None:
+    shape = np.ones((9, 9, 9), bool)
+    puzzle = partition(grid(shape), PartitionOptions(pieces=9, seed=2, time_limit=60, balance=False))
+    labels = np.pad(puzzle.labels, 1)
+    copy = labels.copy()
+    directions = [DIRECTION_NAMES.index(step.direction) for step in puzzle.disassembly]
+    first, moves = rebalance(labels, directions)
+    again, moves_again = rebalance(labels, directions)
+    assert np.array_equal(labels, copy)
+    assert first.tobytes() == again.tobytes() and moves == moves_again > 0
+    # Voxels only change hands: the solid and the piece ids stay.
+    assert np.array_equal(first > 0, labels > 0)
+    assert set(np.unique(first)) == set(np.unique(labels))
+
+
+def test_rebalance_leaves_a_puzzle_it_cannot_vouch_for_unchanged() -> None:
+    # Three slabs stacked along z, all claimed to leave along +x: the local stage conditions do not hold
+    # (no piece is blocked along +x), so nothing may be moved.
+    labels = np.zeros((6, 6, 8), dtype=np.int32)
+    labels[1:5, 1:5, 1:3] = 1
+    labels[1:5, 1:5, 3:5] = 2
+    labels[1:5, 1:5, 5:7] = 3
+    out, moves = rebalance(labels, [0, 0])
+    assert moves == 0 and np.array_equal(out, labels)
