@@ -91,3 +91,12 @@ def test_summary_table_has_fixed_columns(tmp_path):
     assert lines[6] == "verification: 1/2 passed; FAILED: printable"
     assert lines[7] == "grid: 4x3x2 cells of 2 mm, 24 voxels, fill 0.960 of the mesh volume"
     assert lines[8].startswith("time: 3.8 s (") and "partition" in lines[8]
+
+
+def test_summary_table_reports_the_piece_size_spread(tmp_path):
+    summary = make_summary(tmp_path)
+    summary["partition"] = {"piece_cv": 0.25, "piece_min_mean": 0.6667, "piece_last_mean": 1.3333}
+    lines = report.summary_table(summary).splitlines()
+    assert lines[6] == "piece sizes: CV 0.250, smallest/mean 0.667, last/mean 1.333"
+    assert lines[7] == "verification: 1/2 passed; FAILED: printable"
+    assert not any(line.startswith("piece sizes") for line in report.summary_table(make_summary(tmp_path)).splitlines())

@@ -438,6 +438,15 @@ def smooth_line(smooth: Mapping) -> str:
     return text
 
 
+def spread_line(stats: Mapping) -> str | None:
+    """One line on how even the piece sizes are (issue 16), from the partitioner's statistics
+    (:func:`interlock.core.partition.piece_size_spread`); None when they are absent."""
+    if "piece_cv" not in stats:
+        return None
+    return (f"piece sizes: CV {float(stats['piece_cv']):.3f}, smallest/mean {float(stats['piece_min_mean']):.3f}, "
+            f"last/mean {float(stats['piece_last_mean']):.3f}")
+
+
 def summary_table(summary: Mapping) -> str:
     """The plain-text summary printed at the end of ``interlock make``: one fixed-width row per
     piece, then the verification result and the total time."""
@@ -462,6 +471,9 @@ def summary_table(summary: Mapping) -> str:
                      f"{float(repair['volume_added_mm3']):+.4g} mm^3")
     if rows:
         lines += [fmt(header), fmt(["-" * w for w in widths])] + [fmt(r) for r in rows]
+    line = spread_line(summary.get("partition") or {})
+    if line:
+        lines.append(line)
     checks = summary.get("verification") or []
     if checks:
         failed = [c["name"] for c in checks if not c.get("ok")]
