@@ -69,6 +69,10 @@ Before and after the growth search
   CP-SAT) after EXACT_AFTER_RESTARTS failed growth searches. It states the definitions themselves (not
   the local conditions above) and either finds a puzzle, proves that none exists (exit 3 with that
   proof), or runs out of its budget, after which the growth search goes on.
+* Once a growth-search puzzle is found, :func:`interlock.core.balance.rebalance` evens out the piece sizes
+  (the planned big last piece, and small pieces grown in thin places) by moving boundary voxels to earlier
+  adjacent pieces under the same local conditions (``PartitionOptions.balance``, on by default). The stats
+  keep ``grown_piece_cv`` (before) and the spread of :func:`piece_size_spread` (after).
 """
 
 from __future__ import annotations
@@ -82,8 +86,8 @@ import numpy as np
 from scipy import ndimage
 
 from ..errors import BadInputError, UnreachableError, param
-from .balance import rebalance
 from ..puzzle import DIRECTION_NAMES, DIRECTIONS, DisassemblyStep, Puzzle, VoxelGrid
+from .balance import rebalance
 
 #: (axis, sign) of each direction index, in the order of DIRECTION_NAMES: +x -x +y -y +z -z.
 _AXIS_SIGN = tuple((d.axis, d.sign) for d in DIRECTIONS)
@@ -1057,7 +1061,7 @@ def partition(grid: VoxelGrid, options: PartitionOptions, progress: ProgressCall
     padded = labels_flat.reshape(search.geometry.padded)
     if options.balance and search.stats.get("exact") != "found":
         # Even out the sizes (the plan leaves a big last piece; see interlock.core.balance).
-        stats["grown_" + "piece_cv"] = piece_size_spread([cells.size for cells, _ in pieces])["piece_cv"]
+        stats["grown_piece_cv"] = piece_size_spread([cells.size for cells, _ in pieces])["piece_cv"]
         balance_started = time.monotonic()
         padded, stats["balance_moves"] = rebalance(padded, [d for _, d in pieces[:-1]])
         stats["balance_seconds"] = round(time.monotonic() - balance_started, 3)
