@@ -72,3 +72,22 @@ def test_rebalance_leaves_a_puzzle_it_cannot_vouch_for_unchanged() -> None:
     labels[1:5, 1:5, 5:7] = 3
     out, moves = rebalance(labels, [0, 0])
     assert moves == 0 and np.array_equal(out, labels)
+
+
+def test_witness_counts_match_a_pair_by_pair_count() -> None:
+    from interlock.core.balance import _Balancer
+
+    shape = np.ones((8, 8, 8), bool)
+    puzzle = partition(grid(shape), PartitionOptions(pieces=8, seed=1, time_limit=60, balance=False))
+    labels = np.pad(puzzle.labels, 1).astype(np.int32)
+    balancer = _Balancer(labels, [DIRECTION_NAMES.index(step.direction) for step in puzzle.disassembly])
+    expected: dict = {}
+    flat = balancer.labels
+    for x in np.flatnonzero(labels.ravel()).tolist():
+        for e, o in enumerate(balancer.offsets):
+            if flat[x + o]:
+                for key in balancer._keys(flat[x], flat[x + o], e):
+                    expected[key] = expected.get(key, 0) + 1
+    assert balancer.counts == expected
+    # A puzzle from the growth search meets every local condition the balancer keeps.
+    assert balancer.sound()

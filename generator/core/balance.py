@@ -90,17 +90,25 @@ class _Balancer:
         self.sizes = np.bincount(labels.ravel(), minlength=self.count + 1).tolist()
         self.counts: dict[tuple, int] = {}
         self.gap = max(2, int(np.ceil(TOLERANCE * sum(self.sizes[1:]) / self.count)))
-        flat = labels.ravel()
-        # Count every witnessing pair once, from each voxel and each of its six face neighbours.
-        coords = np.flatnonzero(flat)
-        lab = self.labels
-        for x in coords.tolist():
-            lx = lab[x]
-            for e, o in enumerate(self.offsets):
-                ly = lab[x + o]
-                if ly:
-                    for key in self._keys(lx, ly, e):
-                        self.counts[key] = self.counts.get(key, 0) + 1
+        # Count every witnessing pair (x, x + e) once (vectorised form of _keys).
+        flat = labels.ravel().astype(np.int64)
+        dirs = np.asarray(self.dirs + [-1], dtype=np.int64)
+        last = self.count
+        x = np.flatnonzero(flat)
+        lx = flat[x]
+        for e, o in enumerate(self.offsets):
+            ly = flat[x + o]
+            filled = ly > 0
+            own = dirs[lx]
+            c = filled & (lx < last) & (own != e) & (ly > lx)
+            a = filled & (lx >= 2) & (lx < last) & (own == e) & (ly == lx - 1)
+            b = filled & (lx + 1 <= last - 1) & (dirs[lx + 1] == e) & (ly > lx + 1)
+            for i, n in zip(*np.unique(lx[c], return_counts=True)):
+                self.counts[("c", int(i), e)] = int(n)
+            for i, n in zip(*np.unique(lx[a], return_counts=True)):
+                self.counts[("a", int(i))] = self.counts.get(("a", int(i)), 0) + int(n)
+            for i, n in zip(*np.unique(lx[b] + 1, return_counts=True)):
+                self.counts[("b", int(i))] = self.counts.get(("b", int(i)), 0) + int(n)
 
     def _keys(self, lx: int, ly: int, e: int) -> list[tuple]:
         """The counters that the pair (x, y = x + e) with labels (lx, ly) contributes to."""
