@@ -69,6 +69,10 @@ Before and after the growth search
   CP-SAT) after EXACT_AFTER_RESTARTS failed growth searches. It states the definitions themselves (not
   the local conditions above) and either finds a puzzle, proves that none exists (exit 3 with that
   proof), or runs out of its budget, after which the growth search goes on.
+* Once a growth-search puzzle is found, :func:`interlock.core.balance.rebalance` evens out the piece sizes
+  (the planned big last piece, and small pieces grown in thin places) by moving boundary voxels to earlier
+  adjacent pieces under the same local conditions (``PartitionOptions.balance``, on by default). The stats
+  keep ``grown_piece_cv`` (before) and the spread of :func:`piece_size_spread` (after).
 """
 
 from __future__ import annotations
@@ -83,6 +87,7 @@ from scipy import ndimage
 
 from ..errors import BadInputError, UnreachableError, param
 from ..puzzle import DIRECTION_NAMES, DIRECTIONS, DisassemblyStep, Puzzle, VoxelGrid
+from .balance import rebalance
 
 #: (axis, sign) of each direction index, in the order of DIRECTION_NAMES: +x -x +y -y +z -z.
 _AXIS_SIGN = tuple((d.axis, d.sign) for d in DIRECTIONS)
@@ -148,6 +153,8 @@ class PartitionOptions:
     time_limit: float = 120.0
     alpha: float = 0.1
     accessibility_passes: int = 3
+    #: Even out the piece sizes once the puzzle is found (:mod:`interlock.core.balance`).
+    balance: bool = True
 
 
 ProgressCallback = Callable[[int, int], None]
@@ -1085,8 +1092,16 @@ def partition(grid: VoxelGrid, options: PartitionOptions, progress: ProgressCall
         labels_flat[cells] = index
         if direction >= 0:
             steps.append(DisassemblyStep(piece=index, direction=DIRECTION_NAMES[direction]))
-    labels = np.ascontiguousarray(search.geometry.unpad(labels_flat))
-    stats = dict(search.stats, **piece_size_spread([cells.size for cells, _ in pieces]),
-                 seconds=time.monotonic() - started)
+    stats = dict(search.stats)
+    padded = labels_flat.reshape(search.geometry.padded)
+    if options.balance and search.stats.get("exact") != "found":
+        # Even out the sizes (the plan leaves a big last piece; see interlock.core.balance).
+        stats["grown_piece_cv"] = piece_size_spread([cells.size for cells, _ in pieces])["piece_cv"]
+        balance_started = time.monotonic()
+        padded, stats["balance_moves"] = rebalance(padded, [d for _, d in pieces[:-1]])
+        stats["balance_seconds"] = round(time.monotonic() - balance_started, 3)
+    labels = np.ascontiguousarray(padded[1:-1, 1:-1, 1:-1])
+    sizes = np.bincount(labels.ravel(), minlength=len(pieces) + 1)[1:]
+    stats.update(piece_size_spread(sizes.tolist()), seconds=time.monotonic() - started)
     return Puzzle(labels=labels, pitch=grid.pitch, origin=np.asarray(grid.origin, dtype=float),
                   disassembly=tuple(steps), seed=options.seed, stats=stats)
