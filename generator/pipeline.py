@@ -603,9 +603,8 @@ def write(computed: Computed, destination: Path, options: WriteOptions,
     BadInputError, OutputError
         For bad write options, or a folder that cannot or must not be written.
     """
-    from .export.formats import ExportJob, build_per_piece, write_formats
+    from .export.formats import ExportJob, piece_surfaces, write_formats
     from .puzzle_file import puzzle_document, write_puzzle_json
-    from .solids.erosion import piece_mesh
 
     check_write_options(options)
     model = computed.options.model
@@ -619,10 +618,10 @@ def write(computed: Computed, destination: Path, options: WriteOptions,
     clearance = computed.options.clearance
     with atomic_output(destination, options.force) as work:
         with watch.stage("solids"):
-            meshes = build_per_piece(piece_mesh, puzzle, clearance, bar_factory, "meshes", options.jobs)
+            meshes, polygons = piece_surfaces(puzzle, clearance, bar_factory, options.jobs)  # issue 19: shared
         job = ExportJob(puzzle=puzzle, clearance=clearance, folder=work, meshes=meshes, plate=options.plate,
                         plate_margin=options.plate_margin, stage=watch.stage, bar_factory=bar_factory,
-                        jobs=options.jobs)
+                        jobs=options.jobs, polygons=polygons)
         for _ in write_formats(job, options.formats):
             pass
         source = {"file": loaded.source_file, "sha256": loaded.sha256}

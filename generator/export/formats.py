@@ -21,8 +21,8 @@ from ..solids.plate import DEFAULT_MARGIN
 if TYPE_CHECKING:
     from ..puzzle import Puzzle
 
-__all__ = ["ALL_FORMATS", "DEFAULT_FORMATS", "ExportJob", "build_per_piece", "FORMATS", "Format", "formats_help", "parse_formats",
-           "preload_modules", "write_formats"]
+__all__ = ["ALL_FORMATS", "DEFAULT_FORMATS", "ExportJob", "build_per_piece", "FORMATS", "Format", "formats_help", "map_pieces",
+           "parse_formats", "piece_surfaces", "preload_modules", "write_formats"]
 
 
 @dataclass
@@ -56,6 +56,10 @@ class ExportJob:
     smooth_source : str or None
         For a smooth puzzle, the model's file in ``folder`` (``"source.stl"``): ``puzzle.scad`` and the FreeCAD
         macro then cut each piece from it live (``meshes`` are the printed pieces). None for a voxel puzzle.
+    polygons : dict or None
+        Piece id -> ``(vertices, faces)`` of :func:`interlock.solids.erosion.piece_polygons`, the polygons
+        ``meshes`` were made from (see :func:`piece_surfaces`); the B-rep solids are built from them instead
+        of extracting them again. None: the solids extract their own.
     """
 
     puzzle: "Puzzle"
@@ -70,6 +74,7 @@ class ExportJob:
     bar_factory: Callable[..., Any] | None = None
     jobs: int | None = None
     smooth_source: str | None = None
+    polygons: dict[int, Any] | None = None  # issue 19: shared by the meshes and the B-rep solids
 
     def __post_init__(self) -> None:
         for piece in range(1, self.puzzle.piece_count + 1):
@@ -83,10 +88,18 @@ class ExportJob:
     @cached_property
     def solids(self) -> dict[int, Any]:
         """The B-rep solid of every piece (built once, on first use)."""
-        from ..solids.brep import piece_solid
+        from ..solids.brep import piece_solid, solid_from_polygons
 
         with self.stage("solids"):
-            return build_per_piece(piece_solid, self.puzzle, self.clearance, self.bar_factory, "solids", self.jobs)
+            if self.polygons is None:
+                return build_per_piece(piece_solid, self.puzzle, self.clearance, self.bar_factory, "solids",
+                                       self.jobs)
+            import numpy as np
+
+            polygons = self.polygons
+            counts = np.bincount(np.asarray(self.puzzle.labels).ravel(), minlength=self.puzzle.piece_count + 1)
+            return map_pieces(lambda piece: solid_from_polygons(*polygons[piece], int(counts[piece])), self.puzzle,
+                              self.bar_factory, "solids", self.jobs)
 
     @cached_property
     def layout(self) -> Any:
@@ -102,16 +115,36 @@ def build_per_piece(build: Callable, puzzle: "Puzzle", clearance: float, bar_fac
     """``build(cells, pitch, clearance, origin)`` for every piece (id -> result), on up to ``jobs``
     processes (:func:`interlock.parallel.map_ordered`: the same results as one process), with a
     progress bar that fills when the pieces are done."""
+    return map_pieces(lambda piece: build(puzzle.piece_voxels(piece), puzzle.pitch, clearance, puzzle.origin),
+                      puzzle, bar_factory, desc, jobs)
+
+
+def map_pieces(build: Callable[[int], Any], puzzle: "Puzzle", bar_factory, desc: str, jobs: int | None = None) -> dict:
+    """``build(piece)`` for every piece id 1..K (id -> result), as :func:`build_per_piece` (same processes,
+    same results as one process, the same progress bar)."""
     from ..parallel import map_ordered
 
     bar = bar_factory(total=puzzle.piece_count, desc=desc, unit="piece") if bar_factory else None
     pieces = list(range(1, puzzle.piece_count + 1))
-    results = map_ordered(lambda piece: build(puzzle.piece_voxels(piece), puzzle.pitch, clearance, puzzle.origin),
-                          pieces, jobs=jobs)
+    results = map_ordered(build, pieces, jobs=jobs)
     if bar is not None:
         bar.update(len(pieces))
         bar.close()
     return dict(zip(pieces, results))
+
+
+def piece_surfaces(puzzle: "Puzzle", clearance: float, bar_factory, jobs: int | None = None) -> tuple[dict, dict]:
+    """(piece id -> eroded mesh, piece id -> its polygons): :func:`interlock.solids.erosion.piece_polygons`
+    once per piece, the mesh made from them (:func:`interlock.solids.erosion.polygon_mesh`, the same mesh as
+    ``piece_mesh``) and the polygons kept for the B-rep solids (:attr:`ExportJob.polygons`)."""
+    from ..solids.erosion import piece_polygons, polygon_mesh
+
+    def surface(cells, pitch, clearance, origin):
+        polygons = piece_polygons(cells, pitch, clearance, origin)
+        return polygon_mesh(*polygons), polygons
+
+    built = build_per_piece(surface, puzzle, clearance, bar_factory, "meshes", jobs)
+    return {p: mesh for p, (mesh, _) in built.items()}, {p: polygons for p, (_, polygons) in built.items()}
 
 
 def _write_stl(job: ExportJob) -> None:

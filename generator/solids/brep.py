@@ -4,6 +4,11 @@ The shell is built straight from the merged planar polygons of :func:`interlock.
 every vertex and every edge is made once and shared by the two faces that meet there, so the shell is
 closed without sewing and without a boolean. This is exact (the same coordinates as the parametric boxes)
 and takes milliseconds per piece, where fusing boxes or voxels would take seconds.
+
+Cost (issue 19, 100-piece cube 25^3): OCCT's ``BRepCheck_Analyzer`` took more than half of the solid stage
+(about 85 ms a piece), so a built solid is checked on its integer polygon loops instead
+(:func:`_closed_surface_error`: every edge run once in each direction), and :func:`solid_from_polygons`
+takes the polygons the piece's mesh was made from, so the pipeline extracts them once per piece.
 """
 
 from __future__ import annotations
@@ -23,7 +28,7 @@ from scipy.sparse.csgraph import connected_components
 from ..puzzle import Puzzle
 from .erosion import PolygonFace, piece_polygons, shoelace
 
-__all__ = ["piece_solid", "puzzle_solids", "shape_is_valid"]
+__all__ = ["piece_solid", "puzzle_solids", "shape_is_valid", "solid_from_polygons"]
 
 
 def _face_components(n_vertices: int, faces: list[PolygonFace]) -> np.ndarray:
@@ -100,23 +105,58 @@ def shape_is_valid(shape) -> bool:
     return bool(BRepCheck_Analyzer(getattr(shape, "wrapped", shape)).IsValid())
 
 
-def piece_solid(cells: np.ndarray, pitch: float, clearance: float, origin: ArrayLike = (0.0, 0.0, 0.0)) -> Solid:
-    """The eroded piece as one valid build123d Solid in model coordinates (mm).
+def _closed_surface_error(faces: list[PolygonFace]) -> str | None:
+    """Why the polygon loops do not bound a closed, consistently oriented surface (None when they do).
 
-    One closed outer shell (plus one per enclosed cavity, if the piece wraps around empty cells), one planar
-    face per flat region, no internal faces. Raises ValueError when the cells are not 6-connected (the
-    erosion would fall apart into several solids) or if OCCT does not accept the result as valid.
+    The surface is closed and oriented exactly when every directed edge ``(a, b)`` of the loops occurs once
+    and its reverse ``(b, a)`` occurs once too: each edge is then shared by two faces that run it in opposite
+    directions. This is the property the shared vertices and edges of :func:`_shell_faces` rely on; it is
+    checked on the integer loops, which costs microseconds where OCCT's ``BRepCheck_Analyzer`` costs tens of
+    milliseconds per piece (the analyzer's verdict on the pieces is covered by the tests).
     """
-    vertices, faces = piece_polygons(cells, pitch, clearance, origin)
+    if not faces:
+        return "it has no faces"
+    heads, tails = [], []
+    for f in faces:
+        for ids in f.loops:
+            ids = np.asarray(ids, dtype=np.int64)
+            if len(ids) < 3:
+                return "a face loop has fewer than three corners"
+            heads.append(ids)
+            tails.append(np.roll(ids, -1))
+    a, b = np.concatenate(heads), np.concatenate(tails)
+    if np.any(a == b):
+        return "a face loop repeats a corner"
+    span = int(max(a.max(), b.max())) + 1
+    forward = np.sort(a * span + b)
+    backward = np.sort(b * span + a)
+    if np.any(forward[1:] == forward[:-1]):
+        return "an edge is run twice in the same direction"
+    if not np.array_equal(forward, backward):
+        return "an edge is not shared by two faces"
+    return None
+
+
+def solid_from_polygons(vertices: np.ndarray, faces: list[PolygonFace], cell_count: int) -> Solid:
+    """The B-rep solid of the indexed polygon surface ``(vertices, faces)`` of :func:`piece_polygons` for a
+    piece of ``cell_count`` cells (the count only words the errors); see :func:`piece_solid`.
+
+    Built from the same polygons as the piece's mesh, so a caller that has both shares one extraction.
+    Raises ValueError when the surface falls apart into several solids (cells not 6-connected) or is not a
+    closed, consistently oriented surface.
+    """
     labels = _face_components(len(vertices), faces)
     volumes = np.zeros(int(labels.max()) + 1)
     np.add.at(volumes, labels, [_signed_volume_term(vertices, f) for f in faces])
     parts = int((volumes > 0).sum())
     if parts != 1:
         raise ValueError(
-            f"a piece with {len(np.asarray(cells))} cells erodes into {parts} separate parts: its cells are not "
+            f"a piece with {cell_count} cells erodes into {parts} separate parts: its cells are not "
             "6-connected (some meet only along an edge or at a corner)"
         )
+    problem = _closed_surface_error(faces)
+    if problem is not None:
+        raise ValueError(f"the B-rep of a piece with {cell_count} cells is not valid: {problem}")
     builder = BRep_Builder()
     occ_faces = _shell_faces(vertices, faces)
     solid = TopoDS_Solid()
@@ -130,10 +170,19 @@ def piece_solid(cells: np.ndarray, pitch: float, clearance: float, origin: Array
         shell.Closed(True)
         builder.Add(solid, shell)
     BRepLib.OrientClosedSolid_s(solid)
-    result = Solid(solid)
-    if not shape_is_valid(solid):
-        raise ValueError(f"the B-rep of a piece with {len(np.asarray(cells))} cells is not valid")
-    return result
+    return Solid(solid)
+
+
+def piece_solid(cells: np.ndarray, pitch: float, clearance: float, origin: ArrayLike = (0.0, 0.0, 0.0)) -> Solid:
+    """The eroded piece as one valid build123d Solid in model coordinates (mm).
+
+    One closed outer shell (plus one per enclosed cavity, if the piece wraps around empty cells), one planar
+    face per flat region, no internal faces. Raises ValueError when the cells are not 6-connected (the
+    erosion would fall apart into several solids) or if the polygons do not close into a valid shell
+    (:func:`solid_from_polygons`).
+    """
+    vertices, faces = piece_polygons(cells, pitch, clearance, origin)
+    return solid_from_polygons(vertices, faces, len(np.asarray(cells)))
 
 
 def puzzle_solids(puzzle: Puzzle, clearance: float) -> dict[int, Solid]:

@@ -40,6 +40,7 @@ __all__ = [
     "shoelace",
     "piece_polygons",
     "piece_mesh",
+    "polygon_mesh",
 ]
 
 #: sign of the clearance offset for refined boundary index ``b % 3``.
@@ -405,7 +406,12 @@ def piece_mesh(
     vertices along common edges, so the mesh has no cracks or T-junctions. A piece whose cells meet only
     along an edge or at a corner yields one body per face-connected part.
     """
-    vertices, faces = piece_polygons(cells, pitch, clearance, origin)
+    return polygon_mesh(*piece_polygons(cells, pitch, clearance, origin))
+
+
+def polygon_mesh(vertices: np.ndarray, faces: list[PolygonFace]) -> trimesh.Trimesh:
+    """The triangle mesh of an indexed polygon surface from :func:`piece_polygons` (what :func:`piece_mesh`
+    returns): each face triangulated on its own corners, the vertices (and their order) kept as given."""
     tris = []
     for f in faces:
         u_ax, v_ax = (f.axis + 1) % 3, (f.axis + 2) % 3
