@@ -140,7 +140,7 @@ def convex_edges(cells: np.ndarray) -> ConvexEdges:
 
 def _convex_runs(kept: np.ndarray, offset: np.ndarray) -> ConvexEdges:
     """The convex edges of a refined occupancy grid ``kept`` whose index 0 is refined index ``offset``."""
-    rows: list[tuple[int, int, int, int, int, int, int]] = []
+    blocks: list[np.ndarray] = []  # (n, 7) rows (axis, start, stop, line b, line c, inward b, inward c)
     for a in range(3):
         b, c = (a + 1) % 3, (a + 2) % 3
         k = np.moveaxis(kept, (a, b, c), (0, 1, 2))
@@ -154,18 +154,14 @@ def _convex_runs(kept: np.ndarray, offset: np.ndarray) -> ConvexEdges:
             stops = np.argwhere(d == -1)
             starts = starts[np.lexsort((starts[:, 0], starts[:, 2], starts[:, 1]))]
             stops = stops[np.lexsort((stops[:, 0], stops[:, 2], stops[:, 1]))]
-            for (t0, i, j), (t1, _, _) in zip(starts, stops):
-                rows.append((
-                    a,
-                    int(t0 + offset[a]),
-                    int(t1 + offset[a]),
-                    int(i + 1 + offset[b]),
-                    int(j + 1 + offset[c]),
-                    1 if qb == 1 else -1,
-                    1 if qc == 1 else -1,
-                ))
-    rows.sort()
-    arr = np.array(rows, dtype=np.int64).reshape(-1, 7)
+            n = len(starts)
+            blocks.append(np.column_stack([
+                np.full(n, a), starts[:, 0] + offset[a], stops[:, 0] + offset[a],
+                starts[:, 1] + 1 + offset[b], starts[:, 2] + 1 + offset[c],
+                np.full(n, 1 if qb == 1 else -1), np.full(n, 1 if qc == 1 else -1),
+            ]).astype(np.int64))
+    arr = np.concatenate(blocks).reshape(-1, 7)
+    arr = arr[np.lexsort(arr.T[::-1])]  # rows in lexicographic order (as sorting the tuples)
     return ConvexEdges(axis=arr[:, 0], start=arr[:, 1], stop=arr[:, 2], line=arr[:, 3:5], inward=arr[:, 5:7])
 
 
