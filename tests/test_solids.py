@@ -115,3 +115,65 @@ def test_puzzle_solids_keeps_pieces_apart():
     for a, b in itertools.combinations(solids, 2):
         assert common_volume(solids[a], solids[b]) == pytest.approx(0.0, abs=1e-9)
         assert solids[a].distance_to(solids[b]) == pytest.approx(2 * C, rel=1e-9)
+
+
+# --------------------------------------------------------------------------------------------------
+# issue 19: one polygon extraction per piece, shared by the mesh and the solid; the cheap shell check
+
+
+def _step_text(solid) -> bytes:
+    from interlock.export.step import _step_bytes
+
+    return _step_bytes(solid)
+
+
+@pytest.mark.parametrize("cells", [SINGLE, L_TRICUBE, CUBE_MINUS_ONE, PINCHED_RING])
+def test_solid_from_shared_polygons_is_the_piece_solid(cells):
+    from interlock.solids.brep import solid_from_polygons
+    from interlock.solids.erosion import piece_polygons
+
+    cells = np.array(cells)
+    shared = solid_from_polygons(*piece_polygons(cells, P, C, (1.0, 2.0, 3.0)), len(cells))
+    own = piece_solid(cells, P, C, (1.0, 2.0, 3.0))
+    assert_good_solid(shared, cells)  # BRepCheck_Analyzer still accepts every solid built without it
+    assert _step_text(shared) == _step_text(own)
+
+
+def test_the_shell_check_refuses_open_or_misoriented_loops():
+    from interlock.solids.brep import _closed_surface_error
+    from interlock.solids.erosion import PolygonFace, piece_polygons
+
+    _, faces = piece_polygons(np.array(L_TRICUBE), P, C)
+    assert _closed_surface_error(faces) is None
+    assert _closed_surface_error(faces[1:]) == "an edge is not shared by two faces"  # a face missing: open
+    flipped = [PolygonFace(axis=faces[0].axis, normal=faces[0].normal,
+                           loops=tuple(loop[::-1] for loop in faces[0].loops))] + faces[1:]
+    assert _closed_surface_error(flipped) == "an edge is run twice in the same direction"
+    assert _closed_surface_error([]) == "it has no faces"
+
+
+def test_a_surface_that_is_not_closed_is_refused_with_its_reason():
+    from interlock.solids.brep import solid_from_polygons
+    from interlock.solids.erosion import piece_polygons
+
+    vertices, faces = piece_polygons(np.array(SINGLE), P, C)
+    with pytest.raises(ValueError, match="not valid: an edge is not shared by two faces"):
+        solid_from_polygons(vertices, faces[:-1], 1)
+
+
+@pytest.mark.parametrize("jobs", [1, 2])
+def test_piece_surfaces_give_the_piece_meshes_and_the_solids_their_polygons(jobs, tmp_path):
+    from interlock.export.formats import ExportJob, piece_surfaces
+    from interlock.solids.erosion import piece_mesh
+
+    lab = three_cube_labels()
+    puzzle = Puzzle(labels=lab, pitch=P, origin=np.array([1.0, 2.0, 3.0]),
+                    disassembly=(DisassemblyStep(4, "+x"), DisassemblyStep(3, "-x"), DisassemblyStep(2, "+z")))
+    meshes, polygons = piece_surfaces(puzzle, C, None, jobs=jobs)
+    assert sorted(meshes) == sorted(polygons) == [1, 2, 3, 4]
+    for piece, mesh in meshes.items():
+        expected = piece_mesh(puzzle.piece_voxels(piece), P, C, puzzle.origin)
+        assert np.array_equal(mesh.vertices, expected.vertices) and np.array_equal(mesh.faces, expected.faces)
+    shared = ExportJob(puzzle=puzzle, clearance=C, folder=tmp_path, meshes=meshes, polygons=polygons, jobs=jobs).solids
+    own = puzzle_solids(puzzle, C)
+    assert [_step_text(shared[p]) for p in sorted(shared)] == [_step_text(own[p]) for p in sorted(own)]
