@@ -19,7 +19,6 @@ from numpy.typing import ArrayLike
 from OCP.BRep import BRep_Builder
 from OCP.BRepBuilderAPI import BRepBuilderAPI_MakeEdge, BRepBuilderAPI_MakeFace, BRepBuilderAPI_MakeVertex
 from OCP.BRepCheck import BRepCheck_Analyzer
-from OCP.BRepLib import BRepLib
 from OCP.gp import gp_Dir, gp_Pln, gp_Pnt
 from OCP.TopoDS import TopoDS_Shell, TopoDS_Solid, TopoDS_Wire
 from scipy.sparse import coo_matrix
@@ -169,7 +168,10 @@ def solid_from_polygons(vertices: np.ndarray, faces: list[PolygonFace], cell_cou
             builder.Add(shell, occ_faces[i])
         shell.Closed(True)
         builder.Add(solid, shell)
-    BRepLib.OrientClosedSolid_s(solid)
+    # oriented by construction: every face lies on a plane with its outward normal and its outer loop runs
+    # counter-clockwise seen from outside (cavity faces face into the cavity), so OCCT's OrientClosedSolid
+    # (a point classification per solid, a fifth of the stage) has nothing to turn; the tests check the
+    # volume and BRepCheck's verdict, cavities included
     return Solid(solid)
 
 
