@@ -607,6 +607,9 @@ def write(computed: Computed, destination: Path, options: WriteOptions,
     from .puzzle_file import puzzle_document, write_puzzle_json
 
     check_write_options(options)
+    from .options import check_labels
+
+    check_labels(computed.options.surface, options.labels)  # issue 20: --labels is voxel-only
     model = computed.options.model
     check_destination(destination, options.force, Path(model) if isinstance(model, (str, os.PathLike)) else None)
     if computed.smooth is not None:  # smooth surface (issue 15)
@@ -619,9 +622,16 @@ def write(computed: Computed, destination: Path, options: WriteOptions,
     with atomic_output(destination, options.force) as work:
         with watch.stage("solids"):
             meshes, polygons = piece_surfaces(puzzle, clearance, bar_factory, options.jobs)  # issue 19: shared
+        labelled = None
+        if options.labels:  # issue 20: engraved piece numbers, the same boxes in every format
+            from .solids.labels import engrave_all, engrave_mesh, plan_labels
+
+            with watch.stage("solids"):
+                labelled = plan_labels(puzzle.labels, puzzle.pitch, clearance, computed.options.min_wall)
+                meshes = engrave_all(engrave_mesh, meshes, labelled[0], puzzle, clearance, options.jobs)
         job = ExportJob(puzzle=puzzle, clearance=clearance, folder=work, meshes=meshes, plate=options.plate,
                         plate_margin=options.plate_margin, stage=watch.stage, bar_factory=bar_factory,
-                        jobs=options.jobs, polygons=polygons)
+                        jobs=options.jobs, engravings=labelled[0] if labelled else None, polygons=polygons)
         for _ in write_formats(job, options.formats):
             pass
         source = {"file": loaded.source_file, "sha256": loaded.sha256}
@@ -634,15 +644,24 @@ def write(computed: Computed, destination: Path, options: WriteOptions,
             made_by["up"] = opts.up
         if opts.repair:
             made_by["repair"] = True
+        if labelled is not None:  # issue 20: what verify needs to re-derive the engraved meshes
+            from .solids.labels import labels_record
+
+            made_by["labels"] = labels_record(*labelled, min_wall=opts.min_wall)
         extra = {"generator": made_by, "mesh_volume": float(grid.mesh_volume)}
         document = puzzle_document(puzzle, clearance, source, job.piece_files, computed.volumes, extra=extra)
         write_puzzle_json(work / "puzzle.json", document)
         summary = build_summary(computed, watch, destination)
+        if labelled is not None:  # issue 20
+            from .solids.labels import labels_summary
+
+            summary["labels"], skipped_warnings = labels_summary(*labelled, pitch=puzzle.pitch, clearance=clearance)
+            summary["warnings"] = list(summary["warnings"]) + skipped_warnings
         if job.plates is not None:
             summary["plates"] = job.plates
         with watch.stage("solids"):
             summary["first_print"] = first_print(computed, meshes, options, job.layout)
-        _write_pictures_and_report(summary, work, options, computed, meshes, watch, bar_factory)
+        _write_pictures_and_report(summary, work, options, computed, meshes, watch, bar_factory, job.colors)
     return summary
 
 
@@ -769,8 +788,9 @@ def first_print(computed: Computed, meshes: dict, options: WriteOptions, layout:
 
 
 def _write_pictures_and_report(summary: Summary, work: Path, options: WriteOptions, computed: Computed, meshes: dict,
-                               watch: Stopwatch, bar_factory=None) -> None:
-    """Pictures, viewer and report (the report lists every file written, so it comes last)."""
+                               watch: Stopwatch, bar_factory=None, colors: tuple | None = None) -> None:
+    """Pictures, viewer and report (the report lists every file written, so it comes last); ``colors``: the
+    export job's piece colours (issue 20: one colouring for every output)."""
     puzzle = computed.puzzle
     if options.render:
         try:
@@ -782,9 +802,10 @@ def _write_pictures_and_report(summary: Summary, work: Path, options: WriteOptio
             def draw() -> list[str]:
                 bar = _bar(bar_factory, 6, "render", unit="picture")
                 drawn = render_all(meshes, puzzle, work, source_mesh=computed.loaded.mesh, grid=computed.grid,
-                                   progress=lambda name, done, total: bar.update(), jobs=options.jobs)
+                                   progress=lambda name, done, total: bar.update(), jobs=options.jobs,
+                                   colors=colors)
                 bar.close()
-                write_viewer(meshes, puzzle, work / "viewer.html")
+                write_viewer(meshes, puzzle, work / "viewer.html", colors=colors)
                 return [Path(p).name for p in drawn]
 
             images = _isolated_when_capped(draw)

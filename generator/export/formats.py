@@ -56,6 +56,9 @@ class ExportJob:
     smooth_source : str or None
         For a smooth puzzle, the model's file in ``folder`` (``"source.stl"``): ``puzzle.scad`` and the FreeCAD
         macro then cut each piece from it live (``meshes`` are the printed pieces). None for a voxel puzzle.
+    colors : tuple of (r, g, b)
+        ``colors[n - 1]`` is piece ``n``'s colour, the same in every format; computed once from the puzzle
+        (:func:`interlock.show.palette.puzzle_colors`: face-neighbours far apart) when not given.
     polygons : dict or None
         Piece id -> ``(vertices, faces)`` of :func:`interlock.solids.erosion.piece_polygons`, the polygons
         ``meshes`` were made from (see :func:`piece_surfaces`); the B-rep solids are built from them instead
@@ -74,11 +77,22 @@ class ExportJob:
     bar_factory: Callable[..., Any] | None = None
     jobs: int | None = None
     smooth_source: str | None = None
+    colors: tuple = ()
+    engravings: dict[int, Any] | None = None  # issue 20, --labels
     polygons: dict[int, Any] | None = None  # issue 19: shared by the meshes and the B-rep solids
 
     def __post_init__(self) -> None:
+        if not self.colors:
+            from ..show.palette import puzzle_colors
+
+            self.colors = puzzle_colors(self.puzzle.labels, self.puzzle.key)
         for piece in range(1, self.puzzle.piece_count + 1):
             self.piece_files.setdefault(piece, {})
+
+    @property
+    def color_map(self) -> dict[int, tuple[float, float, float]]:
+        """Piece id -> RGB (``colors`` as a mapping)."""
+        return {piece: rgb for piece, rgb in enumerate(self.colors, start=1)}
 
     def record(self, kind: str, paths: dict[int, Path]) -> None:
         """Note the per-piece files of one kind (``"stl"``, ``"step"``) for puzzle.json."""
@@ -92,14 +106,20 @@ class ExportJob:
 
         with self.stage("solids"):
             if self.polygons is None:
-                return build_per_piece(piece_solid, self.puzzle, self.clearance, self.bar_factory, "solids",
-                                       self.jobs)
-            import numpy as np
+                solids = build_per_piece(piece_solid, self.puzzle, self.clearance, self.bar_factory, "solids",
+                                         self.jobs)
+            else:  # issue 19: from the polygons the meshes were made from
+                import numpy as np
 
-            polygons = self.polygons
-            counts = np.bincount(np.asarray(self.puzzle.labels).ravel(), minlength=self.puzzle.piece_count + 1)
-            return map_pieces(lambda piece: solid_from_polygons(*polygons[piece], int(counts[piece])), self.puzzle,
-                              self.bar_factory, "solids", self.jobs)
+                polygons = self.polygons
+                counts = np.bincount(np.asarray(self.puzzle.labels).ravel(), minlength=self.puzzle.piece_count + 1)
+                solids = map_pieces(lambda piece: solid_from_polygons(*polygons[piece], int(counts[piece])),
+                                    self.puzzle, self.bar_factory, "solids", self.jobs)
+            if self.engravings:  # --labels (issue 20): the same boxes as the meshes, cut by OCP
+                from ..solids.labels import engrave_all, engrave_solid
+
+                solids = engrave_all(engrave_solid, solids, self.engravings, self.puzzle, self.clearance, self.jobs)
+            return solids
 
     @cached_property
     def layout(self) -> Any:
@@ -157,14 +177,14 @@ def _write_step(job: ExportJob) -> None:
     from .step import write_steps
 
     job.record("step", write_steps(job.solids, job.folder, job.puzzle.key, job.folder / "assembly.step",
-                                   jobs=job.jobs)[0])
+                                   colors=job.color_map, jobs=job.jobs)[0])
 
 
 def _write_3mf(job: ExportJob) -> None:
     from ..solids.plate import layout_summary
     from .threemf import write_plate_3mf
 
-    paths = write_plate_3mf(job.meshes, job.layout, job.folder / "plate.3mf")
+    paths = write_plate_3mf(job.meshes, job.layout, job.folder / "plate.3mf", colors=job.colors)
     job.plates = layout_summary(job.layout, [p.relative_to(job.folder).as_posix() for p in paths])
 
 
@@ -180,13 +200,15 @@ def _smooth(job: ExportJob) -> Any:
 def _write_scad(job: ExportJob) -> None:
     from .scad import write_scad
 
-    write_scad(job.puzzle, job.clearance, job.folder, layout=job.layout, smooth=_smooth(job))
+    write_scad(job.puzzle, job.clearance, job.folder, layout=job.layout, smooth=_smooth(job), colors=job.colors,
+               engravings=job.engravings)
 
 
 def _write_freecad(job: ExportJob) -> None:
     from .freecad import write_freecad_macro
 
-    write_freecad_macro(job.puzzle, job.clearance, job.folder, smooth=_smooth(job))
+    write_freecad_macro(job.puzzle, job.clearance, job.folder, smooth=_smooth(job), colors=job.colors,
+                        engravings=job.engravings)
 
 
 def _write_fcstd(job: ExportJob) -> None:

@@ -3,9 +3,12 @@
 One self-contained file: three.js r147 and its OrbitControls (vendored, minified, MIT; see
 ``assets/README.md``) and the viewer script are inlined, and every piece's geometry is embedded as
 base64 little-endian float32 vertices and uint32 triangle indices. It offers orbit / zoom / pan,
-an explode slider (pieces move along their removal directions, as in ``exploded.png``), back / play
-/ next buttons that play the disassembly (as in ``disassembly.gif``), click-to-inspect (number,
-voxels, direction) and a checkbox per piece. The output is byte-deterministic.
+an explode slider (pieces move along their removal directions, as in ``exploded.png``; the camera
+refits so every piece stays in the frame), back / play / next buttons that play the disassembly (as in
+``disassembly.gif``), click-to-inspect (number, voxels, direction), a checkbox per piece, the piece
+numbers in the scene (each pinned to a point inside its piece, faded when another piece is in front)
+and an x/y/z axis triad of the puzzle frame (z up) that turns with the camera. The output is
+byte-deterministic.
 """
 
 from __future__ import annotations
@@ -23,7 +26,7 @@ import trimesh
 
 from ..errors import BadInputError, OutputError
 from ..puzzle import Puzzle, direction_vector
-from .palette import piece_colors, rgb_to_hex
+from .palette import PieceColors, puzzle_colors, rgb_to_hex
 from .render import VIEW_DIRECTION, explode_offsets, slide_distances
 
 _STYLE = """
@@ -40,6 +43,13 @@ html, body { margin: 0; height: 100%; font: 14px/1.35 system-ui, sans-serif; col
 .swatch { display: inline-block; width: 11px; height: 11px; margin: 0 3px; border: 1px solid #333;
           vertical-align: -1px; }
 #help { color: #666; font-size: 12px; }
+#labels, #axes-labels { position: absolute; top: 0; bottom: 0; left: 272px; width: calc(100% - 272px);
+                        pointer-events: none; overflow: hidden; }
+.piece-label { position: absolute; display: none; transform: translate(-50%, -50%); padding: 0 4px;
+               font: bold 12px/16px system-ui, sans-serif; background: #fff; border: 2px solid #333;
+               border-radius: 5px; white-space: nowrap; }
+.piece-label.behind { opacity: 0.35; }
+.axis-label { position: absolute; transform: translate(-50%, -50%); font: bold 13px system-ui, sans-serif; }
 """
 
 
@@ -57,10 +67,24 @@ def _script(text: str) -> str:
     return f"<script>{text}</script>\n"
 
 
-def viewer_data(meshes: Mapping[int, trimesh.Trimesh], puzzle: Puzzle) -> dict:
-    """Everything the page needs, as plain JSON-able values (geometry as base64)."""
+def label_anchor(puzzle: Puzzle, piece: int, mesh: trimesh.Trimesh) -> np.ndarray:
+    """Where the viewer pins a piece's number (model coordinates): the centre of the piece's cell nearest
+    the centre of its cells (so it lies inside the piece, also for a hollow or bent piece); the middle of
+    the mesh's box for a piece without cells."""
+    cells = puzzle.piece_voxels(piece)
+    if not len(cells):
+        return np.asarray(mesh.bounds, dtype=float).mean(axis=0)
+    middle = cells.mean(axis=0)
+    nearest = cells[int(np.argmin(((cells - middle) ** 2).sum(axis=1)))]
+    return np.asarray(puzzle.origin, dtype=float) + puzzle.pitch * (nearest + 0.5)
+
+
+def viewer_data(meshes: Mapping[int, trimesh.Trimesh], puzzle: Puzzle, colors: PieceColors | None = None) -> dict:
+    """Everything the page needs, as plain JSON-able values (geometry as base64). ``colors[n - 1]`` is piece
+    ``n``'s RGB (default: :func:`interlock.show.palette.puzzle_colors`)."""
     ids = sorted(int(p) for p in meshes)
-    colors = piece_colors(max(ids + [puzzle.piece_count]))
+    if colors is None:
+        colors = puzzle_colors(puzzle.labels, puzzle.key)
     counts = np.bincount(puzzle.labels.ravel(), minlength=max(ids) + 1)
     bounds = {pid: np.asarray(meshes[pid].bounds, dtype=float) for pid in ids}
     explode = explode_offsets(bounds, puzzle)
@@ -81,6 +105,7 @@ def viewer_data(meshes: Mapping[int, trimesh.Trimesh], puzzle: Puzzle) -> dict:
             "color": rgb_to_hex(colors[pid - 1]),
             "explode": [round(float(v), 4) for v in explode[pid]],
             "slide": [round(float(v), 4) for v in slide],
+            "anchor": [round(float(v), 4) for v in label_anchor(puzzle, pid, mesh)],
             "positions": _b64(mesh.vertices, "<f4"),
             "index": _b64(mesh.faces, "<u4"),
         })
@@ -96,11 +121,14 @@ def viewer_data(meshes: Mapping[int, trimesh.Trimesh], puzzle: Puzzle) -> dict:
     }
 
 
-def viewer_html(meshes: Mapping[int, trimesh.Trimesh], puzzle: Puzzle, title: str = "Interlock puzzle") -> str:
+def viewer_html(meshes: Mapping[int, trimesh.Trimesh], puzzle: Puzzle, title: str = "Interlock puzzle",
+                colors: PieceColors | None = None) -> str:
     """The page as text (see :func:`write_viewer`)."""
-    data = json.dumps(viewer_data(meshes, puzzle), separators=(",", ":"), sort_keys=True).replace("</", "<\\/")
+    data = json.dumps(viewer_data(meshes, puzzle, colors), separators=(",", ":"), sort_keys=True).replace("</", "<\\/")
     heading = html.escape(f"{title}: {len(meshes)} pieces")
     body = f"""<canvas id="view"></canvas>
+<div id="labels"></div>
+<div id="axes-labels"></div>
 <div id="panel">
   <h1>{heading}</h1>
   <div class="row">Explode <input id="explode" type="range" min="0" max="1000" value="0"></div>
@@ -108,6 +136,7 @@ def viewer_html(meshes: Mapping[int, trimesh.Trimesh], puzzle: Puzzle, title: st
     <button id="next">next &#9654;</button> <button id="home" title="reset the camera">home</button></div>
   <div class="row" id="stepinfo"></div>
   <div class="row" id="info"></div>
+  <div class="row"><label><input id="numbers" type="checkbox" checked> piece numbers</label></div>
   <div class="row" id="pieces"></div>
   <div class="row" id="help">Drag to orbit, right-drag or shift-drag to pan, wheel to zoom; click a piece.</div>
 </div>
@@ -124,15 +153,17 @@ def viewer_html(meshes: Mapping[int, trimesh.Trimesh], puzzle: Puzzle, title: st
     )
 
 
-def write_viewer(meshes: Mapping[int, trimesh.Trimesh], puzzle: Puzzle, path: Path) -> Path:
-    """Write the self-contained ``viewer.html`` to ``path`` (a file, or a folder to put it in)."""
+def write_viewer(meshes: Mapping[int, trimesh.Trimesh], puzzle: Puzzle, path: Path,
+                 colors: PieceColors | None = None) -> Path:
+    """Write the self-contained ``viewer.html`` to ``path`` (a file, or a folder to put it in); ``colors`` as in
+    :func:`viewer_data`."""
     path = Path(path)
     if path.is_dir():
         path = path / "viewer.html"
     from ..safe_paths import replace_file
 
     try:
-        replace_file(path, viewer_html(meshes, puzzle))  # a link at the name is replaced, never written through
+        replace_file(path, viewer_html(meshes, puzzle, colors=colors))  # a link at the name is replaced, never written through
     except OSError as err:
         raise OutputError(f"cannot write {path}: {err.strerror or err}") from err
     return path
