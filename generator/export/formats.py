@@ -21,8 +21,8 @@ from ..solids.plate import DEFAULT_MARGIN
 if TYPE_CHECKING:
     from ..puzzle import Puzzle
 
-__all__ = ["ALL_FORMATS", "DEFAULT_FORMATS", "ExportJob", "build_per_piece", "FORMATS", "Format", "formats_help", "parse_formats",
-           "preload_modules", "write_formats"]
+__all__ = ["ALL_FORMATS", "DEFAULT_FORMATS", "ExportJob", "build_per_piece", "FORMATS", "Format", "formats_help", "map_pieces",
+           "parse_formats", "piece_surfaces", "preload_modules", "write_formats"]
 
 
 @dataclass
@@ -59,6 +59,10 @@ class ExportJob:
     colors : tuple of (r, g, b)
         ``colors[n - 1]`` is piece ``n``'s colour, the same in every format; computed once from the puzzle
         (:func:`interlock.show.palette.puzzle_colors`: face-neighbours far apart) when not given.
+    polygons : dict or None
+        Piece id -> ``(vertices, faces)`` of :func:`interlock.solids.erosion.piece_polygons`, the polygons
+        ``meshes`` were made from (see :func:`piece_surfaces`); the B-rep solids are built from them instead
+        of extracting them again. None: the solids extract their own.
     """
 
     puzzle: "Puzzle"
@@ -76,6 +80,7 @@ class ExportJob:
     smooth_obstacles: Any = None  # smooth runs: unowned cells the pieces are eroded against (bool mask)
     colors: tuple = ()
     engravings: dict[int, Any] | None = None  # issue 20, --labels
+    polygons: dict[int, Any] | None = None  # issue 19: shared by the meshes and the B-rep solids
 
     def __post_init__(self) -> None:
         if not self.colors:
@@ -98,10 +103,19 @@ class ExportJob:
     @cached_property
     def solids(self) -> dict[int, Any]:
         """The B-rep solid of every piece (built once, on first use)."""
-        from ..solids.brep import piece_solid
+        from ..solids.brep import piece_solid, solid_from_polygons
 
         with self.stage("solids"):
-            solids = build_per_piece(piece_solid, self.puzzle, self.clearance, self.bar_factory, "solids", self.jobs)
+            if self.polygons is None:
+                solids = build_per_piece(piece_solid, self.puzzle, self.clearance, self.bar_factory, "solids",
+                                         self.jobs)
+            else:  # issue 19: from the polygons the meshes were made from
+                import numpy as np
+
+                polygons = self.polygons
+                counts = np.bincount(np.asarray(self.puzzle.labels).ravel(), minlength=self.puzzle.piece_count + 1)
+                solids = map_pieces(lambda piece: solid_from_polygons(*polygons[piece], int(counts[piece])),
+                                    self.puzzle, self.bar_factory, "solids", self.jobs)
             if self.engravings:  # --labels (issue 20): the same boxes as the meshes, cut by OCP
                 from ..solids.labels import engrave_all, engrave_solid
 
@@ -122,16 +136,36 @@ def build_per_piece(build: Callable, puzzle: "Puzzle", clearance: float, bar_fac
     """``build(cells, pitch, clearance, origin)`` for every piece (id -> result), on up to ``jobs``
     processes (:func:`interlock.parallel.map_ordered`: the same results as one process), with a
     progress bar that fills when the pieces are done."""
+    return map_pieces(lambda piece: build(puzzle.piece_voxels(piece), puzzle.pitch, clearance, puzzle.origin),
+                      puzzle, bar_factory, desc, jobs)
+
+
+def map_pieces(build: Callable[[int], Any], puzzle: "Puzzle", bar_factory, desc: str, jobs: int | None = None) -> dict:
+    """``build(piece)`` for every piece id 1..K (id -> result), as :func:`build_per_piece` (same processes,
+    same results as one process, the same progress bar)."""
     from ..parallel import map_ordered
 
     bar = bar_factory(total=puzzle.piece_count, desc=desc, unit="piece") if bar_factory else None
     pieces = list(range(1, puzzle.piece_count + 1))
-    results = map_ordered(lambda piece: build(puzzle.piece_voxels(piece), puzzle.pitch, clearance, puzzle.origin),
-                          pieces, jobs=jobs)
+    results = map_ordered(build, pieces, jobs=jobs)
     if bar is not None:
         bar.update(len(pieces))
         bar.close()
     return dict(zip(pieces, results))
+
+
+def piece_surfaces(puzzle: "Puzzle", clearance: float, bar_factory, jobs: int | None = None) -> tuple[dict, dict]:
+    """(piece id -> eroded mesh, piece id -> its polygons): :func:`interlock.solids.erosion.piece_polygons`
+    once per piece, the mesh made from them (:func:`interlock.solids.erosion.polygon_mesh`, the same mesh as
+    ``piece_mesh``) and the polygons kept for the B-rep solids (:attr:`ExportJob.polygons`)."""
+    from ..solids.erosion import piece_polygons, polygon_mesh
+
+    def surface(cells, pitch, clearance, origin):
+        polygons = piece_polygons(cells, pitch, clearance, origin)
+        return polygon_mesh(*polygons), polygons
+
+    built = build_per_piece(surface, puzzle, clearance, bar_factory, "meshes", jobs)
+    return {p: mesh for p, (mesh, _) in built.items()}, {p: polygons for p, (_, polygons) in built.items()}
 
 
 def _write_stl(job: ExportJob) -> None:
