@@ -513,7 +513,7 @@ def compute(options: MakeOptions, bar_factory: Callable[..., object] | None = No
     from .core.partition import PartitionOptions, partition
     from .core.verify import verify_puzzle
     from .core.voxelize import voxelize
-    from .solids.erosion import eroded_volume
+    from .solids.erosion import contact_fills, eroded_volume
 
     check_make_options(options)
     watch = Stopwatch()
@@ -566,7 +566,8 @@ def compute(options: MakeOptions, bar_factory: Callable[..., object] | None = No
         raise UnreachableError(f"the generated puzzle failed verification ({failed[0].name}: {failed[0].detail}); "
                                f"try another {param('seed')}", best_pieces=0)
     with watch.stage("solids"):
-        volumes = {p: eroded_volume(puzzle.piece_voxels(p), puzzle.pitch, options.clearance)
+        fills = contact_fills(puzzle.labels)  # issue 18: self-contact slits closed
+        volumes = {p: eroded_volume(puzzle.piece_voxels(p), puzzle.pitch, options.clearance, fills.get(p))
                    for p in range(1, puzzle.piece_count + 1)}
     from .advice import make_warnings
 

@@ -452,7 +452,7 @@ def _manifold(mesh) -> "object | None":
 
 
 def _shape_problem(mesh, cells: np.ndarray, pitch: float, clearance: float, origin: np.ndarray,
-                   slack: float, solids: dict | None, pid: int) -> str | None:
+                   slack: float, solids: dict | None, pid: int, fills: np.ndarray | None = None) -> str | None:
     """Why ``mesh`` is not the piece its voxels and the clearance define, or None.
 
     The exact piece is :func:`interlock.solids.erosion.piece_mesh` (the voxels' union shrunk by the
@@ -465,7 +465,7 @@ def _shape_problem(mesh, cells: np.ndarray, pitch: float, clearance: float, orig
     found = _manifold(mesh)
     if found is None:
         return "not a closed 2-manifold solid"
-    expected = _manifold(piece_mesh(cells, pitch, clearance, origin))
+    expected = _manifold(piece_mesh(cells, pitch, clearance, origin, fills))
     if expected is None:  # pragma: no cover - piece_mesh always gives a closed solid
         return "its voxels give no solid to compare with"
     common = (found ^ expected).volume()
@@ -479,28 +479,61 @@ def _shape_problem(mesh, cells: np.ndarray, pitch: float, clearance: float, orig
     return None
 
 
+def _near_pairs(labels: np.ndarray) -> set[tuple[int, int]]:
+    """Pairs of pieces (a < b) with two cells that share a face, an edge or a corner."""
+    lab = np.pad(np.asarray(labels, dtype=np.int64), 1)
+    pairs: set[tuple[int, int]] = set()
+    core = lab[1:-1, 1:-1, 1:-1]
+    for d in np.ndindex(3, 3, 3):
+        if d == (1, 1, 1):
+            continue
+        other = lab[d[0]:d[0] + core.shape[0], d[1]:d[1] + core.shape[1], d[2]:d[2] + core.shape[2]]
+        hit = (core > 0) & (other > 0) & (core < other)
+        pairs.update(zip(core[hit].tolist(), other[hit].tolist()))
+    return pairs
+
+
 def _gaps_check(solids: dict, labels: np.ndarray, clearance: float, pitch: float) -> Check:
-    """Every two touching pieces stay ``2 * clearance`` apart (manifold3d's ``min_gap``)."""
-    pairs = set()
-    for axis_pairs in _contact_pairs(labels):
-        pairs.update((int(min(a, b)), int(max(a, b))) for a, b in axis_pairs)
+    """Pieces that face each other stay ``2 * clearance`` apart, and every two pieces at least ``clearance``.
+
+    The faces: a piece moved by just under ``2 * clearance`` along any axis overlaps no other piece in volume
+    (a gap narrower than that between faces that face each other would overlap). Everywhere: manifold3d's
+    ``min_gap`` between pieces whose cells meet at least at a corner (a slit closed by
+    :func:`interlock.solids.erosion.contact_fills` may come that close, diagonally, to another piece).
+    """
+    pairs = _near_pairs(labels)
     wanted = 2.0 * clearance
     tolerance = 1e-4 * pitch
     worst = None
+    faces = None
+    shift = wanted - 2 * tolerance
     for a, b in sorted(pairs):
         if a not in solids or b not in solids:
             continue
         gap = solids[a].min_gap(solids[b], 2.0 * wanted)
-        if gap < wanted - tolerance and (worst is None or gap < worst[0]):
+        if gap < clearance - tolerance and (worst is None or gap < worst[0]):
             worst = (gap, a, b)
+        if gap < wanted - tolerance and faces is None:
+            for axis in range(3):
+                for sign in (-1.0, 1.0):
+                    v = [0.0, 0.0, 0.0]
+                    v[axis] = sign * shift
+                    moved = solids[b].translate(v)
+                    overlap = solids[a] ^ moved
+                    if overlap.volume() > tolerance * pitch * pitch:
+                        faces = (a, b, "xyz"[axis])
     if worst is not None:
         return Check("gaps", False, f"pieces {worst[1]} and {worst[2]} are only {worst[0]:.6g} mm apart, less than "
-                                    f"twice the clearance ({wanted:g} mm)")
-    return Check("gaps", True, f"all {len(pairs)} pairs of touching pieces are at least {wanted:g} mm apart")
+                                    f"the clearance ({clearance:g} mm)")
+    if faces is not None:
+        return Check("gaps", False, f"pieces {faces[0]} and {faces[1]} face each other along {faces[2]} less than "
+                                    f"twice the clearance ({wanted:g} mm) apart")
+    return Check("gaps", True, f"all {len(pairs)} pairs of neighbouring pieces face each other at least {wanted:g} mm "
+                               f"apart and come nowhere closer than {clearance:g} mm")
 
 
 def _mesh_check(folder: Path, piece: dict, origin: np.ndarray, pitch: float, clearance: float | None = None,
-                solids: dict | None = None) -> Check:
+                solids: dict | None = None, fills: np.ndarray | None = None) -> Check:
     pid = piece["id"]
     name = piece.get("files", {}).get("stl")
     if name is None:
@@ -556,7 +589,7 @@ def _mesh_check(folder: Path, piece: dict, origin: np.ndarray, pitch: float, cle
         return Check("meshes", False, f"{label}: sticks out of its voxels' box by {by:.6g} mm")
     parts.append("inside its voxels' box")
     if clearance is not None:
-        problem = _shape_problem(mesh, voxels, pitch, clearance, origin, slack, solids, pid)
+        problem = _shape_problem(mesh, voxels, pitch, clearance, origin, slack, solids, pid, fills)
         if problem is not None:
             return Check("meshes", False, f"{label}: {problem}")
         parts.append("the shape its voxels define")
@@ -595,7 +628,11 @@ def verify_directory(path: Path) -> list[Check]:
     smooth = record.raw.get("surface") == "smooth"
     exact = not smooth and 0 < record.clearance < puzzle.pitch / 2
     solids: dict = {}
-    meshes = [_mesh_check(file.parent, piece, origin, puzzle.pitch, record.clearance if exact else None, solids)
+    from ..solids.erosion import contact_fills
+
+    fills = contact_fills(puzzle.labels) if exact else {}
+    meshes = [_mesh_check(file.parent, piece, origin, puzzle.pitch, record.clearance if exact else None, solids,
+                          fills.get(piece["id"]))
               for piece in pieces]
     checks += meshes
     if exact and all(c.ok for c in meshes) and len(solids) == len(pieces):
@@ -613,16 +650,17 @@ def volumes_check(record) -> Check:
     ``verify_directory`` compares each mesh with the recorded volume; this ties the recorded volume to
     the voxel lists, so a voxel moved from one piece to another by hand no longer passes.
     """
-    from ..solids.erosion import eroded_volume
+    from ..solids.erosion import contact_fills, eroded_volume
 
     pitch, clearance = record.puzzle.pitch, record.clearance
     if not 0 < clearance < pitch / 2:
         return Check("volumes", False, f"clearance {clearance:g} mm is not between 0 and half the pitch "
                                        f"{pitch:g} mm, so the pieces have no printable shape")
     recorded = [p for p in sorted(record.pieces, key=lambda p: p["id"]) if "volume" in p]
+    fills = contact_fills(record.puzzle.labels) if record.raw.get("surface") != "smooth" else {}
     for piece in recorded:
         cells = np.asarray(piece["voxels"], dtype=np.int64)
-        expected = eroded_volume(cells, pitch, clearance)
+        expected = eroded_volume(cells, pitch, clearance, fills.get(piece["id"]))
         if abs(expected - float(piece["volume"])) > 1e-9 * max(abs(expected), 1.0):
             return Check("volumes", False, f"piece {piece['id']}: its {len(cells)} voxels give {expected:.9g} mm^3 "
                                            f"at clearance {clearance:g} mm, but puzzle.json records "

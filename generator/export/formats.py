@@ -99,14 +99,17 @@ class ExportJob:
 
 def build_per_piece(build: Callable, puzzle: "Puzzle", clearance: float, bar_factory, desc: str,
                jobs: int | None = None) -> dict:
-    """``build(cells, pitch, clearance, origin)`` for every piece (id -> result), on up to ``jobs``
+    """``build(cells, pitch, clearance, origin, fills=...)`` for every piece (id -> result), on up to ``jobs``
     processes (:func:`interlock.parallel.map_ordered`: the same results as one process), with a
     progress bar that fills when the pieces are done."""
     from ..parallel import map_ordered
+    from ..solids.erosion import contact_fills
 
     bar = bar_factory(total=puzzle.piece_count, desc=desc, unit="piece") if bar_factory else None
     pieces = list(range(1, puzzle.piece_count + 1))
-    results = map_ordered(lambda piece: build(puzzle.piece_voxels(piece), puzzle.pitch, clearance, puzzle.origin),
+    fills = contact_fills(puzzle.labels)  # issue 18: the sub-boxes that close self-contact slits
+    results = map_ordered(lambda piece: build(puzzle.piece_voxels(piece), puzzle.pitch, clearance, puzzle.origin,
+                                              fills=fills.get(piece)),
                           pieces, jobs=jobs)
     if bar is not None:
         bar.update(len(pieces))

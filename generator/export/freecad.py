@@ -33,7 +33,7 @@ from .. import __version__
 from ..errors import BadInputError, OutputError, param
 from ..puzzle import Puzzle, piece_label, piece_stem
 from ..show.palette import piece_colors
-from ..solids.erosion import eroded_boxes, region_boxes
+from ..solids.erosion import contact_fills, eroded_boxes, region_boxes
 from .scad import SmoothSurface, render_template
 
 __all__ = ["macro_source", "write_freecad_macro", "build_fcstd", "failure_detail", "macro_box_count", "freecad_command", "MISSING_FREECAD"]
@@ -109,8 +109,10 @@ def macro_source(puzzle: Puzzle, clearance: float, smooth: SmoothSurface | None 
     count = puzzle.piece_count
     colors = piece_colors(count)
     entries = []
+    fills = contact_fills(puzzle.labels) if smooth is None else {}
     for piece in range(1, count + 1):
-        boxes = eroded_boxes(puzzle.piece_voxels(piece)) if smooth is None else region_boxes(puzzle.labels, piece)
+        boxes = (eroded_boxes(puzzle.piece_voxels(piece), fills.get(piece)) if smooth is None
+                 else region_boxes(puzzle.labels, piece))
         rows = []
         for m in range(len(boxes)):
             rows.append("(" + ", ".join(_tuple(v[m]) for v in (boxes.lo_cell, boxes.lo_sign, boxes.hi_cell,

@@ -33,6 +33,7 @@ from ..puzzle import DIRECTION_VECTORS, Puzzle, piece_label, piece_stem
 from ..show.palette import piece_colors
 from ..solids.erosion import (
     ParametricBoxes,
+    contact_fills,
     eroded_boxes,
     piece_mesh,
     refined_occupancy,
@@ -128,14 +129,14 @@ class ConvexEdges:
         return int(self.axis.shape[0])
 
 
-def convex_edges(cells: np.ndarray) -> ConvexEdges:
+def convex_edges(cells: np.ndarray, fills: np.ndarray | None = None) -> ConvexEdges:
     """Every convex edge of the eroded piece, exactly and independent of the clearance.
 
     On the refined grid (:func:`interlock.solids.erosion.refined_occupancy`) a grid line is on a convex edge where
     exactly one of the four sub-boxes around it is kept; consecutive sub-boxes with the same kept quadrant
     form one run.
     """
-    return _convex_runs(*refined_occupancy(cells))
+    return _convex_runs(*refined_occupancy(cells, fills))
 
 
 def _convex_runs(kept: np.ndarray, offset: np.ndarray) -> ConvexEdges:
@@ -171,8 +172,9 @@ def _convex_runs(kept: np.ndarray, offset: np.ndarray) -> ConvexEdges:
 
 def piece_meshes(puzzle: Puzzle, clearance: float) -> dict[int, object]:
     """Eroded piece meshes in model coordinates, keyed by piece id."""
+    fills = contact_fills(puzzle.labels)
     return {
-        piece: piece_mesh(puzzle.piece_voxels(piece), puzzle.pitch, clearance, puzzle.origin)
+        piece: piece_mesh(puzzle.piece_voxels(piece), puzzle.pitch, clearance, puzzle.origin, fills.get(piece))
         for piece in range(1, puzzle.piece_count + 1)
     }
 
@@ -220,12 +222,13 @@ def _module_name(piece: int, count: int) -> str:
 
 
 def _piece_module(piece: int, count: int, cells: np.ndarray,
-                  labels: np.ndarray | None = None) -> tuple[str, str]:
-    """(module source, bounding-box expression) of one piece; with ``labels`` the smooth piece (the model cut
-    by the piece's cells eroded against the other pieces only)."""
+                  labels: np.ndarray | None = None, fills: np.ndarray | None = None) -> tuple[str, str]:
+    """(module source, bounding-box expression) of one piece (with the ``fills`` that close its self-contact
+    slits); with ``labels`` the smooth piece (the model cut by the piece's cells eroded against the other
+    pieces only)."""
     if labels is None:
-        boxes = eroded_boxes(cells)
-        edges = convex_edges(cells)
+        boxes = eroded_boxes(cells, fills)
+        edges = convex_edges(cells, fills)
     else:
         boxes = region_boxes(labels, piece)
         edges = _convex_runs(*region_occupancy(labels, piece))
@@ -273,8 +276,9 @@ def scad_source(puzzle: Puzzle, clearance: float, layout: PlateLayout | None = N
             layout = PlateLayout(placements=(), plate_size=(220.0, 220.0), gap=5.0)
     modules, bboxes = [], []
     labels = None if smooth is None else np.asarray(puzzle.labels)
+    fills = contact_fills(puzzle.labels) if smooth is None else {}
     for piece in range(1, count + 1):
-        source, bbox = _piece_module(piece, count, puzzle.piece_voxels(piece), labels)
+        source, bbox = _piece_module(piece, count, puzzle.piece_voxels(piece), labels, fills.get(piece))
         if smooth is not None:
             # the printed piece's box (at the export clearance) in grid coordinates: a plate seats it on z = 0
             bounds = np.asarray(smooth.meshes[piece].bounds, dtype=np.float64) - np.asarray(puzzle.origin, float)

@@ -21,7 +21,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
 from ..puzzle import Puzzle
-from .erosion import PolygonFace, piece_polygons, shoelace
+from .erosion import PolygonFace, contact_fills, piece_polygons, shoelace
 
 __all__ = ["piece_solid", "puzzle_solids", "shape_is_valid"]
 
@@ -100,14 +100,17 @@ def shape_is_valid(shape) -> bool:
     return bool(BRepCheck_Analyzer(getattr(shape, "wrapped", shape)).IsValid())
 
 
-def piece_solid(cells: np.ndarray, pitch: float, clearance: float, origin: ArrayLike = (0.0, 0.0, 0.0)) -> Solid:
+def piece_solid(cells: np.ndarray, pitch: float, clearance: float, origin: ArrayLike = (0.0, 0.0, 0.0),
+                fills: ArrayLike | None = None) -> Solid:
     """The eroded piece as one valid build123d Solid in model coordinates (mm).
+
+    ``fills`` (:func:`interlock.solids.erosion.contact_fills`) close the piece's self-contact slits.
 
     One closed outer shell (plus one per enclosed cavity, if the piece wraps around empty cells), one planar
     face per flat region, no internal faces. Raises ValueError when the cells are not 6-connected (the
     erosion would fall apart into several solids) or if OCCT does not accept the result as valid.
     """
-    vertices, faces = piece_polygons(cells, pitch, clearance, origin)
+    vertices, faces = piece_polygons(cells, pitch, clearance, origin, fills)
     labels = _face_components(len(vertices), faces)
     volumes = np.zeros(int(labels.max()) + 1)
     np.add.at(volumes, labels, [_signed_volume_term(vertices, f) for f in faces])
@@ -138,7 +141,8 @@ def piece_solid(cells: np.ndarray, pitch: float, clearance: float, origin: Array
 
 def puzzle_solids(puzzle: Puzzle, clearance: float) -> dict[int, Solid]:
     """Every piece of a puzzle as an eroded Solid in place, keyed by piece id 1..K."""
+    fills = contact_fills(puzzle.labels)
     return {
-        piece: piece_solid(puzzle.piece_voxels(piece), puzzle.pitch, clearance, puzzle.origin)
+        piece: piece_solid(puzzle.piece_voxels(piece), puzzle.pitch, clearance, puzzle.origin, fills.get(piece))
         for piece in range(1, puzzle.piece_count + 1)
     }

@@ -40,6 +40,8 @@ __all__ = [
     "shoelace",
     "piece_polygons",
     "piece_mesh",
+    "contact_fills",
+    "contact_slits",
 ]
 
 #: sign of the clearance offset for refined boundary index ``b % 3``.
@@ -106,8 +108,11 @@ def _as_cells(cells: ArrayLike) -> np.ndarray:
     return c
 
 
-def refined_occupancy(cells: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+def refined_occupancy(cells: ArrayLike, fills: ArrayLike | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The kept sub-boxes of one piece on its 3x-refined grid.
+
+    ``fills`` are extra sub-boxes (refined indices ``3 * cell + sub-index``, (m, 3)) that close the piece's
+    self-contact slits, from :func:`contact_fills`; None or empty gives the plain erosion.
 
     Returns ``(kept, offset)``: ``kept[r]`` is the sub-box whose refined index is ``r + offset`` (so its
     faces lie at refined boundaries ``r + offset`` and ``r + offset + 1``). The grid has one empty cell of
@@ -122,6 +127,11 @@ def refined_occupancy(cells: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     kept = occ
     for axis in range(3):
         kept = _refine_axis(kept, axis)
+    if fills is not None and len(fills):
+        f = np.asarray(fills, dtype=np.int64).reshape(-1, 3) - 3 * lo
+        if f.min() < 1 or np.any(f >= np.array(kept.shape) - 1):
+            raise ValueError("a fill sub-box lies outside the cells next to the piece")
+        kept[f[:, 0], f[:, 1], f[:, 2]] = True
     return kept, 3 * lo
 
 
@@ -172,12 +182,13 @@ def _boxes_from_grid(kept: np.ndarray) -> np.ndarray:
     return out[order]
 
 
-def eroded_boxes(cells: np.ndarray) -> ParametricBoxes:
+def eroded_boxes(cells: np.ndarray, fills: ArrayLike | None = None) -> ParametricBoxes:
     """The eroded piece as few disjoint parametric boxes (deterministic order: by low corner z, y, x).
 
-    ``cells`` is the (n, 3) integer array of ONE piece's cells; the erosion depends on the piece alone.
+    ``cells`` is the (n, 3) integer array of ONE piece's cells; the plain erosion depends on the piece
+    alone, ``fills`` (:func:`contact_fills`) add the sub-boxes that close its self-contact slits.
     """
-    kept, offset = refined_occupancy(cells)
+    kept, offset = refined_occupancy(cells, fills)
     boxes = _boxes_from_grid(kept)
     lo = boxes[:, 0] + offset
     hi = boxes[:, 1] + offset
@@ -186,9 +197,9 @@ def eroded_boxes(cells: np.ndarray) -> ParametricBoxes:
     return ParametricBoxes(lo_cell=lo_cell, lo_sign=lo_sign, hi_cell=hi_cell, hi_sign=hi_sign)
 
 
-def eroded_volume(cells: np.ndarray, pitch: float, clearance: float) -> float:
-    """The exact volume (mm^3) of the eroded piece: the sum of its disjoint box volumes."""
-    return float(eroded_boxes(cells).volumes(pitch, clearance).sum())
+def eroded_volume(cells: np.ndarray, pitch: float, clearance: float, fills: ArrayLike | None = None) -> float:
+    """The exact volume (mm^3) of the eroded piece (with ``fills``): the sum of its disjoint box volumes."""
+    return float(eroded_boxes(cells, fills).volumes(pitch, clearance).sum())
 
 
 @dataclass(frozen=True)
@@ -275,9 +286,9 @@ def shoelace(x: np.ndarray, y: np.ndarray) -> float:
     return 0.5 * float(x[:-1] @ y[1:] - x[1:] @ y[:-1] + x[-1] * y[0] - x[0] * y[-1])
 
 
-def _face_records(cells: ArrayLike) -> list[tuple[int, int, int, list[np.ndarray]]]:
+def _face_records(cells: ArrayLike, fills: ArrayLike | None = None) -> list[tuple[int, int, int, list[np.ndarray]]]:
     """Every planar face as (axis, normal, plane, loops of full unit-step 3D refined points)."""
-    kept, offset = refined_occupancy(cells)
+    kept, offset = refined_occupancy(cells, fills)
     records = []
     for axis in range(3):
         u_ax, v_ax = (axis + 1) % 3, (axis + 2) % 3
@@ -325,13 +336,13 @@ def _key(points: np.ndarray) -> np.ndarray:
     return (p[:, 0] << 42) | (p[:, 1] << 21) | p[:, 2]
 
 
-def boundary_faces(cells: ArrayLike) -> list[ParametricFace]:
+def boundary_faces(cells: ArrayLike, fills: ArrayLike | None = None) -> list[ParametricFace]:
     """The merged planar faces of the eroded piece: one face per flat 4-connected region.
 
     Loops keep their corners plus the collinear points where another face has a corner, so faces sharing an
     edge list the same vertices along it (no T-junctions). Order: axis, normal (+ then -), plane, component.
     """
-    records = _face_records(cells)
+    records = _face_records(cells, fills)
     loops = [loop for _, _, _, ls in records for loop in ls]
     if not loops:
         return []
@@ -370,7 +381,8 @@ class PolygonFace:
 
 
 def piece_polygons(
-    cells: np.ndarray, pitch: float, clearance: float, origin: ArrayLike = (0.0, 0.0, 0.0)
+    cells: np.ndarray, pitch: float, clearance: float, origin: ArrayLike = (0.0, 0.0, 0.0),
+    fills: ArrayLike | None = None,
 ) -> tuple[np.ndarray, list[PolygonFace]]:
     """The eroded piece as an indexed polygon surface in mm: ``(vertices (N, 3), faces)``.
 
@@ -379,7 +391,7 @@ def piece_polygons(
     """
     if not 0.0 < clearance < pitch / 2.0:
         raise ValueError(f"clearance {clearance} must lie strictly between 0 and pitch/2 = {pitch / 2}")
-    pfaces = boundary_faces(cells)
+    pfaces = boundary_faces(cells, fills)
     all_pts = np.concatenate([loop for f in pfaces for loop in f.loops])
     keys, inverse = np.unique(_key(all_pts), return_inverse=True)
     first = np.zeros(len(keys), dtype=np.int64)
@@ -397,7 +409,8 @@ def piece_polygons(
 
 
 def piece_mesh(
-    cells: np.ndarray, pitch: float, clearance: float, origin: ArrayLike = (0.0, 0.0, 0.0)
+    cells: np.ndarray, pitch: float, clearance: float, origin: ArrayLike = (0.0, 0.0, 0.0),
+    fills: ArrayLike | None = None,
 ) -> trimesh.Trimesh:
     """A watertight, outward-wound, manifold triangle mesh of the eroded piece in model coordinates (mm).
 
@@ -405,7 +418,7 @@ def piece_mesh(
     vertices along common edges, so the mesh has no cracks or T-junctions. A piece whose cells meet only
     along an edge or at a corner yields one body per face-connected part.
     """
-    vertices, faces = piece_polygons(cells, pitch, clearance, origin)
+    vertices, faces = piece_polygons(cells, pitch, clearance, origin, fills)
     tris = []
     for f in faces:
         u_ax, v_ax = (f.axis + 1) % 3, (f.axis + 2) % 3
@@ -469,3 +482,260 @@ def region_boxes(labels: ArrayLike, piece: int) -> ParametricBoxes:
     lo_cell, lo_sign = _split_boundary(boxes[:, 0] + offset)
     hi_cell, hi_sign = _split_boundary(boxes[:, 1] + offset)
     return ParametricBoxes(lo_cell=lo_cell, lo_sign=lo_sign, hi_cell=hi_cell, hi_sign=hi_sign)
+
+
+# --------------------------------------------------------------------------------------------------
+# self-contact slits: closing the gap where two cells of one piece meet only along an edge or at a corner
+#
+# The erosion above takes one piece alone, so where two of its cells meet only along an edge (or a corner)
+# their eroded parts come 2 * clearance apart there: a slit, open to whatever lies in the other cells around
+# that edge. ``contact_fills`` looks at the whole puzzle and closes such a slit with sub-boxes of the same
+# refined grid wherever the space is not needed for clearance from another piece:
+#
+# * a fill sub-box lies in a cell of the piece or in an empty cell (never in another piece's cell), holds no
+#   material yet, and touches no other piece's material, not even at a corner (so every point of another
+#   piece stays at least ``clearance`` away);
+# * along each axis, if the next sub-box is a ``clearance``-thick one, the one after it holds no other
+#   piece's material (so where faces face each other the gap stays at least ``2 * clearance``; a middle
+#   sub-box is ``pitch - 2 clearance > 2 clearance`` thick because the clearance is below a quarter of the
+#   pitch);
+# * a site (the four edge sub-boxes along one contact edge, or the eight corner sub-boxes around one contact
+#   vertex, plus the sub-boxes of the piece's own cells between them and the cells' cores that this closure
+#   needs) is filled only as a whole, only if the piece stays well-composed there (no two sub-boxes meeting
+#   only along an edge or at a corner, so the solid stays a 2-manifold) and only if the contact is then
+#   closed (the piece's parts in the contact's cells are face-connected).
+#
+# Sites are taken in a fixed order (edges by axis and position, then vertices; pieces in id order), each
+# seeing the fills before it, so the result is deterministic. Where the other cells around a contact belong
+# to other pieces on both sides the slit stays: any material there would come closer than the clearance to
+# one of them. The fills sit on the same parametric planes, so they hold for every clearance below pitch / 4.
+
+
+def _owner_refined(labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(owner, material) on the 3x-refined grid of ``labels`` padded by one empty cell: ``owner`` is the label
+    of the cell each sub-box lies in, ``material`` the piece whose plain erosion keeps the sub-box (0: none)."""
+    lab = np.pad(np.asarray(labels, dtype=np.int32), 1)
+    owner = lab
+    mat = lab
+    for axis in range(3):
+        owner = np.repeat(owner, 3, axis=axis)
+        g = np.moveaxis(mat, axis, 0)
+        prev = np.zeros_like(g)
+        prev[1:] = g[:-1]
+        nxt = np.zeros_like(g)
+        nxt[:-1] = g[1:]
+        out = np.stack([np.where(g == prev, g, 0), g, np.where(g == nxt, g, 0)], axis=1)
+        mat = np.moveaxis(out.reshape((3 * g.shape[0],) + g.shape[1:]), 0, axis)
+    return owner, mat
+
+
+def _face_components(block: np.ndarray) -> int:
+    """Number of face-connected components of a small boolean array."""
+    return int(ndimage.label(block)[1])
+
+
+def _contact_sites(labels: np.ndarray) -> list[tuple[int, int, tuple[int, ...], tuple[slice, ...]]]:
+    """Every self-contact as ``(kind, piece, position, cell window)`` in padded cell coordinates.
+
+    kind 0: an edge along axis ``position[0]`` where the piece holds exactly two diagonal cells of the 2 x 2
+    square; kind 1: a 2 x 2 x 2 block whose cells of the piece are not face-connected and no two of which
+    meet along an edge (a corner contact). The window is the block of cells of the contact.
+    """
+    lab = np.pad(np.asarray(labels, dtype=np.int32), 1)
+    sites = []
+    for a in range(3):
+        b, c = (a + 1) % 3, (a + 2) % 3
+        g = np.moveaxis(lab, (a, b, c), (0, 1, 2))
+        p00, p11 = g[:, :-1, :-1], g[:, 1:, 1:]
+        p10, p01 = g[:, 1:, :-1], g[:, :-1, 1:]
+        for x, y, u, v in ((p00, p11, p10, p01), (p10, p01, p00, p11)):
+            hit = (x > 0) & (x == y) & (u != x) & (v != x)
+            for i, j, k in np.argwhere(hit):
+                pos = [0, 0, 0]
+                pos[a], pos[b], pos[c] = int(i), int(j), int(k)
+                win = [slice(None)] * 3
+                win[a] = slice(pos[a], pos[a] + 1)
+                win[b] = slice(pos[b], pos[b] + 2)
+                win[c] = slice(pos[c], pos[c] + 2)
+                sites.append((0, int(x[i, j, k]), (a, *pos), tuple(win)))
+    # corner contacts: two cells of a piece at opposite corners of a 2 x 2 x 2 block, not joined within it
+    blocks = [lab[i:lab.shape[0] - 1 + i, j:lab.shape[1] - 1 + j, k:lab.shape[2] - 1 + k]
+              for i in (0, 1) for j in (0, 1) for k in (0, 1)]
+    for d in range(4):  # the four body diagonals: corner d and 7 - d
+        x, y = blocks[d], blocks[7 - d]
+        for pos in np.argwhere((x > 0) & (x == y)):
+            i, j, k = (int(t) for t in pos)
+            piece = int(x[i, j, k])
+            cube = lab[i:i + 2, j:j + 2, k:k + 2] == piece
+            if _face_components(cube) < 2:
+                continue
+            # an edge contact inside the block is handled as an edge site
+            if any((cube[:, 0, 0] & cube[:, 1, 1]).any() or (cube[:, 1, 0] & cube[:, 0, 1]).any()
+                   for cube in (cube, cube.transpose(1, 2, 0), cube.transpose(2, 0, 1))):
+                continue
+            sites.append((1, piece, (i, j, k), (slice(i, i + 2), slice(j, j + 2), slice(k, k + 2))))
+    sites.sort(key=lambda s: (s[0], s[2], s[1]))
+    return sites
+
+
+def _site_subboxes(kind: int, position: tuple[int, ...]) -> np.ndarray:
+    """Refined (padded) indices of the sub-boxes at a contact: the edge column or the corner cube."""
+    if kind == 0:
+        a, *pos = position
+        out = []
+        for db in (0, 1):
+            for dc in (0, 1):
+                r = [0, 0, 0]
+                b, c = (a + 1) % 3, (a + 2) % 3
+                r[a] = 3 * pos[a] + 1
+                r[b] = 3 * (pos[b] + db) + (2 if db == 0 else 0)
+                r[c] = 3 * (pos[c] + dc) + (2 if dc == 0 else 0)
+                out.append(r)
+        return np.array(out, dtype=np.int64)
+    base = np.array(position, dtype=np.int64)
+    return np.array([3 * (base + np.array(o)) + np.where(np.array(o) == 0, 2, 0)
+                     for o in np.ndindex(2, 2, 2)], dtype=np.int64)
+
+
+def _allowed(mat: np.ndarray, owner: np.ndarray, r: np.ndarray, piece: int) -> bool:
+    """Whether sub-box ``r`` may hold ``piece`` without coming closer than the clearance to another piece."""
+    i, j, k = (int(t) for t in r)
+    if mat[i, j, k] != 0 or owner[i, j, k] not in (0, piece):
+        return False
+    near = mat[max(i - 1, 0):i + 2, max(j - 1, 0):j + 2, max(k - 1, 0):k + 2]
+    if np.any((near != 0) & (near != piece)):
+        return False
+    for axis in range(3):
+        for step in (-1, 1):
+            nxt = list(r)
+            nxt[axis] += step
+            if nxt[axis] % 3 == 1:  # a middle sub-box: thicker than 2 * clearance
+                continue
+            far = list(r)
+            far[axis] += 2 * step
+            if not 0 <= far[axis] < mat.shape[axis]:
+                continue
+            q = mat[tuple(far)]
+            if q != 0 and q != piece:
+                return False
+    return True
+
+
+def _well_composed(m: np.ndarray) -> bool:
+    """No two occupied sub-boxes of ``m`` meet only along an edge or at a corner (nor two empty ones), so the
+    union of the occupied boxes has a 2-manifold boundary."""
+    m = m.astype(bool)
+    for a in range(3):
+        g = np.moveaxis(m, a, 0)
+        for b_ in (1, 2):
+            c_ = 3 - b_
+            h = np.moveaxis(g, (b_, c_), (1, 2))
+            x00, x11 = h[:, :-1, :-1], h[:, 1:, 1:]
+            x10, x01 = h[:, 1:, :-1], h[:, :-1, 1:]
+            if np.any((x00 == x11) & (x10 == x01) & (x00 != x10)):
+                return False
+    corners = [m[i:m.shape[0] - 1 + i, j:m.shape[1] - 1 + j, k:m.shape[2] - 1 + k]
+               for i in (0, 1) for j in (0, 1) for k in (0, 1)]
+    count = sum(c.astype(np.int8) for c in corners)
+    for d in range(4):
+        x, y = corners[d], corners[7 - d]
+        if np.any(((count == 2) & x & y) | ((count == 6) & ~x & ~y)):
+            return False
+    return True
+
+
+def _closed(mat: np.ndarray, window: tuple[slice, ...], piece: int) -> bool:
+    """Whether the piece's material within the cells of ``window`` (padded cell coordinates) is one
+    face-connected part."""
+    rw = tuple(slice(3 * s.start, 3 * s.stop) for s in window)
+    return _face_components(mat[rw] == piece) <= 1
+
+
+def _lower(r: np.ndarray) -> list[np.ndarray]:
+    """The sub-boxes of the same cell between sub-box ``r`` and the cell's core (some of its off-middle
+    sub-indices moved to the middle): each touches a subset of the cells ``r`` touches."""
+    out = []
+    off = [axis for axis in range(3) if r[axis] % 3 != 1]
+    for mask in range(1, 1 << len(off)):
+        q = r.copy()
+        for n, axis in enumerate(off):
+            if mask >> n & 1:
+                q[axis] = 3 * (q[axis] // 3) + 1
+        out.append(q)
+    return out
+
+
+def contact_slits(labels: ArrayLike, fills: dict[int, np.ndarray] | None = None) -> tuple[int, int]:
+    """``(edge, corner)``: how many self-contacts of the puzzle leave a slit (the piece's eroded parts in
+    the contact's cells are not face-connected), with the ``fills`` of :func:`contact_fills` (None: without)."""
+    labels = np.asarray(labels)
+    owner, mat = _owner_refined(labels)
+    if fills:
+        for piece, r in fills.items():
+            if len(r):
+                rr = np.asarray(r, dtype=np.int64) + 3
+                mat[rr[:, 0], rr[:, 1], rr[:, 2]] = piece
+    counts = [0, 0]
+    for kind, piece, _, window in _contact_sites(labels):
+        if not _closed(mat, window, piece):
+            counts[kind] += 1
+    return counts[0], counts[1]
+
+
+def contact_fills(labels: ArrayLike) -> dict[int, np.ndarray]:
+    """The sub-boxes that close self-contact slits, per piece (module notes above).
+
+    Parameters
+    ----------
+    labels : (X, Y, Z) int array
+        Piece id per cell (0: empty), as :attr:`interlock.puzzle.Puzzle.labels`.
+
+    Returns
+    -------
+    dict of int to (m, 3) int64 array
+        Piece id -> refined indices (``3 * cell + sub-index``, in the cells' coordinates) of the extra
+        sub-boxes, sorted; pieces without fills are left out. Pass them as ``fills`` to
+        :func:`refined_occupancy` and the functions built on it.
+    """
+    labels = np.asarray(labels)
+    key = (labels.shape, labels.dtype.str, labels.tobytes())
+    hit = _FILL_CACHE.get(key)
+    if hit is not None:
+        return hit
+    owner, mat = _owner_refined(labels)
+    base = mat.copy()
+    for kind, piece, position, window in _contact_sites(labels):
+        if _closed(mat, window, piece):
+            continue
+        chosen: list[np.ndarray] = []
+        seen: set[tuple[int, int, int]] = set()
+        for r in _site_subboxes(kind, position):
+            if not _allowed(mat, owner, r, piece):
+                continue
+            for q in [r] + (_lower(r) if owner[tuple(r)] == piece else []):
+                t = (int(q[0]), int(q[1]), int(q[2]))
+                if t not in seen and (mat[t] == piece or _allowed(mat, owner, q, piece)):
+                    seen.add(t)
+                    if mat[t] == 0:
+                        chosen.append(q)
+        if not chosen:
+            continue
+        pts = np.array(chosen)
+        lo = np.maximum(pts.min(axis=0) - 2, 0)
+        hi = np.minimum(pts.max(axis=0) + 3, mat.shape)
+        box = tuple(slice(int(a), int(b)) for a, b in zip(lo, hi))
+        before = mat[box].copy()
+        mat[pts[:, 0], pts[:, 1], pts[:, 2]] = piece
+        if not (_well_composed(mat[box] == piece) and _closed(mat, window, piece)):
+            mat[box] = before
+    result = {}
+    for piece in np.unique(mat[(mat != base)]):
+        r = np.argwhere((mat == piece) & (base != piece)) - 3
+        result[int(piece)] = r[np.lexsort((r[:, 2], r[:, 1], r[:, 0]))]
+    if len(_FILL_CACHE) >= 4:
+        _FILL_CACHE.pop(next(iter(_FILL_CACHE)))
+    _FILL_CACHE[key] = result
+    return result
+
+
+_FILL_CACHE: dict[tuple, dict[int, np.ndarray]] = {}
