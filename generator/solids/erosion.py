@@ -15,7 +15,9 @@ decomposition and its boundary faces are the same for every ``0 < clearance < pi
 The kept set is a manifold solid: inside any 2 x 2 x 2 block of sub-boxes it is a down-set of a product of
 chains (a sub-box touching fewer cells is kept whenever a neighbour touching more is), so it never pinches
 along an edge or at a vertex. Face-adjacent cells stay connected (through their face sub-boxes); cells of a
-piece that meet only along an edge or at a corner come apart by ``2 * clearance``.
+piece that meet only along an edge or at a corner come apart by ``2 * clearance`` (a self-contact slit).
+:func:`contact_fills` (notes at the end of this module) looks at the whole puzzle and gives the extra sub-boxes
+that close such slits where no other piece needs the space; every function below takes them as ``fills``.
 """
 
 from __future__ import annotations
