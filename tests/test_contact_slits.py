@@ -182,3 +182,24 @@ def test_freecad_builds_the_filled_pieces(tmp_path):
         expected = eroded_volume(puzzle.piece_voxels(piece), PITCH, 0.5, fills.get(piece))
         assert info["valid"] and info["solids"] == 1, label
         assert info["volume"] == pytest.approx(expected, rel=1e-6), label
+
+
+def test_verifier_gap_check_accepts_fills_and_catches_narrow_faces():
+    """``interlock verify``'s gap check: the closed slits pass; faces moved closer than 2c, or a piece moved
+    within c of another, fail."""
+    from interlock.core.verify import _gaps_check, _manifold
+
+    labels = CASES["edge, one other cell of another piece"][0]
+    clearance = 0.5
+    fills = contact_fills(labels)
+    meshes = {p: piece_mesh(np.argwhere(labels == p), PITCH, clearance, (0, 0, 0), fills.get(p)) for p in (1, 2)}
+    solids = {p: _manifold(m) for p, m in meshes.items()}
+    assert _gaps_check(solids, labels, clearance, PITCH).ok
+    # piece 2 sits under piece 1's cell (1, 0, 1): lift it by half a clearance, so those faces are 1.5c apart
+    lifted = {**solids, 2: solids[2].translate([0.0, 0.0, 0.5 * clearance])}
+    check = _gaps_check(lifted, labels, clearance, PITCH)
+    assert not check.ok and "face each other" in check.detail
+    # moved by 1.2c towards piece 1's cells beside it (-x and +y): only 0.8c from them
+    moved = {**solids, 2: solids[2].translate([-1.2 * clearance, 1.2 * clearance, 0.0])}
+    check = _gaps_check(moved, labels, clearance, PITCH)
+    assert not check.ok and "less than the clearance" in check.detail
