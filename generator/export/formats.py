@@ -133,10 +133,14 @@ class ExportJob:
 
 def build_per_piece(build: Callable, puzzle: "Puzzle", clearance: float, bar_factory, desc: str,
                jobs: int | None = None) -> dict:
-    """``build(cells, pitch, clearance, origin)`` for every piece (id -> result), on up to ``jobs``
+    """``build(cells, pitch, clearance, origin, fills=...)`` for every piece (id -> result), on up to ``jobs``
     processes (:func:`interlock.parallel.map_ordered`: the same results as one process), with a
     progress bar that fills when the pieces are done."""
-    return map_pieces(lambda piece: build(puzzle.piece_voxels(piece), puzzle.pitch, clearance, puzzle.origin),
+    from ..solids.erosion import contact_fills
+
+    fills = contact_fills(puzzle.labels)  # issue 18: the sub-boxes that close self-contact slits
+    return map_pieces(lambda piece: build(puzzle.piece_voxels(piece), puzzle.pitch, clearance, puzzle.origin,
+                                          fills=fills.get(piece)),
                       puzzle, bar_factory, desc, jobs)
 
 
@@ -160,8 +164,8 @@ def piece_surfaces(puzzle: "Puzzle", clearance: float, bar_factory, jobs: int | 
     ``piece_mesh``) and the polygons kept for the B-rep solids (:attr:`ExportJob.polygons`)."""
     from ..solids.erosion import piece_polygons, polygon_mesh
 
-    def surface(cells, pitch, clearance, origin):
-        polygons = piece_polygons(cells, pitch, clearance, origin)
+    def surface(cells, pitch, clearance, origin, fills=None):
+        polygons = piece_polygons(cells, pitch, clearance, origin, fills)
         return polygon_mesh(*polygons), polygons
 
     built = build_per_piece(surface, puzzle, clearance, bar_factory, "meshes", jobs)
