@@ -87,6 +87,9 @@ MODEL_SIZE = 120.0
 BUNNY = "wt_organic_bunny_closed.off"
 
 _REPO_ROOT = Path(__file__).resolve().parent.parent
+#: The line in the root BENCHMARKS.md after which it holds hand-measured sections; a full run rewrites
+#: what comes before it and keeps the line and everything after it as they are.
+HAND_MARKER = "<!-- interlock bench keeps this line and everything below it as they are (hand-measured sections) -->"
 _SHARED_MODELS = _REPO_ROOT.parent / "shared" / "models"
 _PRELOAD = ["numpy", "scipy.ndimage", "trimesh", "interlock.core.load", "interlock.core.voxelize", "interlock.core.partition",
             "interlock.core.verify", "interlock.solids.erosion", "interlock.solids.brep"]
@@ -1198,6 +1201,15 @@ def summarize(results: dict) -> dict:
     }
 
 
+def with_hand_sections(generated: str, existing: str | None) -> str:
+    """``generated`` followed by the hand-measured part of ``existing`` (from :data:`HAND_MARKER` on), so a full
+    run refreshes its own tables without dropping what was measured by hand; ``generated`` alone when
+    ``existing`` is None or has no marker."""
+    if not existing or HAND_MARKER not in existing:
+        return generated
+    return generated.rstrip("\n") + "\n\n" + existing[existing.index(HAND_MARKER):]
+
+
 def write_results(results: dict, out_dir: Path, root: bool) -> None:
     """(Re)compute the summaries and write results.json, the plot and BENCHMARKS.md into ``out_dir``; with
     ``root``, also BENCHMARKS.md and docs/benchmarks.png at the repository root."""
@@ -1214,7 +1226,10 @@ def write_results(results: dict, out_dir: Path, root: bool) -> None:
             if not note:
                 (_REPO_ROOT / "docs").mkdir(exist_ok=True)
                 shutil.copyfile(plot, _REPO_ROOT / "docs" / "benchmarks.png")
-            (_REPO_ROOT / "BENCHMARKS.md").write_text(markdown(report, None if note else "docs/benchmarks.png"))
+            root_md = _REPO_ROOT / "BENCHMARKS.md"
+            existing = root_md.read_text(encoding="utf-8") if root_md.is_file() else None
+            root_md.write_text(with_hand_sections(markdown(report, None if note else "docs/benchmarks.png"), existing),
+                               encoding="utf-8")
     except OSError as exc:
         raise OutputError(f"{out_dir}: cannot write the benchmark results: {exc.strerror or exc}") from exc
 

@@ -121,3 +121,13 @@ def test_a_case_that_outlives_its_timeout_is_recorded_not_fatal():
     rec = runner.run("puzzle", case)
     assert rec["status"] == "timeout" and rec["success"] is False
     assert "1 s" in rec["error"] or "2 s" in rec["error"]
+
+
+def test_a_full_run_keeps_the_hand_measured_sections_of_benchmarks_md():
+    existing = "# old tables\n\n" + bench.HAND_MARKER + "\n\n## By hand\n\n| a | b |\n"
+    out = bench.with_hand_sections("# new tables\n", existing)
+    assert out.startswith("# new tables\n") and "# old tables" not in out
+    assert out.endswith(bench.HAND_MARKER + "\n\n## By hand\n\n| a | b |\n")
+    assert bench.with_hand_sections("# new\n", "# no marker\n") == "# new\n"
+    assert bench.with_hand_sections("# new\n", None) == "# new\n"
+    assert bench.HAND_MARKER in (bench._REPO_ROOT / "BENCHMARKS.md").read_text()
