@@ -610,3 +610,16 @@ def test_up_y_stands_the_cow_on_its_feet(capsys, tmp_path):
     assert summary["input"]["extents_mm"][2] == pytest.approx(height, abs=1e-3)
     grid = summary["grid"]
     assert abs(grid["shape"][2] * grid["pitch"] - height) < grid["pitch"]  # z extent of the grid = its height
+
+
+def test_help_loads_no_geometry_library():
+    """``interlock --help`` (and every subcommand's) builds the parser without trimesh, manifold3d, OCP,
+    VTK or OR-Tools: they load in the stages that use them (the coupon subcommand used to pull in trimesh)."""
+    import subprocess
+    import sys
+
+    code = ("import sys\nfrom interlock.cli import build_parser\nbuild_parser()\n"
+            "heavy = [m for m in ('trimesh', 'manifold3d', 'OCP', 'build123d', 'vtk', 'pyvista', 'ortools', 'scipy')"
+            " if m in sys.modules]\nassert not heavy, heavy\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr

@@ -11,8 +11,9 @@ from conftest import one_line, run_cli
 from export_fixtures import prusa_slice
 
 from interlock.errors import BadInputError
-from interlock.export.coupon import DEFAULT_CLEARANCES, DIGITS, EMBOSS, coupon_parts, label_text, write_coupon
+from interlock.export.coupon import DEFAULT_CLEARANCES, EMBOSS, coupon_parts, label_text, write_coupon
 from interlock.solids.erosion import eroded_volume
+from interlock.solids.labels import GLYPHS
 
 PITCH = 6.0
 CHANNEL = np.array([(x, y, z) for x in range(2) for y in range(3) for z in range(2) if not (y == 1 and z == 1)])
@@ -28,7 +29,7 @@ def label_volume(text: str, face_width: float, face_depth: float) -> float:
     """Raised volume of a label: its pixel count times pixel^2 times the emboss height."""
     columns = 4 * len(text) - 1
     pixel = min(face_width / (columns + 1), face_depth / 6.0)
-    pixels = sum(row.count("#") for char in text for row in DIGITS[char])
+    pixels = sum(row.count("#") for char in text for row in GLYPHS[char])
     return pixels * pixel * pixel * EMBOSS
 
 

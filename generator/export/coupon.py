@@ -9,7 +9,7 @@ Each clearance gets a **set** of two parts made by the same exact erosion as the
 
 Bar and channel meet on three faces, each gap ``2c`` wide, exactly like two puzzle pieces. Both print as
 they lie (channel floor and bar bottom on the bed, no overhang). The clearance is embossed, in hundredths
-of a millimetre (``05`` = 0.05 mm), as 3 x 5 pixel digits on the top of the channel's front wall and on the
+of a millimetre (``05`` = 0.05 mm), as 3 x 5 pixel digits (the font of :data:`interlock.solids.labels.GLYPHS`) on the top of the channel's front wall and on the
 bar's top, so the parts of a set stay matched. Sets stand in a row along x, each bar in front (-y) of its
 channel, centred on the plate. Written as ``coupon.stl`` (every part in one file) and ``coupon.3mf`` (one
 named, coloured object per part: ``c0.05 channel``, ``c0.05 bar``, ...); colours come from the one palette.
@@ -23,19 +23,18 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import manifold3d
 import numpy as np
-import trimesh
 
 from ..errors import BadInputError, OutputError
-from ..show.palette import piece_colors_uint8
-from ..solids.erosion import piece_mesh
 from ..solids.plate import DEFAULT_MARGIN, DEFAULT_PLATE
-from .threemf import write_objects_3mf
 
-__all__ = ["DEFAULT_CLEARANCES", "DEFAULT_PITCH", "CouponPart", "coupon_parts", "write_coupon", "label_text",
-           "DIGITS"]
+if TYPE_CHECKING:  # the geometry libraries load when a coupon is made, not for the command line's --help
+    import manifold3d
+    import trimesh
+
+__all__ = ["DEFAULT_CLEARANCES", "DEFAULT_PITCH", "CouponPart", "coupon_parts", "write_coupon", "label_text"]
 
 #: Clearances (mm per face) of the default coupon.
 DEFAULT_CLEARANCES: tuple[float, ...] = (0.05, 0.1, 0.15, 0.2, 0.25, 0.3)
@@ -46,19 +45,6 @@ EMBOSS = 0.6
 #: Gap (mm) between a bar and its channel, and between neighbouring sets.
 SET_GAP = 4.0
 
-#: 3 x 5 pixel digits, rows top to bottom ("#" = raised).
-DIGITS: dict[str, tuple[str, ...]] = {
-    "0": ("###", "#.#", "#.#", "#.#", "###"),
-    "1": (".#.", "##.", ".#.", ".#.", "###"),
-    "2": ("###", "..#", "###", "#..", "###"),
-    "3": ("###", "..#", "###", "..#", "###"),
-    "4": ("#.#", "#.#", "###", "..#", "..#"),
-    "5": ("###", "#..", "###", "..#", "###"),
-    "6": ("###", "#..", "###", "#.#", "###"),
-    "7": ("###", "..#", ".#.", ".#.", ".#."),
-    "8": ("###", "#.#", "###", "#.#", "###"),
-    "9": ("###", "#.#", "###", "..#", "###"),
-}
 
 _CHANNEL = [(x, y, z) for x in range(2) for y in range(3) for z in range(2) if not (y == 1 and z == 1)]
 _BAR = [(x, 0, 0) for x in range(2)]
@@ -86,11 +72,15 @@ def label_text(clearance: float) -> str:
 
 
 def _manifold(mesh: trimesh.Trimesh) -> manifold3d.Manifold:
+    import manifold3d
+
     return manifold3d.Manifold(manifold3d.Mesh64(vert_properties=np.asarray(mesh.vertices, dtype=np.float64),
                                                  tri_verts=np.asarray(mesh.faces, dtype=np.uint64)))
 
 
 def _trimesh(solid: manifold3d.Manifold) -> trimesh.Trimesh:
+    import trimesh
+
     mesh = solid.to_mesh64()
     return trimesh.Trimesh(np.asarray(mesh.vert_properties)[:, :3], np.asarray(mesh.tri_verts, dtype=np.int64),
                            process=True)
@@ -106,9 +96,13 @@ def _embossed(mesh: trimesh.Trimesh, text: str, x0: float, x1: float, y0: float,
         raise BadInputError(f"the coupon face is too small for the label {text!r}: use a larger --pitch")
     left = (x0 + x1 - columns * pixel) / 2.0
     bottom = (y0 + y1 - 5 * pixel) / 2.0
+    import manifold3d
+
+    from ..solids.labels import GLYPHS  # the one 3 x 5 pixel font (also the engraved piece numbers)
+
     boxes = []
     for k, char in enumerate(text):
-        for row, line in enumerate(DIGITS[char]):
+        for row, line in enumerate(GLYPHS[char]):
             for col, mark in enumerate(line):
                 if mark == "#":
                     box = manifold3d.Manifold.cube((pixel, pixel, EMBOSS + 0.2))
@@ -126,6 +120,8 @@ def coupon_parts(clearances: tuple[float, ...] = DEFAULT_CLEARANCES, pitch: floa
     is not a whole number of hundredths, a pitch too small for the labels, or a row that does not fit the
     plate inside ``margin``.
     """
+    from ..solids.erosion import piece_mesh
+
     clearances = tuple(float(c) for c in clearances)
     if not clearances:
         raise BadInputError("give at least one coupon clearance, e.g. --clearances 0.05,0.1,0.15")
@@ -173,6 +169,11 @@ def write_coupon(out_dir: Path | str, clearances: tuple[float, ...] = DEFAULT_CL
     Raises :class:`BadInputError` (see :func:`coupon_parts`) and :class:`OutputError` when a file cannot be
     written.
     """
+    import trimesh
+
+    from ..show.palette import piece_colors_uint8
+    from .threemf import write_objects_3mf
+
     parts = coupon_parts(clearances, pitch, plate, margin)
     out = Path(out_dir)
     colors = piece_colors_uint8(len(clearances))
