@@ -66,11 +66,19 @@ def earlier_output(folder: Path) -> bytes:
     return (folder / "puzzle.json").read_bytes()
 
 
+def _default_interrupts() -> None:
+    """In the child: the interrupt signals at their defaults, whatever the suite inherited (a suite started
+    in the background or under nohup has SIGINT or SIGHUP ignored, and interlock keeps an ignored signal
+    ignored, as a program started under nohup should)."""
+    for number in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(number, signal.SIG_DFL)
+
+
 def cli(*argv, **kwargs) -> subprocess.Popen:
     if not INTERLOCK.exists():
         pytest.skip(f"{INTERLOCK} is not installed (pip install -e .)")
     return subprocess.Popen([str(INTERLOCK), *map(str, argv)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, **kwargs)
+                            text=True, preexec_fn=_default_interrupts, **kwargs)
 
 
 # ------------------------------------------------------------------------------------------- output folder
