@@ -93,15 +93,21 @@ class ParametricBoxes:
         return np.prod(b[:, 1] - b[:, 0], axis=1)
 
 
-def _refine_axis(g: np.ndarray, axis: int) -> np.ndarray:
-    """Triple ``g`` along ``axis``: sub-index 0 needs the cell and its low neighbour, 1 the cell, 2 the cell and its high neighbour."""
+def _triple_axis(g: np.ndarray, axis: int, combine) -> np.ndarray:
+    """Triple the boolean grid ``g`` along ``axis``: sub-index 0 is ``combine(cell, low neighbour)``, 1 the cell,
+    2 ``combine(cell, high neighbour)`` (neighbours past the grid are False)."""
     g = np.moveaxis(g, axis, 0)
     prev = np.zeros_like(g)
     prev[1:] = g[:-1]
     nxt = np.zeros_like(g)
     nxt[:-1] = g[1:]
-    out = np.stack([g & prev, g, g & nxt], axis=1).reshape((3 * g.shape[0],) + g.shape[1:])
+    out = np.stack([combine(g, prev), g, combine(g, nxt)], axis=1).reshape((3 * g.shape[0],) + g.shape[1:])
     return np.moveaxis(out, 0, axis)
+
+
+def _refine_axis(g: np.ndarray, axis: int) -> np.ndarray:
+    """Triple ``g`` along ``axis``: sub-index 0 needs the cell and its low neighbour, 1 the cell, 2 the cell and its high neighbour."""
+    return _triple_axis(g, axis, np.logical_and)
 
 
 def _as_cells(cells: ArrayLike) -> np.ndarray:
@@ -450,13 +456,7 @@ def polygon_mesh(vertices: np.ndarray, faces: list[PolygonFace]) -> trimesh.Trim
 
 def _touch_axis(g: np.ndarray, axis: int) -> np.ndarray:
     """Triple ``g`` along ``axis``: sub-index 0 touches the cell or its low neighbour, 1 the cell, 2 the cell or its high neighbour."""
-    g = np.moveaxis(g, axis, 0)
-    prev = np.zeros_like(g)
-    prev[1:] = g[:-1]
-    nxt = np.zeros_like(g)
-    nxt[:-1] = g[1:]
-    out = np.stack([g | prev, g, g | nxt], axis=1).reshape((3 * g.shape[0],) + g.shape[1:])
-    return np.moveaxis(out, 0, axis)
+    return _triple_axis(g, axis, np.logical_or)
 
 
 def region_occupancy(labels: ArrayLike, piece: int, obstacles: ArrayLike | None = None) -> tuple[np.ndarray, np.ndarray]:
