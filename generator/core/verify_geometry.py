@@ -183,17 +183,19 @@ def cells_solid(cells: np.ndarray, pitch: float, origin: Sequence[float], grow: 
 
 
 def piece_region(labels: np.ndarray, piece: int, pitch: float, origin: Sequence[float],
-                 clearance: float, unowned_material: np.ndarray | None = None) -> manifold3d.Manifold:
+                 clearance: float, unowned_material: np.ndarray | None = None,
+                 flanks: np.ndarray | None = None) -> manifold3d.Manifold:
     """``R(P)``: the piece's cells minus, grown by ``clearance``, every cell owned by another piece, every
     cell of ``unowned_material`` (owned by none but holding model material) and every unowned cell flanking an
-    edge or corner contact of two pieces (:func:`interlock.puzzle.diagonal_flank_cells`).
+    edge or corner contact of two pieces (:func:`interlock.puzzle.diagonal_flank_cells`; ``flanks`` is that mask
+    when the caller already has it).
 
     Only cells among the 26 neighbours of the piece's cells can reach it (``clearance`` is below half the
     pitch).
     """
     labels = np.asarray(labels)
     mine = labels == piece
-    others = (labels > 0) | diagonal_flank_cells(labels)
+    others = (labels > 0) | (diagonal_flank_cells(labels) if flanks is None else flanks)
     if unowned_material is not None:
         others |= unowned_material
     near = ndimage.binary_dilation(mine, structure=np.ones((3, 3, 3), dtype=bool)) & others & ~mine
@@ -402,13 +404,14 @@ def verify_smooth(record: PuzzleRecord, folder: Path) -> list[Check]:
 
     # inside model, inside cells, coverage: per piece
     unowned = unowned_material_cells(model, labels, pitch, origin)
+    flanks = diagonal_flank_cells(labels)
     outside, uncelled, unfilled = [], [], []
     worst_out = worst_cell = worst_fill = 0.0
     lost = 0.0
     region_total = 0.0
     for pid, piece in pieces.items():
         t = tol(piece.area)
-        region = piece_region(labels, pid, pitch, origin, clearance, unowned)
+        region = piece_region(labels, pid, pitch, origin, clearance, unowned, flanks)
         expected = model ^ region
         # P - (S ∩ R) holds both P - S and P - R: compute those only when it is not empty
         v_out = v_cell = 0.0

@@ -104,13 +104,15 @@ def clip_cells(solid: manifold3d.Manifold, cells: np.ndarray, pitch: float, orig
 def piece_body(solid: manifold3d.Manifold, labels: np.ndarray, piece: int, pitch: float, origin: np.ndarray,
                clearance: float, anchor: np.ndarray | None = None,
                clipped: manifold3d.Manifold | None = None,
-               unowned_material: np.ndarray | None = None) -> tuple[manifold3d.Manifold, float]:
+               unowned_material: np.ndarray | None = None,
+               flanks: np.ndarray | None = None) -> tuple[manifold3d.Manifold, float]:
     """P' of ``piece`` (module docstring) as one connected Manifold, and the volume of the fragments dropped.
 
     ``anchor`` is a point (mm) whose body is kept; None keeps the largest body. ``clipped`` is S ∩ the piece's
     cells when already known (:func:`clip_cells`). ``unowned_material`` marks the cells owned by no piece that
     hold model material (the piece is eroded against them too, as against the unowned flanks of its edge and
-    corner contacts, :func:`interlock.puzzle.diagonal_flank_cells`). Returns an empty Manifold when the piece owns
+    corner contacts, :func:`interlock.puzzle.diagonal_flank_cells`; ``flanks`` is that mask when the caller
+    already has it, for all the pieces of one labelling). Returns an empty Manifold when the piece owns
     no material.
     """
     origin = np.asarray(origin, dtype=float)
@@ -118,7 +120,7 @@ def piece_body(solid: manifold3d.Manifold, labels: np.ndarray, piece: int, pitch
     if clipped is None:
         clipped = clip_cells(solid, own, pitch, origin)
     near = ndimage.binary_dilation(own, structure=_BLOCK)
-    obstacles = (labels > 0) | diagonal_flank_cells(labels)
+    obstacles = (labels > 0) | (diagonal_flank_cells(labels) if flanks is None else flanks)
     if unowned_material is not None:
         obstacles |= unowned_material
     others = near & ~own & obstacles
@@ -247,9 +249,10 @@ def build_smooth_pieces(solid: manifold3d.Manifold, labels: np.ndarray, core: np
     if cover is not None:
         note_unowned(np.argwhere(cover & (labels == 0)))
     for round_ in range(MIN_WALL_PASSES + 1):
+        flanks = diagonal_flank_cells(labels)  # once per labelling, not once per piece
         for p in sorted(todo):
             bodies[p], fragments[p] = piece_body(solid, labels, p, pitch, origin, clearance, anchors[p], clipped[p],
-                                                 unowned)
+                                                 unowned, flanks)
             if progress is not None:
                 progress()
             if bodies[p].is_empty() or bodies[p].volume() <= 0:
