@@ -102,20 +102,28 @@ class ExportJob:
 
     @cached_property
     def solids(self) -> dict[int, Any]:
-        """The B-rep solid of every piece (built once, on first use)."""
-        from ..solids.brep import piece_solid, solid_from_polygons
+        """The B-rep solid of every piece (built once, on first use): OCP ``TopoDS_Solid`` shapes
+        (:func:`interlock.solids.brep.shape_from_polygons`; build123d objects with ``--labels``)."""
+        from ..solids.brep import shape_from_polygons
+        from ..solids.erosion import piece_polygons
 
         with self.stage("solids"):
-            if self.polygons is None:
-                solids = build_per_piece(piece_solid, self.puzzle, self.clearance, self.bar_factory, "solids",
-                                         self.jobs)
-            else:  # issue 19: from the polygons the meshes were made from
-                import numpy as np
+            import numpy as np
 
-                polygons = self.polygons
-                counts = np.bincount(np.asarray(self.puzzle.labels).ravel(), minlength=self.puzzle.piece_count + 1)
-                solids = map_pieces(lambda piece: solid_from_polygons(*polygons[piece], int(counts[piece])),
-                                    self.puzzle, self.bar_factory, "solids", self.jobs)
+            puzzle, clearance, polygons = self.puzzle, self.clearance, self.polygons
+            counts = np.bincount(np.asarray(puzzle.labels).ravel(), minlength=puzzle.piece_count + 1)
+            if polygons is None:  # extract them here (issue 19: the pipeline passes the meshes' polygons)
+                from ..solids.erosion import contact_fills
+
+                fills = contact_fills(puzzle.labels)
+
+                def shape(piece: int) -> Any:
+                    return shape_from_polygons(*piece_polygons(puzzle.piece_voxels(piece), puzzle.pitch, clearance,
+                                                               puzzle.origin, fills.get(piece)), int(counts[piece]))
+            else:
+                def shape(piece: int) -> Any:
+                    return shape_from_polygons(*polygons[piece], int(counts[piece]))
+            solids = map_pieces(shape, puzzle, self.bar_factory, "solids", self.jobs)
             if self.engravings:  # --labels (issue 20): the same boxes as the meshes, cut by OCP
                 from ..solids.labels import engrave_all, engrave_solid
 

@@ -22,6 +22,7 @@ import json
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
+from functools import lru_cache
 from importlib import resources
 from pathlib import Path
 
@@ -98,8 +99,10 @@ def render_template(name: str, values: Mapping[str, str]) -> str:
     return text
 
 
+@lru_cache(maxsize=4096)
 def coordinate_expr(cell: int, sign: int, pitch: str = "pitch", clearance: str = "clearance") -> str:
-    """``pitch*N + clearance*S`` spelled out, e.g. ``pitch*3 - clearance*1``."""
+    """``pitch*N + clearance*S`` spelled out, e.g. ``pitch*3 - clearance*1`` (cached: a big puzzle spells the
+    same few planes hundreds of thousands of times)."""
     op = "-" if sign < 0 else "+"
     return f"{pitch}*{int(cell)} {op} {clearance}*{abs(int(sign))}"
 
@@ -142,27 +145,35 @@ def convex_edges(cells: np.ndarray, fills: np.ndarray | None = None) -> ConvexEd
 
 
 def _convex_runs(kept: np.ndarray, offset: np.ndarray) -> ConvexEdges:
-    """The convex edges of a refined occupancy grid ``kept`` whose index 0 is refined index ``offset``."""
+    """The convex edges of a refined occupancy grid ``kept`` whose index 0 is refined index ``offset``.
+
+    Per axis ``a``, one pass finds the grid lines where exactly one of the four sub-boxes around is kept
+    (the only full-grid scan: the lines themselves are few), the kept quadrant is read at those lines, and
+    the runs are the maximal stretches of consecutive indices along ``a`` with the same line and quadrant.
+    """
     blocks: list[np.ndarray] = []  # (n, 7) rows (axis, start, stop, line b, line c, inward b, inward c)
     for a in range(3):
         b, c = (a + 1) % 3, (a + 2) % 3
         k = np.moveaxis(kept, (a, b, c), (0, 1, 2))
-        quads = {(qb, qc): k[:, qb:k.shape[1] - 1 + qb, qc:k.shape[2] - 1 + qc] for qb in (0, 1) for qc in (0, 1)}
-        count = sum(q.astype(np.int8) for q in quads.values())
-        for (qb, qc), q in quads.items():
-            lone = (count == 1) & q  # (na, nb-1, nc-1): the line between sub-boxes i, i+1 and j, j+1
-            pad = np.zeros((1,) + lone.shape[1:], dtype=np.int8)
-            d = np.diff(np.concatenate([pad, lone.astype(np.int8), pad], axis=0), axis=0)
-            starts = np.argwhere(d == 1)
-            stops = np.argwhere(d == -1)
-            starts = starts[np.lexsort((starts[:, 0], starts[:, 2], starts[:, 1]))]
-            stops = stops[np.lexsort((stops[:, 0], stops[:, 2], stops[:, 1]))]
-            n = len(starts)
-            blocks.append(np.column_stack([
-                np.full(n, a), starts[:, 0] + offset[a], stops[:, 0] + offset[a],
-                starts[:, 1] + 1 + offset[b], starts[:, 2] + 1 + offset[c],
-                np.full(n, 1 if qb == 1 else -1), np.full(n, 1 if qc == 1 else -1),
-            ]).astype(np.int64))
+        quads = [k[:, qb:k.shape[1] - 1 + qb, qc:k.shape[2] - 1 + qc] for qb in (0, 1) for qc in (0, 1)]
+        count = quads[0].astype(np.int8) + quads[1] + quads[2] + quads[3]
+        ia, ib, ic = np.nonzero(count == 1)  # (na, nb-1, nc-1): the line between sub-boxes i, i+1 and j, j+1
+        quadrant = np.zeros(len(ia), dtype=np.int64)
+        for n in (1, 2, 3):
+            quadrant[quads[n][ia, ib, ic]] = n
+        order = np.lexsort((ia, ic, ib, quadrant))
+        ia, ib, ic, quadrant = ia[order], ib[order], ic[order], quadrant[order]
+        # a run breaks where the line or the quadrant changes, or the index along a skips
+        breaks = np.ones(len(ia) + 1, dtype=bool)
+        if len(ia) > 1:
+            breaks[1:-1] = (np.diff(ia) != 1) | (np.diff(ib) != 0) | (np.diff(ic) != 0) | (np.diff(quadrant) != 0)
+        first = np.flatnonzero(breaks[:-1])
+        last = np.flatnonzero(breaks[1:])
+        qb, qc = quadrant[first] // 2, quadrant[first] % 2
+        blocks.append(np.column_stack([
+            np.full(len(first), a), ia[first] + offset[a], ia[last] + 1 + offset[a],
+            ib[first] + 1 + offset[b], ic[first] + 1 + offset[c], 2 * qb - 1, 2 * qc - 1,
+        ]).astype(np.int64))
     arr = np.concatenate(blocks).reshape(-1, 7)
     arr = arr[np.lexsort(arr.T[::-1])]  # rows in lexicographic order (as sorting the tuples)
     return ConvexEdges(axis=arr[:, 0], start=arr[:, 1], stop=arr[:, 2], line=arr[:, 3:5], inward=arr[:, 5:7])
@@ -208,6 +219,7 @@ def _vec(values) -> str:
     return "[" + ", ".join(_num(v) for v in values) + "]"
 
 
+@lru_cache(maxsize=4096)
 def _refined_expr(r: int) -> str:
     """A refined boundary index ``3 * cell + sign`` as ``pitch*cell + clearance*sign``."""
     cell = (int(r) + 1) // 3

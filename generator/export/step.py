@@ -26,7 +26,7 @@ from collections.abc import Mapping
 from datetime import datetime, timezone
 from pathlib import Path
 
-from build123d import Color, Compound, Solid, export_step
+from typing import Any
 
 from .. import __version__
 from ..errors import OutputError
@@ -63,13 +63,74 @@ def _file_name(name: bytes) -> bytes:
             % (name, _timestamp().encode(), tool, tool))
 
 
-def _labelled(solid: Solid, label: str, rgb: tuple[float, float, float] | None) -> Solid:
-    """A new Solid on the same shape, carrying a label and an optional colour (the input is left alone)."""
-    out = Solid(solid.wrapped)
-    out.label = label
-    if rgb is not None:
-        out.color = Color(*(float(c) for c in rgb))
-    return out
+#: One part of a STEP file: (OCP shape, name, RGB in 0..1 or None).
+_Part = tuple[Any, str | None, tuple[float, float, float] | None]
+
+
+def _occ(shape: Any) -> Any:
+    """The OCP shape of ``shape`` (an OCP ``TopoDS_Shape``, or a build123d object wrapping one)."""
+    return getattr(shape, "wrapped", shape)
+
+
+def _rgba(rgb: tuple[float, float, float]):
+    """An OCCT colour from sRGB components in 0..1, opaque (as build123d's ``Color(r, g, b)``)."""
+    from OCP.Quantity import Quantity_Color, Quantity_ColorRGBA, Quantity_TypeOfColor
+
+    return Quantity_ColorRGBA(Quantity_Color(*(float(c) for c in rgb), Quantity_TypeOfColor.Quantity_TOC_sRGB), 1.0)
+
+
+def _document(root: _Part, children: list[_Part] | None):
+    """The XCAF document of one named, coloured shape (``children`` None) or of an assembly: ``root`` names
+    the compound of the ``children``, each a named, coloured component."""
+    from OCP.TCollection import TCollection_ExtendedString
+    from OCP.TDataStd import TDataStd_Name
+    from OCP.TDF import TDF_Label
+    from OCP.TDocStd import TDocStd_Document
+    from OCP.XCAFApp import XCAFApp_Application
+    from OCP.XCAFDoc import XCAFDoc_ColorType, XCAFDoc_DocumentTool, XCAFDoc_ShapeTool
+
+    doc = TDocStd_Document(TCollection_ExtendedString("XmlOcaf"))
+    application = XCAFApp_Application.GetApplication_s()
+    application.NewDocument(TCollection_ExtendedString("MDTV-XCAF"), doc)
+    application.InitDocument(doc)
+    XCAFDoc_DocumentTool.SetLengthUnit_s(doc, 0.001)  # millimetres
+    shapes = XCAFDoc_DocumentTool.ShapeTool_s(doc.Main())
+    color_tool = XCAFDoc_DocumentTool.ColorTool_s(doc.Main())
+    shapes.SetAutoNaming_s(True)
+
+    def describe(label, name: str | None, rgb) -> None:
+        referred = TDF_Label()
+        if not XCAFDoc_ShapeTool.IsReference_s(label) or not XCAFDoc_ShapeTool.GetReferredShape_s(label, referred) \
+                or referred.IsNull():
+            referred = None
+        if name:
+            TDataStd_Name.Set_s(label, TCollection_ExtendedString(name))
+            if referred is not None:
+                TDataStd_Name.Set_s(referred, TCollection_ExtendedString(name))
+        if rgb is not None:
+            color = _rgba(rgb)
+            color_tool.SetColor(label, color, XCAFDoc_ColorType.XCAFDoc_ColorGen)
+            if referred is not None:
+                color_tool.SetColor(referred, color, XCAFDoc_ColorType.XCAFDoc_ColorGen)
+
+    shape, name, rgb = root
+    if children is not None:
+        from OCP.BRep import BRep_Builder
+        from OCP.TopoDS import TopoDS_Compound
+
+        builder = BRep_Builder()
+        shape = TopoDS_Compound()
+        builder.MakeCompound(shape)
+        for child, _, _ in children:
+            builder.Add(shape, child)
+    top = shapes.AddShape(shape, False)
+    describe(top, name, rgb)
+    for child, child_name, child_rgb in children or ():
+        component = shapes.AddComponent(top, child)
+        if not component.IsNull():
+            describe(component, child_name, child_rgb)
+    shapes.UpdateAssemblies()
+    return doc
 
 
 #: OCCT numbers assembly occurrences with a counter that lives as long as the process (and wraps the
@@ -77,11 +138,50 @@ def _labelled(solid: Solid, label: str, rgb: tuple[float, float, float] | None) 
 _NAUO = re.compile(rb"NEXT_ASSEMBLY_USAGE_OCCURRENCE\('\d+'(.*?)\);", re.DOTALL)
 
 
-def _step_bytes(shape) -> bytes:
-    """The STEP text of a shape or assembly, the same bytes for the same input in any process."""
+def _occ_step(root: _Part, children: list[_Part] | None) -> bytes:
+    """OCCT's STEP text (AP214, millimetres, no p-curves) of :func:`_document`, as it leaves the writer."""
+    from OCP.APIHeaderSection import APIHeaderSection_MakeHeader
+    from OCP.IFSelect import IFSelect_ReturnStatus
+    from OCP.Interface import Interface_Static
+    from OCP.Message import Message, Message_Gravity
+    from OCP.STEPCAFControl import STEPCAFControl_Controller, STEPCAFControl_Writer
+    from OCP.STEPControl import STEPControl_Controller, STEPControl_StepModelType
+    from OCP.TCollection import TCollection_HAsciiString
+    from OCP.XSControl import XSControl_WorkSession
+
+    doc = _document(root, children)
+    for printer in Message.DefaultMessenger_s().Printers():  # OCCT's console chatter: failures only
+        printer.SetTraceLevel(Message_Gravity.Message_Fail)
+    writer = STEPCAFControl_Writer(XSControl_WorkSession(), False)
+    writer.SetColorMode(True)
+    writer.SetLayerMode(True)
+    writer.SetNameMode(True)
+    header = APIHeaderSection_MakeHeader(writer.Writer().Model())
+    if not header.IsDone():
+        header = APIHeaderSection_MakeHeader(0)
+        header.Apply(writer.Writer().Model())
+    if root[1]:
+        header.SetName(TCollection_HAsciiString(root[1]))
+    header.SetTimeStamp(TCollection_HAsciiString(_TIMESTAMP))
+    STEPCAFControl_Controller.Init_s()
+    STEPControl_Controller.Init_s()
+    Interface_Static.SetIVal_s("write.surfacecurve.mode", 0)  # planar faces: no p-curves (module notes)
+    Interface_Static.SetIVal_s("write.precision.mode", 0)  # the average tolerance of the shape
+    writer.Transfer(doc, STEPControl_StepModelType.STEPControl_AsIs)
     buf = io.BytesIO()
-    export_step(shape, buf, write_pcurves=False, timestamp=_TIMESTAMP)
-    data = _FILE_NAME.sub(lambda m: _file_name(m.group(1)), buf.getvalue(), count=1)
+    if writer.WriteStream(buf) != IFSelect_ReturnStatus.IFSelect_RetDone:
+        raise OutputError("the STEP writer failed")
+    return buf.getvalue()
+
+
+def _step_bytes(shape, label: str | None = None, rgb: tuple[float, float, float] | None = None,
+                children: list[_Part] | None = None) -> bytes:
+    """The STEP text of a shape (OCP, or a build123d object) named ``label`` and coloured ``rgb``, or of an
+    assembly of ``children`` ``(shape, name, rgb)`` named ``label``: the same bytes for the same input in any
+    process."""
+    data = _occ_step((_occ(shape) if shape is not None else None, label, rgb),
+                     None if children is None else [(_occ(s), n, c) for s, n, c in children])
+    data = _FILE_NAME.sub(lambda m: _file_name(m.group(1)), data, count=1)
     counter = iter(range(1, 1 << 31))
 
     def renumber(m: re.Match) -> bytes:
@@ -142,10 +242,6 @@ def _canonical_styles(text: bytes) -> bytes:
     return text[:begin] + b"".join(out) + text[end:]
 
 
-def _write(shape, path: Path) -> None:
-    _write_data(_step_bytes(shape), path)
-
-
 def _write_data(data: bytes, path: Path) -> None:
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -154,26 +250,24 @@ def _write_data(data: bytes, path: Path) -> None:
         raise OutputError(f"cannot write {path}: {err.strerror or err}") from err
 
 
-def _piece_shape(solids: Mapping[int, Solid], piece: int, key: int,
-                 colors: Mapping[int, tuple[float, float, float]] | None = None) -> Solid:
-    count = max(solids)
-    rgb = colors[piece] if colors and piece in colors else default_piece_colors(count)[piece]
-    return _labelled(solids[piece], piece_label(piece, count, key), rgb)
-
-
-def _assembly_shape(solids: Mapping[int, Solid], key: int,
-                    colors: Mapping[int, tuple[float, float, float]] | None) -> Compound:
-    count = max(solids) if solids else 0
-    palette = dict(default_piece_colors(count))
+def _palette(solids: Mapping[int, Any], colors: Mapping[int, tuple[float, float, float]] | None) -> dict:
+    palette = dict(default_piece_colors(max(solids) if solids else 0))
     if colors:
         palette.update(colors)
-    children = [_labelled(solids[p], piece_label(p, count, key), palette.get(p)) for p in sorted(solids)]
-    assembly = Compound(children=children)
-    assembly.label = "interlock puzzle"
-    return assembly
+    return palette
 
 
-def write_steps(solids: Mapping[int, Solid], out_dir: Path, key: int, assembly: Path | None = None,
+def _piece_bytes(solids: Mapping[int, Any], piece: int, key: int, palette: Mapping) -> bytes:
+    return _step_bytes(solids[piece], piece_label(piece, max(solids), key), palette.get(piece))
+
+
+def _assembly_bytes(solids: Mapping[int, Any], key: int, palette: Mapping) -> bytes:
+    count = max(solids) if solids else 0
+    children = [(solids[p], piece_label(p, count, key), palette.get(p)) for p in sorted(solids)]
+    return _step_bytes(None, "interlock puzzle", None, children)
+
+
+def write_steps(solids: Mapping[int, Any], out_dir: Path, key: int, assembly: Path | None = None,
                 colors: Mapping[int, tuple[float, float, float]] | None = None,
                 jobs: int | None = None) -> tuple[dict[int, Path], Path | None]:
     """Write the piece files (as :func:`write_piece_steps`) and, when ``assembly`` is a path, the
@@ -191,8 +285,10 @@ def write_steps(solids: Mapping[int, Solid], out_dir: Path, key: int, assembly: 
     pieces = sorted(solids)
     items: list[int] = ([0] if assembly is not None else []) + pieces  # 0: the assembly, the longest item first
 
+    palette = _palette(solids, colors)
+
     def step_text(item: int) -> bytes:
-        return _step_bytes(_assembly_shape(solids, key, colors) if item == 0 else _piece_shape(solids, item, key, colors))
+        return _assembly_bytes(solids, key, palette) if item == 0 else _piece_bytes(solids, item, key, palette)
 
     texts = map_ordered(step_text, items, jobs=jobs, chunks_per_job=8)
     paths: dict[int, Path] = {}
@@ -205,7 +301,7 @@ def write_steps(solids: Mapping[int, Solid], out_dir: Path, key: int, assembly: 
     return paths, (Path(assembly) if assembly is not None else None)
 
 
-def write_piece_steps(solids: Mapping[int, Solid], out_dir: Path, key: int, jobs: int | None = None,
+def write_piece_steps(solids: Mapping[int, Any], out_dir: Path, key: int, jobs: int | None = None,
                       colors: Mapping[int, tuple[float, float, float]] | None = None) -> dict[int, Path]:
     """Write ``out_dir/pieces/piece-NN.step``, one named solid per file, in model coordinates (``colors`` as
     in :func:`write_steps`). Returns id -> path."""
@@ -213,7 +309,7 @@ def write_piece_steps(solids: Mapping[int, Solid], out_dir: Path, key: int, jobs
 
 
 def write_assembly_step(
-    solids: Mapping[int, Solid],
+    solids: Mapping[int, Any],
     path: Path,
     key: int,
     colors: Mapping[int, tuple[float, float, float]] | None = None,
@@ -223,5 +319,5 @@ def write_assembly_step(
     ``colors`` maps piece id -> RGB in 0..1 (default: :func:`default_piece_colors`).
     """
     path = Path(path)
-    _write(_assembly_shape(solids, key, colors), path)
+    _write_data(_assembly_bytes(solids, key, _palette(solids, colors)), path)
     return path

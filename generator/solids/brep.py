@@ -9,25 +9,53 @@ Cost (issue 19, 100-piece cube 25^3): OCCT's ``BRepCheck_Analyzer`` took more th
 (about 85 ms a piece), so a built solid is checked on its integer polygon loops instead
 (:func:`_closed_surface_error`: every edge run once in each direction), and :func:`solid_from_polygons`
 takes the polygons the piece's mesh was made from, so the pipeline extracts them once per piece.
+Importing build123d costs about 5 s of CPU (it loads far more than OCP), so this module builds and returns
+plain OCP shapes (:func:`shape_from_polygons`, used by the export job and the STEP writer) and imports
+build123d only in the functions that promise a build123d ``Solid`` (:func:`solid_from_polygons`,
+:func:`piece_solid`, :func:`puzzle_solids`). OCP shapes do not pickle by themselves, so this module
+registers the same reduction build123d registers when it is imported (OCCT's binary shape format,
+lossless), for solids built in worker processes (:mod:`interlock.parallel`).
 """
 
 from __future__ import annotations
 
+import copyreg
+import io
+from typing import TYPE_CHECKING
+
 import numpy as np
-from build123d import Solid
 from numpy.typing import ArrayLike
+from OCP.BinTools import BinTools
 from OCP.BRep import BRep_Builder
 from OCP.BRepBuilderAPI import BRepBuilderAPI_MakeEdge, BRepBuilderAPI_MakeFace, BRepBuilderAPI_MakeVertex
 from OCP.BRepCheck import BRepCheck_Analyzer
 from OCP.gp import gp_Dir, gp_Pln, gp_Pnt
-from OCP.TopoDS import TopoDS_Shell, TopoDS_Solid, TopoDS_Wire
+from OCP.TopoDS import TopoDS, TopoDS_Shape, TopoDS_Shell, TopoDS_Solid, TopoDS_Wire
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
 from ..puzzle import Puzzle
 from .erosion import PolygonFace, contact_fills, piece_polygons, shoelace
 
-__all__ = ["piece_solid", "puzzle_solids", "shape_is_valid", "solid_from_polygons"]
+if TYPE_CHECKING:
+    from build123d import Solid
+
+__all__ = ["piece_solid", "puzzle_solids", "shape_from_polygons", "shape_is_valid", "solid_from_polygons"]
+
+
+def _solid_from_bytes(data: bytes) -> TopoDS_Solid:
+    shape = TopoDS_Shape()
+    BinTools.Read_s(shape, io.BytesIO(data))
+    return TopoDS.Solid(shape)
+
+
+def _reduce_solid(solid: TopoDS_Solid) -> tuple:
+    buffer = io.BytesIO()
+    BinTools.Write_s(solid, buffer)
+    return _solid_from_bytes, (buffer.getvalue(),)
+
+
+copyreg.pickle(TopoDS_Solid, _reduce_solid)  # solids come back from worker processes
 
 
 def _face_components(n_vertices: int, faces: list[PolygonFace]) -> np.ndarray:
@@ -136,9 +164,10 @@ def _closed_surface_error(faces: list[PolygonFace]) -> str | None:
     return None
 
 
-def solid_from_polygons(vertices: np.ndarray, faces: list[PolygonFace], cell_count: int) -> Solid:
-    """The B-rep solid of the indexed polygon surface ``(vertices, faces)`` of :func:`piece_polygons` for a
-    piece of ``cell_count`` cells (the count only words the errors); see :func:`piece_solid`.
+def shape_from_polygons(vertices: np.ndarray, faces: list[PolygonFace], cell_count: int) -> TopoDS_Solid:
+    """The B-rep solid (an OCP ``TopoDS_Solid``) of the indexed polygon surface ``(vertices, faces)`` of
+    :func:`piece_polygons` for a piece of ``cell_count`` cells (the count only words the errors); see
+    :func:`piece_solid`.
 
     Built from the same polygons as the piece's mesh, so a caller that has both shares one extraction.
     Raises ValueError when the surface falls apart into several solids (cells not 6-connected) or is not a
@@ -172,7 +201,14 @@ def solid_from_polygons(vertices: np.ndarray, faces: list[PolygonFace], cell_cou
     # counter-clockwise seen from outside (cavity faces face into the cavity), so OCCT's OrientClosedSolid
     # (a point classification per solid, a fifth of the stage) has nothing to turn; the tests check the
     # volume and BRepCheck's verdict, cavities included
-    return Solid(solid)
+    return solid
+
+
+def solid_from_polygons(vertices: np.ndarray, faces: list[PolygonFace], cell_count: int) -> Solid:
+    """:func:`shape_from_polygons` as a build123d ``Solid`` (same errors)."""
+    from build123d import Solid
+
+    return Solid(shape_from_polygons(vertices, faces, cell_count))
 
 
 def piece_solid(cells: np.ndarray, pitch: float, clearance: float, origin: ArrayLike = (0.0, 0.0, 0.0),

@@ -430,7 +430,8 @@ def engrave_mesh(mesh, engraving: Engraving | None, pitch: float, clearance: flo
 
 
 def engrave_solid(solid, engraving: Engraving | None, pitch: float, clearance: float, origin: ArrayLike):
-    """A build123d ``Solid`` with the engraving cut out (OCP Boolean cut, coplanar faces unified).
+    """A build123d ``Solid`` with the engraving cut out of ``solid`` (an OCP shape or a build123d object; OCP
+    Boolean cut, coplanar faces unified).
 
     Returns the solid itself when ``engraving`` is None.
 
@@ -453,7 +454,7 @@ def engrave_solid(solid, engraving: Engraving | None, pitch: float, clearance: f
     from OCP.TopoDS import TopoDS
 
     arguments, tools = List_TopoDS_Shape(), List_TopoDS_Shape()
-    arguments.Append(solid.wrapped)
+    arguments.Append(getattr(solid, "wrapped", solid))
     for lo, hi in engraving.boxes(pitch, clearance, origin):
         tools.Append(BRepPrimAPI_MakeBox(gp_Pnt(*(float(t) for t in lo)), gp_Pnt(*(float(t) for t in hi))).Shape())
     cut = BRepAlgoAPI_Cut()
