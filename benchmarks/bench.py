@@ -19,6 +19,12 @@ that peak memory (``ru_maxrss`` of the child) and failures are per case, and a p
     inset box per voxel (one boolean at a time, and one multi-argument fuse). The baselines live here only.
 ``verification``
     Verification cost against partition cost, from every case that produced a puzzle.
+``whole_run``
+    The whole ``interlock make`` as a user runs it, started as a child process twice per case: with the
+    default formats and pictures, and with ``--formats stl --no-render`` (the yardstick: the partition and
+    the meshes alone). Wall time, CPU seconds of the child (its ``rusage``, its worker processes
+    included), the summary's stage timings and the two ratios (issue 19: at most 3x). ``interlock bench
+    --only whole-run`` runs this section alone.
 
 Every puzzle case records the fields of :data:`CASE_FIELDS`; times are in seconds, medians of
 :data:`REPEATS` runs when the first run is under :data:`SHORT_SECONDS`. ``run_bench`` writes
@@ -91,6 +97,13 @@ _REPO_ROOT = Path(__file__).resolve().parent.parent
 #: what comes before it and keeps the line and everything after it as they are.
 HAND_MARKER = "<!-- interlock bench keeps this line and everything below it as they are (hand-measured sections) -->"
 _SHARED_MODELS = _REPO_ROOT.parent / "shared" / "models"
+#: The suite's sections, in the order they run (``interlock bench --only NAME`` runs one of them).
+SECTIONS: tuple[str, ...] = ("song", "records", "corpus", "scaling", "cad", "whole-run")
+#: The whole-run yardstick: the same make with only the meshes written and no pictures.
+WHOLE_RUN_YARDSTICK: tuple[str, ...] = ("--formats", "stl", "--no-render")
+#: The issue-19 goal for the whole run: a default make costs at most this many times the yardstick.
+WHOLE_RUN_GOAL = 3.0
+COW = "wt_organic_spot_cow.obj"
 _PRELOAD = ["numpy", "scipy.ndimage", "trimesh", "interlock.core.load", "interlock.core.voxelize", "interlock.core.partition",
             "interlock.core.verify", "interlock.solids.erosion", "interlock.solids.brep"]
 
@@ -490,8 +503,68 @@ def _cad_baseline_job(case: Case) -> dict:
     return rec
 
 
+def _children_cpu() -> float:
+    """User + system CPU seconds of this process's finished (waited-for) children, their children included."""
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
+def _make_once(model: str, args: list[str], out: Path, timeout: float) -> dict:
+    """One ``interlock make`` in a child process: wall and CPU seconds, exit code, stage timings, files."""
+    import subprocess
+
+    command = [sys.executable, "-m", "interlock", "make", model, *args, "--out", str(out), "--force", "--json"]
+    cpu, started = _children_cpu(), time.perf_counter()
+    done = subprocess.run(command, capture_output=True, text=True, timeout=timeout, check=False)
+    run = {"wall_seconds": time.perf_counter() - started, "cpu_seconds": _children_cpu() - cpu,
+           "exit_code": done.returncode, "args": args}
+    if done.returncode != 0:
+        run["error"] = (done.stderr.strip().splitlines() or ["(no message)"])[-1][:300]
+        return run
+    summary = json.loads(done.stdout)
+    run["timings"] = {k: round(float(v), 3) for k, v in summary.get("timings", {}).items()}
+    run["files"] = len(summary.get("files", []))
+    run["images"] = len(summary.get("images", []))
+    run["verified"] = all(c.get("ok") for c in summary.get("verification", []))
+    return run
+
+
+def _whole_run_job(case: Case) -> dict:
+    """A whole-run case: ``interlock make`` as a child process, the yardstick first, then the default run."""
+    rec = _base_record(case)
+    rec["times"] = {}
+    args = [str(a) for a in case.extra["make_args"]]
+    with tempfile.TemporaryDirectory(prefix="interlock-whole-run-") as scratch:
+        model = case.model
+        if model == "cube":  # a solid block of cube mm (the grid's pitch is cube / --voxels)
+            import trimesh
+
+            model = str(Path(scratch) / "cube.stl")
+            trimesh.creation.box(extents=(float(case.size),) * 3).export(model)
+        budget = max(case.timeout / 2.0 - 5.0, 10.0)
+        runs = {}
+        for mode, extra in (("yardstick", list(WHOLE_RUN_YARDSTICK)), ("default", [])):
+            try:
+                runs[mode] = _make_once(model, args + extra, Path(scratch) / mode, budget)
+            except Exception as exc:  # a timeout or unreadable output: recorded, the case goes on
+                runs[mode] = {"error": _one_line(exc), "exit_code": None, "args": args + extra}
+    rec["whole_run"] = runs
+    ok = all(r.get("exit_code") == 0 for r in runs.values())
+    rec["status"] = "ok" if ok else "error"
+    rec["success"] = ok and all(r.get("verified") for r in runs.values())
+    rec["error"] = None if ok else next(r.get("error") for r in runs.values() if r.get("exit_code") != 0)
+    if ok:
+        low, high = runs["yardstick"], runs["default"]
+        rec["ratio_wall"] = high["wall_seconds"] / low["wall_seconds"] if low["wall_seconds"] > 0 else None
+        rec["ratio_cpu"] = high["cpu_seconds"] / low["cpu_seconds"] if low["cpu_seconds"] > 0 else None
+        rec["pieces_reached"] = case.pieces
+    rec["wall_seconds"] = sum(r.get("wall_seconds") or 0.0 for r in runs.values())
+    return rec
+
+
 _JOBS: dict[str, Callable[[Case], dict]] = {"puzzle": _puzzle_job, "records": _records_job,
-                                            "cad_ours": _cad_ours_job, "cad_baseline": _cad_baseline_job}
+                                            "cad_ours": _cad_ours_job, "cad_baseline": _cad_baseline_job,
+                                            "whole_run": _whole_run_job}
 
 
 def run_case(job: str, case: Case) -> dict:
@@ -605,6 +678,7 @@ class _Plan:
     cad: Case
     cad_subset_note: str
     notes: list[str]
+    whole_run: list[Case] = field(default_factory=list)
 
 
 def _shared(name: str) -> Path | None:
@@ -634,9 +708,11 @@ def _plan(quick: bool) -> _Plan:
                          extra={"series": "pieces"}) for k in (4, 6, 8)]
         cad = Case("cad", "cube 8^3", "cube", pieces=6, cube=8, time_limit=30, timeout=90,
                    extra={"baseline_sets": [["sequential", 8, 6, [1]], ["multi", 8, 6, [1]]], "baseline_timeout": 90})
+        whole = [Case("whole_run", "cube 8^3 (quick)", "cube", pieces=6, size=16.0, timeout=240,
+                      extra={"make_args": ["--voxels", 8, "--pieces", 6]})]
         for case in [*song, *records, *corpus, *scaling, cad]:
             case.repeat = False  # a smoke run: every stage once
-        return _Plan(song, records, corpus, scaling, cad, "piece 1", notes)
+        return _Plan(song, records, corpus, scaling, cad, "piece 1", notes, whole)
 
     song = []
     for model, target, k, minutes in SONG_TABLE1:
@@ -672,8 +748,18 @@ def _plan(quick: bool) -> _Plan:
     cad = Case("cad", "cube 22^3", "cube", pieces=10, cube=22, time_limit=120, timeout=600,
                extra={"baseline_sets": [["multi", 22, 10, [1, 2]], ["sequential", 9, 10, [1]],
                                         ["sequential", 12, 10, [1, 2]]], "baseline_timeout": 900})
+    whole = [Case("whole_run", "cube 25^3 (50 mm)", "cube", pieces=100, size=50.0, timeout=900,
+                  extra={"make_args": ["--voxels", 25, "--pieces", 100]})]
+    for name, label, size, voxels, pieces in ((BUNNY, "bunny 30 voxels", 150.0, 30, 75),
+                                              (COW, "cow 12 voxels (held-out size)", 120.0, 12, 8)):
+        path = _shared(name)
+        if path is None:
+            notes.append(f"whole-run case {label} K={pieces} skipped: {name} is absent from {_SHARED_MODELS}")
+            continue
+        whole.append(Case("whole_run", label, str(path), pieces=pieces, size=size, voxels=voxels, timeout=900,
+                          extra={"make_args": ["--size", size, "--voxels", voxels, "--pieces", pieces]}))
     return _Plan(song, records, corpus, scaling, cad, "(b) on pieces 1-2 of the CAD puzzle, (a) on pieces of "
-                 "9^3 and 12^3 K=10 puzzles", notes)
+                 "9^3 and 12^3 K=10 puzzles", notes, whole)
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -943,6 +1029,8 @@ def markdown(results: dict, image: str | None) -> str:
         out.append(f"- Note: {note}")
     if results["notes"]:
         out.append("")
+    if results.get("only") == "whole-run":  # interlock bench --only whole-run: that table alone
+        return "\n".join(out + _whole_run_markdown(cases)).rstrip() + "\n"
     if image:
         out += [f"![partition time against voxels and pieces]({image})", ""]
 
@@ -1064,11 +1152,47 @@ def markdown(results: dict, image: str | None) -> str:
         rows.append([f"{r['label']} K={r['pieces_asked']}"] + [_fmt(r["times"].get(s)) for s in stage_cols]
                     + [_fmt(r.get("peak_rss_mb"))])
     out += _table(["case"] + stage_cols + ["peak MB"], rows)
+    out += _whole_run_markdown(cases)
     return "\n".join(out).rstrip() + "\n"
 
 
+#: The stage columns of the whole-run table (the summary's timing names), in pipeline order.
+WHOLE_RUN_STAGES: tuple[str, ...] = ("partition", "verify", "solids", "export stl", "export step", "export 3mf",
+                                     "export scad", "export freecad", "render")
+
+
+def _whole_run_markdown(cases: list[dict]) -> list[str]:
+    """The "Whole run" section: per case, both runs' wall and CPU seconds, stage times and the ratios."""
+    whole = [c for c in cases if c["kind"] == "whole_run"]
+    if not whole:
+        return []
+    out = ["## 7. Whole run: default `interlock make` against `" + " ".join(WHOLE_RUN_YARDSTICK) + "`", "",
+           "Each case runs `interlock make` as a child process twice, the yardstick (`"
+           + " ".join(WHOLE_RUN_YARDSTICK) + "`: the partition and the meshes) first, then the default run (every "
+           "default format and picture). *CPU s* is the child's user + system time, its worker processes included "
+           f"(`RUSAGE_CHILDREN`); *other* is wall time outside the timed stages (start-up, imports, report). Goal "
+           f"(issue 19): default at most {WHOLE_RUN_GOAL:g}x the yardstick, in wall and in CPU time.", ""]
+    rows = []
+    for r in whole:
+        if r["status"] != "ok":
+            rows.append([r["label"], _fmt(r.get("pieces_asked")), "–", r["status"], "–", "–"]
+                        + ["–"] * (len(WHOLE_RUN_STAGES) + 1) + [(r.get("error") or "")[:80]])
+            continue
+        for mode in ("yardstick", "default"):
+            run = r["whole_run"][mode]
+            timings = run.get("timings") or {}
+            other = run["wall_seconds"] - sum(v for k, v in timings.items())
+            ratio = (f"{_fmt(r['ratio_wall'])} / {_fmt(r['ratio_cpu'])}" if mode == "default" else "1")
+            rows.append([r["label"], _fmt(r.get("pieces_asked")), mode, _fmt(run["wall_seconds"]),
+                         _fmt(run["cpu_seconds"]), ratio]
+                        + [_fmt(timings.get(s)) for s in WHOLE_RUN_STAGES] + [_fmt(other), ""])
+    out += _table(["case", "K", "run", "wall s", "CPU s", "x yardstick (wall / CPU)"]
+                  + [f"{s} s" for s in WHOLE_RUN_STAGES] + ["other s", "failure"], rows)
+    return out
+
+
 def _environment() -> dict:
-    import build123d
+    from importlib import metadata
 
     cpu = platform.processor() or platform.machine()
     try:
@@ -1088,21 +1212,32 @@ def _environment() -> dict:
         partition_sha = None
     return {"cpu": cpu, "cpus": os.cpu_count(), "memory_gb": memory, "python": platform.python_version(),
             "partition_sha256": partition_sha,
-            "numpy": np.__version__, "build123d": getattr(build123d, "__version__", "?"),
+            "numpy": np.__version__, "build123d": _version_of(metadata, "build123d"),
             "platform": platform.platform(terse=True)}
+
+
+def _version_of(metadata, name: str) -> str:
+    try:
+        return metadata.version(name)
+    except metadata.PackageNotFoundError:
+        return "?"
 
 
 # ----------------------------------------------------------------------------------------------------------
 # entry point
 
 
-def run_bench(quick: bool, out_dir: Path) -> int:
+def run_bench(quick: bool, out_dir: Path, only: str | None = None) -> int:
     """Run the suite (``quick``: one small case of each kind, under a minute) and write the results.
 
     Writes ``out_dir/results.json``, ``out_dir/BENCHMARKS.md`` and ``out_dir/benchmarks.png``; the full suite
-    also writes ``BENCHMARKS.md`` and ``docs/benchmarks.png`` at the repository root. Returns 0, or 1 when a
-    generated puzzle failed verification.
+    also writes ``BENCHMARKS.md`` and ``docs/benchmarks.png`` at the repository root. ``only`` (one of
+    :data:`SECTIONS`, e.g. ``"whole-run"``) runs that section alone and writes only into ``out_dir`` (the root
+    files hold a full run). Returns 0, or 1 when a generated puzzle failed verification or a whole run failed.
+    Raises BadInputError for an unknown section.
     """
+    if only is not None and only not in SECTIONS:
+        raise BadInputError(f"--only {only!r}: not a section; use one of {', '.join(SECTIONS)}")
     out_dir = Path(out_dir)
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -1113,7 +1248,9 @@ def run_bench(quick: bool, out_dir: Path) -> int:
     plan = _plan(quick)
     runner = _Runner()
     cases: list[dict] = []
-    print(f"interlock bench{' --quick' if quick else ''}: results go to {out_dir}", flush=True)
+    wanted = set(SECTIONS) if only is None else {only}
+    print(f"interlock bench{' --quick' if quick else ''}{f' --only {only}' if only else ''}: results go to {out_dir}",
+          flush=True)
     for note in plan.notes:
         print(f"  note: {note}", flush=True)
 
@@ -1139,11 +1276,60 @@ def run_bench(quick: bool, out_dir: Path) -> int:
             done.append(rec)
         return done
 
-    cases += section("Song 2012 Table 1", plan.song)
-    cases += section("records on small cubes", plan.records, job="records")
-    cases += section("corpus", plan.corpus)
-    cases += section("scaling", plan.scaling)
+    if "song" in wanted:
+        cases += section("Song 2012 Table 1", plan.song)
+    if "records" in wanted:
+        cases += section("records on small cubes", plan.records, job="records")
+    if "corpus" in wanted:
+        cases += section("corpus", plan.corpus)
+    if "scaling" in wanted:
+        cases += section("scaling", plan.scaling)
+    if "cad" in wanted:
+        cases += _cad_section(runner, plan)
+    if "whole-run" in wanted:
+        print(f"== whole run: interlock make, default against {' '.join(WHOLE_RUN_YARDSTICK)} "
+              f"({len(plan.whole_run)} cases)", flush=True)
+        for n, case in enumerate(plan.whole_run, 1):
+            print(f"  [whole run {n}/{len(plan.whole_run)}] {case.label} K={case.pieces} ...", flush=True)
+            rec = runner.run("whole_run", case)
+            print(f"    {_whole_run_line(rec)}", flush=True)
+            cases.append(rec)
 
+    starts = [c["start_rss_mb"] for c in cases if c.get("start_rss_mb")]
+    results = {
+        "quick": quick, "version": __version__, "environment": environment, "only": only,
+        "results_file": str(out_dir / "results.json"),
+        "wall_seconds": time.perf_counter() - began, "baseline_rss_mb": _median(starts),
+        "settings": {"short_seconds": SHORT_SECONDS, "repeats": REPEATS, "clearance": CLEARANCE,
+                     "model_size": MODEL_SIZE, "case_fields": list(CASE_FIELDS), "stages": list(STAGES)},
+        "scaling_model": plan.scaling[0].label.split(" ")[0] if plan.scaling else "–",
+        "cad_label": plan.cad.label, "cad_subset_note": plan.cad_subset_note,
+        "scaling_titles": _scaling_titles(plan.scaling), "notes": plan.notes, "cases": cases,
+    }
+    write_results(results, out_dir, root=not quick and only is None)
+    bad = [c for c in cases if c["kind"] in _PUZZLE_KINDS and c.get("verification") and not c["verification"]["ok"]]
+    bad += [c for c in cases if c["kind"] == "whole_run" and not c["success"]]
+    print(f"done in {_fmt(results['wall_seconds'])} s: {out_dir / 'results.json'}, {out_dir / 'BENCHMARKS.md'}"
+          + ("" if quick or only else f", {_REPO_ROOT / 'BENCHMARKS.md'}"), flush=True)
+    if bad:
+        print(f"{len(bad)} case(s) failed verification or did not run: {', '.join(c['label'] for c in bad)}",
+              flush=True)
+        return 1
+    return 0
+
+
+def _whole_run_line(rec: dict) -> str:
+    """One progress line for a finished whole-run case."""
+    if rec["status"] != "ok":
+        return f"{rec['status'].upper()}: {rec.get('error')}"
+    low, high = rec["whole_run"]["yardstick"], rec["whole_run"]["default"]
+    return (f"default {_fmt(high['wall_seconds'])} s wall, {_fmt(high['cpu_seconds'])} CPU-s; yardstick "
+            f"{_fmt(low['wall_seconds'])} s, {_fmt(low['cpu_seconds'])} CPU-s; ratio {_fmt(rec['ratio_wall'])} x "
+            f"wall, {_fmt(rec['ratio_cpu'])} x CPU")
+
+
+def _cad_section(runner: _Runner, plan: _Plan) -> list[dict]:
+    """The CAD cases: our solids, then the naive baselines (when ours were made)."""
     print("== CAD solids: ours against per-voxel boolean fusion", flush=True)
     cad_ours = runner.run("cad_ours", plan.cad)
     if cad_ours["status"] == "ok":
@@ -1156,27 +1342,7 @@ def run_bench(quick: bool, out_dir: Path) -> int:
         print(f"    {_line(cad_ours)}", flush=True)
         cad_base = {**_base_record(plan.cad), "status": "not_run", "error": "the CAD puzzle was not made"}
     cad_ours["kind"], cad_base["kind"] = "cad", "cad_baseline"
-    cases += [cad_ours, cad_base]
-
-    starts = [c["start_rss_mb"] for c in cases if c.get("start_rss_mb")]
-    results = {
-        "quick": quick, "version": __version__, "environment": environment,
-        "results_file": str(out_dir / "results.json"),
-        "wall_seconds": time.perf_counter() - began, "baseline_rss_mb": _median(starts),
-        "settings": {"short_seconds": SHORT_SECONDS, "repeats": REPEATS, "clearance": CLEARANCE,
-                     "model_size": MODEL_SIZE, "case_fields": list(CASE_FIELDS), "stages": list(STAGES)},
-        "scaling_model": plan.scaling[0].label.split(" ")[0] if plan.scaling else "–",
-        "cad_label": plan.cad.label, "cad_subset_note": plan.cad_subset_note,
-        "scaling_titles": _scaling_titles(plan.scaling), "notes": plan.notes, "cases": cases,
-    }
-    write_results(results, out_dir, root=not quick)
-    bad = [c for c in cases if c["kind"] in _PUZZLE_KINDS and c.get("verification") and not c["verification"]["ok"]]
-    print(f"done in {_fmt(results['wall_seconds'])} s: {out_dir / 'results.json'}, {out_dir / 'BENCHMARKS.md'}"
-          + ("" if quick else f", {_REPO_ROOT / 'BENCHMARKS.md'}"), flush=True)
-    if bad:
-        print(f"{len(bad)} generated puzzle(s) failed verification: {', '.join(c['label'] for c in bad)}", flush=True)
-        return 1
-    return 0
+    return [cad_ours, cad_base]
 
 
 _PUZZLE_KINDS = ("song", "corpus", "scaling")
@@ -1198,6 +1364,9 @@ def summarize(results: dict) -> dict:
                             next((c for c in cases if c["kind"] == "cad_baseline"), empty),
                             results.get("cad_subset_note", "")),
         "verification": _verification_summary([c for c in cases if c["kind"] in _PUZZLE_KINDS]),
+        "whole_run": [{"label": c["label"], "pieces": c.get("pieces_asked"), "status": c["status"],
+                       "ratio_wall": c.get("ratio_wall"), "ratio_cpu": c.get("ratio_cpu"),
+                       "goal": WHOLE_RUN_GOAL} for c in cases if c["kind"] == "whole_run"],
     }
 
 

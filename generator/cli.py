@@ -19,6 +19,7 @@ from functools import partial
 from pathlib import Path
 
 from . import __version__
+from .directions import DIRECTION_NAMES
 from .errors import (
     EXIT_BAD_INPUT,
     EXIT_INTERRUPTED,
@@ -32,7 +33,6 @@ from .errors import (
 )
 from .export.formats import ALL_FORMATS, DEFAULT_FORMATS, parse_formats, preload_modules
 from .options import MakeOptions, WriteOptions, default_of
-from .puzzle import DIRECTION_NAMES
 from .text_safe import printable
 
 #: Exit status of an unexpected error (a bug), after sysexits' EX_SOFTWARE.
@@ -225,6 +225,10 @@ def build_parser() -> argparse.ArgumentParser:
                            epilog="example:\n  interlock bench --quick",
                            formatter_class=argparse.RawDescriptionHelpFormatter, parents=[common])
     bench.add_argument("--quick", action="store_true", help="one small case of each kind (under a minute)")
+    bench.add_argument("--only", default=None, metavar="SECTION",  # issue 19: re-measure one section quickly
+                       help="run one section alone and write only into --out: song, records, corpus, scaling, "
+                            "cad or whole-run (interlock make run twice per case, default against --formats stl "
+                            "--no-render, for the cube 25^3 K=100, the bunny 30/75 and the cow 12/8)")
     bench.add_argument("--out", type=Path, default=Path("outputs/bench"),
                        help="folder for results.json, BENCHMARKS.md and benchmarks.png (default outputs/bench)")
     from .export import coupon  # the clearance coupon subcommand (logic in export/coupon.py)
@@ -450,7 +454,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         sys.path.insert(0, str(checkout))
     from benchmarks.bench import run_bench
 
-    return run_bench(quick=args.quick, out_dir=args.out)
+    return run_bench(quick=args.quick, out_dir=args.out, only=args.only)
 
 
 def _cmd_coupon(args: argparse.Namespace) -> int:

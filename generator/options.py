@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING, Any
 
 from .errors import BadInputError, param
 from .export.formats import DEFAULT_FORMATS, FORMATS
-from .solids.plate import DEFAULT_MARGIN
+from .solids.bed import DEFAULT_MARGIN
 
 if TYPE_CHECKING:
     import trimesh
@@ -167,7 +167,7 @@ def check_make_options(options: MakeOptions) -> None:
                             f"{MAX_LENGTH_MM:g} mm; give a size in that range")
     if not _finite(options.beta) or options.beta <= 0:
         raise BadInputError(f"{param('beta', format(options.beta, 'g'))} must be positive (1 to 6 is sensible)")
-    from .puzzle import DIRECTION_NAMES
+    from .directions import DIRECTION_NAMES
 
     if options.key_direction not in DIRECTION_NAMES:
         raise BadInputError(f"{param('key_direction', repr(options.key_direction))}: use one of "

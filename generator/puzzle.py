@@ -11,6 +11,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .directions import DIRECTION_NAMES, DIRECTION_VECTORS, DIRECTIONS, Direction  # noqa: F401 - re-exported
+
 #: The most cells a grid may have (voxelizer and puzzle.json reader alike).
 MAX_CELLS = 2**24
 #: Smooth puzzles: a cell owned by no piece counts as holding model material (and the pieces around it are
@@ -66,37 +68,7 @@ def diagonal_flank_cells(labels: np.ndarray) -> np.ndarray:
     return out
 
 
-@dataclass(frozen=True)
-class Direction:
-    """One of the six axis directions a piece may slide along.
-
-    Attributes
-    ----------
-    name : str
-        ``"+x"``, ``"-x"``, ``"+y"``, ``"-y"``, ``"+z"`` or ``"-z"`` (the name puzzle.json uses).
-    axis : int
-        0, 1 or 2 for x, y, z.
-    sign : int
-        +1 or -1.
-    """
-
-    name: str
-    axis: int
-    sign: int
-
-    @property
-    def vector(self) -> tuple[int, int, int]:
-        """The unit integer vector, e.g. ``(0, 0, 1)`` for ``+z``."""
-        v = [0, 0, 0]
-        v[self.axis] = self.sign
-        return (v[0], v[1], v[2])
-
-
-#: The six directions in their canonical order (+x, -x, +y, -y, +z, -z): the one axis table of the package.
-DIRECTIONS: tuple[Direction, ...] = tuple(Direction(f"{'+' if sign > 0 else '-'}{'xyz'[axis]}", axis, sign)
-                                          for axis in range(3) for sign in (1, -1))
-DIRECTION_NAMES: tuple[str, ...] = tuple(d.name for d in DIRECTIONS)
-DIRECTION_VECTORS: dict[str, tuple[int, int, int]] = {d.name: d.vector for d in DIRECTIONS}
+# the axis table lives in interlock.directions (numpy-free, so the command line's parser can name it)
 _BY_NAME = {d.name: d for d in DIRECTIONS}
 
 

@@ -41,13 +41,13 @@ def test_quick_suite_writes_every_kind_of_case(quick_run):
     assert root_untouched, "--quick must never rewrite BENCHMARKS.md at the repository root"
     assert (out / "BENCHMARKS.md").is_file()
     kinds = {c["kind"] for c in results["cases"]}
-    assert {"song", "records", "scaling", "cad", "cad_baseline"} <= kinds
+    assert {"song", "records", "scaling", "cad", "cad_baseline", "whole_run"} <= kinds
     corpus = [c for c in results["cases"] if c["kind"] == "corpus"]
     if bench._SHARED_MODELS.is_dir():
         assert corpus
     else:
         assert "skipped" in results["summaries"]["corpus"]
-    assert set(results["summaries"]) == {"song", "records", "corpus", "scaling", "cad", "verification"}
+    assert set(results["summaries"]) == {"song", "records", "corpus", "scaling", "cad", "verification", "whole_run"}
 
 
 @pytest.mark.slow
@@ -131,3 +131,63 @@ def test_a_full_run_keeps_the_hand_measured_sections_of_benchmarks_md():
     assert bench.with_hand_sections("# new\n", "# no marker\n") == "# new\n"
     assert bench.with_hand_sections("# new\n", None) == "# new\n"
     assert bench.HAND_MARKER in (bench._REPO_ROOT / "BENCHMARKS.md").read_text()
+
+
+@pytest.mark.slow
+def test_quick_whole_run_makes_the_puzzle_twice_as_a_child_process(quick_run):
+    """The whole-run case runs ``interlock make`` both ways: the yardstick writes meshes only and no pictures,
+    the default run every default format and the six pictures; both verified, CPU seconds measured."""
+    _, out, results, _ = quick_run
+    case = next(c for c in results["cases"] if c["kind"] == "whole_run")
+    assert case["status"] == "ok" and case["success"] is True
+    low, high = case["whole_run"]["yardstick"], case["whole_run"]["default"]
+    assert low["exit_code"] == high["exit_code"] == 0
+    assert low["args"][-3:] == list(bench.WHOLE_RUN_YARDSTICK)
+    assert low["images"] == 0 and high["images"] == 6
+    assert high["files"] > low["files"]
+    assert "render" in high["timings"] and "render" not in low["timings"]
+    assert "export step" in high["timings"] and "export step" not in low["timings"]
+    for run in (low, high):
+        assert run["wall_seconds"] > 0 and run["cpu_seconds"] > 0 and run["timings"]["partition"] >= 0
+    assert case["ratio_wall"] == pytest.approx(high["wall_seconds"] / low["wall_seconds"])
+    assert case["ratio_cpu"] == pytest.approx(high["cpu_seconds"] / low["cpu_seconds"])
+    assert "## 7. Whole run" in (out / "BENCHMARKS.md").read_text()
+
+
+def _whole_record(label: str, status: str = "ok") -> dict:
+    rec = bench._base_record(bench.Case("whole_run", label, "cube", pieces=4))
+    runs = {"yardstick": {"wall_seconds": 2.0, "cpu_seconds": 3.0, "timings": {"partition": 0.5, "solids": 1.0}},
+            "default": {"wall_seconds": 5.0, "cpu_seconds": 9.0, "timings": {"partition": 0.5, "render": 2.0}}}
+    rec.update(status=status, whole_run=runs, ratio_wall=2.5, ratio_cpu=3.0,
+               error=None if status == "ok" else "interlock make exited 3")
+    return rec
+
+
+def test_the_whole_run_table_has_two_rows_per_case_and_the_ratios():
+    lines = bench._whole_run_markdown([_whole_record("cube"), _whole_record("cow", status="error")])
+    assert lines[0].startswith("## 7. Whole run")
+    rows = [line for line in lines if line.startswith("| cube") or line.startswith("| cow")]
+    assert len(rows) == 3  # yardstick and default for the cube, one failure row for the cow
+    default = next(r for r in rows if "| default |" in r).split(" | ")
+    assert "2.5 / 3" in default  # wall / CPU ratio
+    assert default[-2] == "2.5"  # other: 5 s of wall, 2.5 s of it inside the timed stages
+    assert "interlock make exited 3" in rows[-1]
+    assert bench._whole_run_markdown([]) == []
+
+
+def test_only_runs_one_known_section():
+    with pytest.raises(bench.BadInputError, match="--only 'nope'"):
+        bench.run_bench(quick=True, out_dir=Path("/nonexistent/never-made"), only="nope")
+    assert "whole-run" in bench.SECTIONS
+
+
+def test_the_full_plan_measures_the_cube_and_the_shared_models_or_says_why_not():
+    plan = bench._plan(quick=False)
+    labels = [c.label for c in plan.whole_run]
+    assert labels[0].startswith("cube 25^3") and plan.whole_run[0].pieces == 100
+    for name, pieces in ((bench.BUNNY, 75), (bench.COW, 8)):
+        made = [c for c in plan.whole_run if c.model.endswith(name)]
+        if bench._shared(name) is not None:
+            assert len(made) == 1 and made[0].pieces == pieces
+        else:
+            assert not made and any(name in note for note in plan.notes)

@@ -613,13 +613,14 @@ def test_up_y_stands_the_cow_on_its_feet(capsys, tmp_path):
 
 
 def test_help_loads_no_geometry_library():
-    """``interlock --help`` (and every subcommand's) builds the parser without trimesh, manifold3d, OCP,
-    VTK or OR-Tools: they load in the stages that use them (the coupon subcommand used to pull in trimesh)."""
+    """``interlock --help`` (and every subcommand's) builds the parser without numpy, trimesh, manifold3d,
+    OCP, VTK or OR-Tools: they load in the stages that use them (the coupon subcommand used to pull in
+    trimesh; the option defaults used to pull in numpy through the plate and direction tables)."""
     import subprocess
     import sys
 
     code = ("import sys\nfrom interlock.cli import build_parser\nbuild_parser()\n"
-            "heavy = [m for m in ('trimesh', 'manifold3d', 'OCP', 'build123d', 'vtk', 'pyvista', 'ortools', 'scipy')"
+            "heavy = [m for m in ('numpy', 'trimesh', 'manifold3d', 'OCP', 'build123d', 'vtk', 'pyvista', 'ortools', 'scipy')"
             " if m in sys.modules]\nassert not heavy, heavy\n")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert done.returncode == 0, done.stderr

@@ -25,12 +25,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-import numpy as np
-
 from ..errors import BadInputError, OutputError
-from ..solids.plate import DEFAULT_MARGIN, DEFAULT_PLATE
+from ..solids.bed import DEFAULT_MARGIN, DEFAULT_PLATE
 
-if TYPE_CHECKING:  # the geometry libraries load when a coupon is made, not for the command line's --help
+if TYPE_CHECKING:  # numpy and the geometry libraries load when a coupon is made, not for the command line's --help
     import manifold3d
     import trimesh
 
@@ -73,12 +71,14 @@ def label_text(clearance: float) -> str:
 
 def _manifold(mesh: trimesh.Trimesh) -> manifold3d.Manifold:
     import manifold3d
+    import numpy as np
 
     return manifold3d.Manifold(manifold3d.Mesh64(vert_properties=np.asarray(mesh.vertices, dtype=np.float64),
                                                  tri_verts=np.asarray(mesh.faces, dtype=np.uint64)))
 
 
 def _trimesh(solid: manifold3d.Manifold) -> trimesh.Trimesh:
+    import numpy as np
     import trimesh
 
     mesh = solid.to_mesh64()
@@ -120,6 +120,8 @@ def coupon_parts(clearances: tuple[float, ...] = DEFAULT_CLEARANCES, pitch: floa
     is not a whole number of hundredths, a pitch too small for the labels, or a row that does not fit the
     plate inside ``margin``.
     """
+    import numpy as np
+
     from ..solids.erosion import piece_mesh
 
     clearances = tuple(float(c) for c in clearances)
@@ -169,6 +171,7 @@ def write_coupon(out_dir: Path | str, clearances: tuple[float, ...] = DEFAULT_CL
     Raises :class:`BadInputError` (see :func:`coupon_parts`) and :class:`OutputError` when a file cannot be
     written.
     """
+    import numpy as np
     import trimesh
 
     from ..show.palette import piece_colors_uint8

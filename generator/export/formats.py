@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from ..errors import BadInputError, param
-from ..solids.plate import DEFAULT_MARGIN
+from ..solids.bed import DEFAULT_MARGIN
 
 if TYPE_CHECKING:
     from ..puzzle import Puzzle

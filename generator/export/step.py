@@ -25,7 +25,6 @@ import re
 from collections.abc import Mapping
 from datetime import datetime, timezone
 from pathlib import Path
-
 from typing import Any
 
 from .. import __version__

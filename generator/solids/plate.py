@@ -38,6 +38,7 @@ import numpy as np
 
 from ..errors import BadInputError
 from ..puzzle import piece_label
+from .bed import DEFAULT_GAP, DEFAULT_MARGIN, DEFAULT_PLATE  # the defaults live in bed (numpy-free)
 
 __all__ = [
     "DEFAULT_PLATE",
@@ -55,12 +56,6 @@ __all__ = [
     "piece_label",
 ]
 
-#: Default bed (width, depth) in mm.
-DEFAULT_PLATE: tuple[float, float] = (220.0, 220.0)
-#: Default free border (mm) on every side of the bed: a default skirt (6 mm out, 1 loop) stays on the bed.
-DEFAULT_MARGIN = 8.0
-#: Default gap (mm) between neighbouring pieces on a plate.
-DEFAULT_GAP = 5.0
 #: Weight of a millimetre of print height against a square millimetre of support, in voxel pitches.
 HEIGHT_WEIGHT_CELLS = 4.0
 #: Faces whose outward normal is within this angle of straight down need support when off the bed.
