@@ -15,6 +15,12 @@ solids then give the same bytes in any process, which is what lets the files be 
 Colours are the one palette of :mod:`interlock.show.palette` (the pictures, viewer, 3MF, SCAD and FreeCAD
 use it too). The header's FILE_NAME names interlock and its version as author and originating system; its
 time stamp is fixed (or ``SOURCE_DATE_EPOCH`` when set), so the same solids give the same bytes.
+
+Writer (issue 19): OCP's XCAF document and ``STEPCAFControl_Writer`` are driven here directly
+(:func:`_document`, :func:`_occ_step`), building the same document build123d's ``export_step`` builds (millimetres,
+auto-naming, a name and an sRGB colour on each part and on its component), so the files are byte for byte
+what they were through build123d, whose import alone cost about 5 s of CPU per run. The solids may be OCP
+shapes or build123d objects (their ``wrapped`` shape is written).
 """
 
 from __future__ import annotations
@@ -271,7 +277,8 @@ def write_steps(solids: Mapping[int, Any], out_dir: Path, key: int, assembly: Pa
                 jobs: int | None = None) -> tuple[dict[int, Path], Path | None]:
     """Write the piece files (as :func:`write_piece_steps`) and, when ``assembly`` is a path, the
     assembly (as :func:`write_assembly_step`), every file on its own on up to ``jobs`` processes
-    (None: every core; see :mod:`interlock.parallel`); the bytes do not depend on ``jobs``. ``colors``
+    (None: every core; see :mod:`interlock.parallel`); the bytes do not depend on ``jobs``. ``solids`` maps
+    piece id -> OCP ``TopoDS_Solid`` (or a build123d object wrapping one). ``colors``
     (piece id -> RGB in 0..1, e.g. from :func:`interlock.show.palette.puzzle_colors`) colours the piece
     files and the assembly alike (default: :func:`default_piece_colors`).
 

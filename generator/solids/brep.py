@@ -14,7 +14,9 @@ plain OCP shapes (:func:`shape_from_polygons`, used by the export job and the ST
 build123d only in the functions that promise a build123d ``Solid`` (:func:`solid_from_polygons`,
 :func:`piece_solid`, :func:`puzzle_solids`). OCP shapes do not pickle by themselves, so this module
 registers the same reduction build123d registers when it is imported (OCCT's binary shape format,
-lossless), for solids built in worker processes (:mod:`interlock.parallel`).
+lossless), for solids built in worker processes (:mod:`interlock.parallel`). Faces are made with
+``BRep_Builder`` on a ``Geom_Plane`` (the shape ``BRepBuilderAPI_MakeFace(plane, wire, inside=True)`` makes,
+at a third of its cost: about half of the B-rep stage was that class).
 """
 
 from __future__ import annotations
@@ -27,10 +29,12 @@ import numpy as np
 from numpy.typing import ArrayLike
 from OCP.BinTools import BinTools
 from OCP.BRep import BRep_Builder
-from OCP.BRepBuilderAPI import BRepBuilderAPI_MakeEdge, BRepBuilderAPI_MakeFace, BRepBuilderAPI_MakeVertex
+from OCP.BRepBuilderAPI import BRepBuilderAPI_MakeEdge, BRepBuilderAPI_MakeVertex
 from OCP.BRepCheck import BRepCheck_Analyzer
+from OCP.Geom import Geom_Plane
 from OCP.gp import gp_Dir, gp_Pln, gp_Pnt
-from OCP.TopoDS import TopoDS, TopoDS_Shape, TopoDS_Shell, TopoDS_Solid, TopoDS_Wire
+from OCP.Precision import Precision
+from OCP.TopoDS import TopoDS, TopoDS_Face, TopoDS_Shape, TopoDS_Shell, TopoDS_Solid, TopoDS_Wire
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
@@ -56,6 +60,9 @@ def _reduce_solid(solid: TopoDS_Solid) -> tuple:
 
 
 copyreg.pickle(TopoDS_Solid, _reduce_solid)  # solids come back from worker processes
+
+#: Tolerance of the faces (OCCT's confusion distance, what BRepBuilderAPI gives its vertices, edges, faces).
+_TOLERANCE = Precision.Confusion_s()
 
 
 def _face_components(n_vertices: int, faces: list[PolygonFace]) -> np.ndarray:
@@ -89,12 +96,12 @@ def _shell_faces(vertices: np.ndarray, faces: list[PolygonFace]):
     builder = BRep_Builder()
     topo_vertices: dict[int, object] = {}
     edges: dict[tuple[int, int], object] = {}
+    points = np.asarray(vertices, dtype=np.float64).tolist()  # Python floats, the same values
 
     def vertex(i: int):
         v = topo_vertices.get(i)
         if v is None:
-            x, y, z = (float(t) for t in vertices[i])
-            v = BRepBuilderAPI_MakeVertex(gp_Pnt(x, y, z)).Vertex()
+            v = BRepBuilderAPI_MakeVertex(gp_Pnt(*points[i])).Vertex()
             topo_vertices[i] = v
         return v
 
@@ -112,18 +119,20 @@ def _shell_faces(vertices: np.ndarray, faces: list[PolygonFace]):
         for ids in f.loops:
             w = TopoDS_Wire()
             builder.MakeWire(w)
-            ids = [int(i) for i in ids]
+            ids = np.asarray(ids, dtype=np.int64).tolist()
             for a, b in zip(ids, ids[1:] + ids[:1]):
                 builder.Add(w, edge(a, b))
             w.Closed(True)
             wires.append(w)
-        p = vertices[int(f.loops[0][0])]
         n = f.normal_vector
-        plane = gp_Pln(gp_Pnt(*(float(t) for t in p)), gp_Dir(*(float(t) for t in n)))
-        mk = BRepBuilderAPI_MakeFace(plane, wires[0], True)
-        for hole in wires[1:]:
-            mk.Add(hole)
-        out.append(mk.Face())
+        plane = Geom_Plane(gp_Pln(gp_Pnt(*points[int(f.loops[0][0])]), gp_Dir(*(float(t) for t in n))))
+        # the face straight from the builder, as BRepBuilderAPI_MakeFace(plane, wire, inside=True) makes it
+        # (same plane, tolerance and wires; that class costs a quarter of a millisecond a face on top)
+        face = TopoDS_Face()
+        builder.MakeFace(face, plane, _TOLERANCE)
+        for wire in wires:
+            builder.Add(face, wire)
+        out.append(face)
     return out
 
 
