@@ -511,17 +511,26 @@ def _children_cpu() -> float:
 
 def _make_once(model: str, args: list[str], out: Path, timeout: float) -> dict:
     """One ``interlock make`` in a child process: wall and CPU seconds, exit code, stage timings, files."""
+    import signal
     import subprocess
 
     command = [sys.executable, "-m", "interlock", "make", model, *args, "--out", str(out), "--force", "--json"]
     cpu, started = _children_cpu(), time.perf_counter()
-    done = subprocess.run(command, capture_output=True, text=True, timeout=timeout, check=False)
+    # its own process group, so a timeout stops its worker processes too
+    child = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                             start_new_session=True)
+    try:
+        stdout, stderr = child.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        os.killpg(child.pid, signal.SIGKILL)
+        child.communicate()
+        raise
     run = {"wall_seconds": time.perf_counter() - started, "cpu_seconds": _children_cpu() - cpu,
-           "exit_code": done.returncode, "args": args}
-    if done.returncode != 0:
-        run["error"] = (done.stderr.strip().splitlines() or ["(no message)"])[-1][:300]
+           "exit_code": child.returncode, "args": args}
+    if child.returncode != 0:
+        run["error"] = (stderr.strip().splitlines() or ["(no message)"])[-1][:300]
         return run
-    summary = json.loads(done.stdout)
+    summary = json.loads(stdout)
     run["timings"] = {k: round(float(v), 3) for k, v in summary.get("timings", {}).items()}
     run["files"] = len(summary.get("files", []))
     run["images"] = len(summary.get("images", []))
@@ -708,7 +717,7 @@ def _plan(quick: bool) -> _Plan:
                          extra={"series": "pieces"}) for k in (4, 6, 8)]
         cad = Case("cad", "cube 8^3", "cube", pieces=6, cube=8, time_limit=30, timeout=90,
                    extra={"baseline_sets": [["sequential", 8, 6, [1]], ["multi", 8, 6, [1]]], "baseline_timeout": 90})
-        whole = [Case("whole_run", "cube 8^3 (quick)", "cube", pieces=6, size=16.0, timeout=240,
+        whole = [Case("whole_run", "cube 8^3 (quick)", "cube", pieces=6, size=16.0, timeout=900,
                       extra={"make_args": ["--voxels", 8, "--pieces", 6]})]
         for case in [*song, *records, *corpus, *scaling, cad]:
             case.repeat = False  # a smoke run: every stage once
@@ -748,7 +757,7 @@ def _plan(quick: bool) -> _Plan:
     cad = Case("cad", "cube 22^3", "cube", pieces=10, cube=22, time_limit=120, timeout=600,
                extra={"baseline_sets": [["multi", 22, 10, [1, 2]], ["sequential", 9, 10, [1]],
                                         ["sequential", 12, 10, [1, 2]]], "baseline_timeout": 900})
-    whole = [Case("whole_run", "cube 25^3 (50 mm)", "cube", pieces=100, size=50.0, timeout=900,
+    whole = [Case("whole_run", "cube 25^3 (50 mm)", "cube", pieces=100, size=50.0, timeout=2400,
                   extra={"make_args": ["--voxels", 25, "--pieces", 100]})]
     for name, label, size, voxels, pieces in ((BUNNY, "bunny 30 voxels", 150.0, 30, 75),
                                               (COW, "cow 12 voxels (held-out size)", 120.0, 12, 8)):
@@ -756,7 +765,7 @@ def _plan(quick: bool) -> _Plan:
         if path is None:
             notes.append(f"whole-run case {label} K={pieces} skipped: {name} is absent from {_SHARED_MODELS}")
             continue
-        whole.append(Case("whole_run", label, str(path), pieces=pieces, size=size, voxels=voxels, timeout=900,
+        whole.append(Case("whole_run", label, str(path), pieces=pieces, size=size, voxels=voxels, timeout=2400,
                           extra={"make_args": ["--size", size, "--voxels", voxels, "--pieces", pieces]}))
     return _Plan(song, records, corpus, scaling, cad, "(b) on pieces 1-2 of the CAD puzzle, (a) on pieces of "
                  "9^3 and 12^3 K=10 puzzles", notes, whole)

@@ -191,3 +191,21 @@ def test_the_full_plan_measures_the_cube_and_the_shared_models_or_says_why_not()
             assert len(made) == 1 and made[0].pieces == pieces
         else:
             assert not made and any(name in note for note in plan.notes)
+
+
+def test_a_whole_run_reports_a_failed_make_and_stops_a_late_one_with_its_workers(tmp_path):
+    import subprocess
+    import time
+
+    import trimesh
+
+    failed = bench._make_once(str(tmp_path / "missing.stl"), ["--pieces", "4"], tmp_path / "out", timeout=120)
+    assert failed["exit_code"] == 2 and "missing.stl" in failed["error"]
+    model = tmp_path / "block.stl"
+    trimesh.creation.box(extents=(20.0, 20.0, 20.0)).export(model)
+    late = tmp_path / "late"
+    with pytest.raises(subprocess.TimeoutExpired):
+        bench._make_once(str(model), ["--voxels", "8", "--pieces", "6"], late, timeout=0.5)
+    time.sleep(0.5)
+    left = subprocess.run(["pgrep", "-f", str(late)], capture_output=True, text=True)
+    assert left.stdout.strip() == "", "the make (or a worker of it) outlived its timeout"
