@@ -95,6 +95,10 @@ def _pyvista():
     """Import pyvista lazily (it costs about a second), asking VTK for EGL on headless Linux."""
     if sys.platform.startswith("linux") and not os.environ.get("DISPLAY"):
         os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
+    # Mesa's llvmpipe rasterises on its own threads, one per core, in every drawing process; the parts of
+    # render_all already run on every core as processes, so those threads only contend with them (cube
+    # 25^3 K=100, one process: 24.0 -> 21.5 CPU-s, the same pixels). A user's own setting is kept.
+    os.environ.setdefault("LP_NUM_THREADS", "0")
     import pyvista as pv
     import pyvista.plotting  # noqa: F401 - pyvista loads it on first use; this is the expensive part
 
