@@ -74,6 +74,18 @@ def test_rebalance_leaves_a_puzzle_it_cannot_vouch_for_unchanged() -> None:
     assert moves == 0 and np.array_equal(out, labels)
 
 
+def pair_by_pair_counts(balancer) -> list[int]:
+    """Every witness counter recounted from the definition (_keys), pair by pair."""
+    expected = [0] * len(balancer.counts)
+    flat = balancer.labels
+    for x in [x for x, label in enumerate(flat) if label]:
+        for e, o in enumerate(balancer.offsets):
+            if flat[x + o]:
+                for key in balancer._keys(flat[x], flat[x + o], e):
+                    expected[key] += 1
+    return expected
+
+
 def test_witness_counts_match_a_pair_by_pair_count() -> None:
     from interlock.core.balance import _Balancer
 
@@ -81,13 +93,38 @@ def test_witness_counts_match_a_pair_by_pair_count() -> None:
     puzzle = partition(grid(shape), PartitionOptions(pieces=8, seed=1, time_limit=60, balance=False))
     labels = np.pad(puzzle.labels, 1).astype(np.int32)
     balancer = _Balancer(labels, [DIRECTION_NAMES.index(step.direction) for step in puzzle.disassembly])
-    expected: dict = {}
-    flat = balancer.labels
-    for x in np.flatnonzero(labels.ravel()).tolist():
-        for e, o in enumerate(balancer.offsets):
-            if flat[x + o]:
-                for key in balancer._keys(flat[x], flat[x + o], e):
-                    expected[key] = expected.get(key, 0) + 1
-    assert balancer.counts == expected
+    assert balancer.counts == pair_by_pair_counts(balancer)
     # A puzzle from the growth search meets every local condition the balancer keeps.
     assert balancer.sound()
+
+
+class _Forgetful:
+    """Mixin: never trusts a recorded refusal, so every candidate move is worked out afresh."""
+
+    def _still_refused(self, v: int, j: int, refusal: tuple) -> bool:
+        return False
+
+
+@pytest.mark.parametrize(("shape", "pieces", "seed"), [(np.ones((10, 10, 10), bool), 12, 0), (l_shape(), 8, 1),
+                                                       (np.ones((12, 12, 12), bool), 30, 0)])
+def test_kept_state_matches_a_recount_and_remembered_refusals_change_nothing(shape, pieces, seed) -> None:
+    from interlock.core.balance import _Balancer
+
+    puzzle = partition(grid(shape), PartitionOptions(pieces=pieces, seed=seed, time_limit=60, balance=False))
+    labels = np.pad(puzzle.labels, 1).astype(np.int32)
+    directions = [DIRECTION_NAMES.index(step.direction) for step in puzzle.disassembly]
+    fresh = type("Fresh", (_Forgetful, _Balancer), {})(labels, directions)
+    kept = _Balancer(labels, directions)
+    moves = fresh_moves = 0
+    while True:
+        moved, fresh_moved = kept.sweep(), fresh.sweep()
+        assert moved == fresh_moved and kept.labels == fresh.labels
+        moves, fresh_moves = moves + moved, fresh_moves + fresh_moved
+        if not moved:
+            break
+    assert moves > 0 and kept.refused   # refusals were remembered and reused, with the same outcome
+    # The counters, sizes and boundary groups kept up to date move by move equal those of the final labels.
+    final = np.asarray(kept.labels, dtype=np.int32).reshape(labels.shape)
+    recount = _Balancer(final, directions)
+    assert kept.counts == recount.counts == pair_by_pair_counts(kept)
+    assert kept.sizes == recount.sizes and kept.touching == recount.touching

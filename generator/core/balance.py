@@ -55,10 +55,8 @@ _LOCAL: dict[tuple[bool, ...], bool] = {}
 
 
 def _local_ok(rest: tuple[bool, ...]) -> bool:
-    """Are the face cells present in ``rest`` (the 26 cells around a voxel) face-connected among the 26?"""
-    cached = _LOCAL.get(rest)
-    if cached is not None:
-        return cached
+    """Are the face cells present in ``rest`` (the 26 cells around a voxel) face-connected among the 26?
+    (Memoised in _LOCAL; callers look there first.)"""
     faces = [n for n in _AROUND_FACES if rest[n]]
     ok = True
     if len(faces) > 1:
@@ -77,90 +75,122 @@ def _local_ok(rest: tuple[bool, ...]) -> bool:
     return ok
 
 
+#: Witness counters live in one flat list, eight per stage i: ``8 i + e`` counts the pairs witnessing (c)
+#: along direction e, ``8 i + _A`` those of (a) and ``8 i + _B`` those of (b).
+_A, _B = 6, 7
+#: Why a move was refused: v does not touch P_j; a later piece is on the ray; a counter would reach zero;
+#: a piece or remainder would come apart.
+_TOUCH, _RAY, _COUNT, _LINK = range(4)
+
+
 class _Balancer:
     def __init__(self, labels: np.ndarray, directions: list[int]):
         self.shape = labels.shape
         sy, sz = self.shape[1], self.shape[2]
         self.offsets = tuple(a * sy * sz + b * sz + c for a, b, c in _FACES)
         self.around = tuple(a * sy * sz + b * sz + c for a, b, c in _AROUND)
+        # For each direction: the stride of a step and the number of steps from voxel v to the border.
+        self.strides = (sy * sz, sz, 1)
         self.labels = labels.ravel().tolist()
         self.count = len(directions) + 1
-        # dirs[i] is the direction index of piece i (1-based); the last piece has none.
-        self.dirs = [-1] + list(directions) + [-1]
+        # dirs[i] is the direction index of piece i (1-based); the last piece (and the one past it) has none.
+        self.dirs = [-1] + list(directions) + [-1, -1]
         self.sizes = np.bincount(labels.ravel(), minlength=self.count + 1).tolist()
-        self.counts: dict[tuple, int] = {}
         self.gap = max(2, int(np.ceil(TOLERANCE * sum(self.sizes[1:]) / self.count)))
-        # Count every witnessing pair (x, x + e) once (vectorised form of _keys).
-        flat = labels.ravel().astype(np.int64)
-        dirs = np.asarray(self.dirs + [-1], dtype=np.int64)
+        self.counts = self._count_all(labels.ravel().astype(np.int64))
+        # moves made so far; moved[u]: the move that last gave u a new label (0: none); refused: why
+        # moving voxel v to P_j was last refused, by v * (K + 1) + j.
+        self.moves = 0
+        self.moved = [0] * len(self.labels)
+        self.refused: dict[int, tuple] = {}
+        self.split: dict[int, tuple] = {}   # by v: the last refusal because P_m - v came apart
+        self.touching = self._boundary(labels.ravel().astype(np.int64))
+
+    def _count_all(self, flat: np.ndarray) -> list[int]:
+        """Every witnessing pair (x, x + e) counted once: the vectorised form of :meth:`_keys`."""
+        dirs = np.asarray(self.dirs, dtype=np.int64)
         last = self.count
         x = np.flatnonzero(flat)
         lx = flat[x]
+        own, after = dirs[lx], dirs[lx + 1]
+        inner = lx < last
+        counts = np.zeros(8 * (last + 2), dtype=np.int64)
         for e, o in enumerate(self.offsets):
             ly = flat[x + o]
             filled = ly > 0
-            own = dirs[lx]
-            c = filled & (lx < last) & (own != e) & (ly > lx)
-            a = filled & (lx >= 2) & (lx < last) & (own == e) & (ly == lx - 1)
-            b = filled & (lx + 1 <= last - 1) & (dirs[lx + 1] == e) & (ly > lx + 1)
-            for i, n in zip(*np.unique(lx[c], return_counts=True)):
-                self.counts[("c", int(i), e)] = int(n)
-            for i, n in zip(*np.unique(lx[a], return_counts=True)):
-                self.counts[("a", int(i))] = self.counts.get(("a", int(i)), 0) + int(n)
-            for i, n in zip(*np.unique(lx[b] + 1, return_counts=True)):
-                self.counts[("b", int(i))] = self.counts.get(("b", int(i)), 0) + int(n)
+            c = filled & inner & (own != e) & (ly > lx)
+            a = filled & (lx >= 2) & inner & (own == e) & (ly == lx - 1)
+            b = filled & (lx + 1 <= last - 1) & (after == e) & (ly > lx + 1)
+            counts += np.bincount(np.concatenate([8 * lx[c] + e, 8 * lx[a] + _A, 8 * (lx[b] + 1) + _B]),
+                                  minlength=counts.size)
+        return counts.tolist()
 
-    def _keys(self, lx: int, ly: int, e: int) -> list[tuple]:
-        """The counters that the pair (x, y = x + e) with labels (lx, ly) contributes to."""
+    def _boundary(self, flat: np.ndarray) -> dict[int, set[int]]:
+        """The boundary groups: by m * (K + 1) + j (0 < j < m), the voxels of P_m with a face neighbour in P_j
+        (kept up to date by :meth:`_relabel`)."""
+        x = np.flatnonzero(flat)
+        lx = flat[x]
+        pairs = []
+        for o in self.offsets:
+            ly = flat[x + o]
+            keep = (ly > 0) & (ly < lx)
+            pairs.append((lx[keep] * (self.count + 1) + ly[keep]) * flat.size + x[keep])
+        keys = np.unique(np.concatenate(pairs))
+        pair = keys // flat.size
+        starts = np.flatnonzero(np.diff(pair, prepend=-1))
+        voxels = (keys % flat.size).tolist()
+        bounds = starts.tolist() + [keys.size]
+        return {p: set(voxels[a:b]) for p, a, b in zip(pair[starts].tolist(), bounds, bounds[1:])}
+
+    def _keys(self, lx: int, ly: int, e: int) -> list[int]:
+        """The counters that the pair (x, y = x + e) with labels (lx, ly) contributes to: the definition
+        that :meth:`_count_all` and :meth:`try_move` compute in bulk and incrementally."""
         keys = []
         last = self.count
         if lx < last:
             d = self.dirs[lx]
             if e != d and ly > lx:
-                keys.append(("c", lx, e))
+                keys.append(8 * lx + e)
             if lx >= 2 and e == d and ly == lx - 1:
-                keys.append(("a", lx))
+                keys.append(8 * lx + _A)
         i = lx + 1
         if i <= last - 1 and e == self.dirs[i] and ly > i:
-            keys.append(("b", i))
+            keys.append(8 * i + _B)
         return keys
 
-    def required(self) -> list[tuple]:
+    def required(self) -> list[int]:
         keys = []
         for i in range(1, self.count):
-            keys += [("c", i, e) for e in range(6) if e != self.dirs[i]]
+            keys += [8 * i + e for e in range(6) if e != self.dirs[i]]
             if i >= 2:
-                keys += [("a", i), ("b", i)]
+                keys += [8 * i + _A, 8 * i + _B]
         return keys
 
     def sound(self) -> bool:
-        return all(self.counts.get(k, 0) > 0 for k in self.required())
+        return all(self.counts[k] > 0 for k in self.required())
 
     # -- one move ---------------------------------------------------------------------------------------
-    def _ray_free(self, v: int, j: int) -> bool:
-        """No voxel of a piece after j on the ray from v along d_j (the grid is padded, so the walk ends
-        at the border)."""
+    def _ray_blocker(self, v: int, j: int) -> int:
+        """The first voxel of a piece after j on the ray from v along d_j, or -1 when there is none (the
+        grid is padded, so the walk ends at the border)."""
         d = self.dirs[j]
         step = self.offsets[d]
-        axis, sign = d // 2, (1 if d % 2 == 0 else -1)
-        position = np.unravel_index(v, self.shape)[axis]
-        steps = (self.shape[axis] - 1 - position) if sign > 0 else position
+        axis = d // 2
+        position = (v // self.strides[axis]) % self.shape[axis]
+        end = v + ((self.shape[axis] - 1 - position) if d % 2 == 0 else position) * step
         lab = self.labels
-        u = v
-        for _ in range(steps):
-            u += step
+        for u in range(v + step, end + step, step):
             if lab[u] > j:
-                return False
-        return True
+                return u
+        return -1
 
-    def _connected_without(self, v: int, around: list[int], low: int, high: int) -> bool:
-        """Do the face neighbours of v with a label in [low, high] stay face-connected once v is gone?
-        ``around`` holds the labels of the 26 cells around v."""
-        rest = tuple(low <= lb <= high for lb in around)
-        if _local_ok(rest):
-            return True
+    def _joined_without(self, v: int, low: int, high: int, read: list[int]) -> bool:
+        """Bounded search (at most CONNECT_BUDGET voxels) through the cells labelled in [low, high]
+        without v, from one face neighbour of v until all the others are reached. The cells whose labels it
+        reads beyond the face neighbours of v are appended to ``read``."""
         lab = self.labels
-        targets = {v + o for o in self.offsets if low <= lab[v + o] <= high}
+        offsets = self.offsets
+        targets = {v + o for o in offsets if low <= lab[v + o] <= high}
         start = targets.pop()
         seen = {v, start}
         queue = deque([start])
@@ -168,9 +198,12 @@ class _Balancer:
         while queue and budget > 0:
             u = queue.popleft()
             budget -= 1
-            for o in self.offsets:
+            for o in offsets:
                 w = u + o
-                if w in seen or not low <= lab[w] <= high:
+                if w in seen:
+                    continue
+                read.append(w)
+                if not low <= lab[w] <= high:
                     continue
                 if w in targets:
                     targets.discard(w)
@@ -181,70 +214,203 @@ class _Balancer:
         return False
 
     def try_move(self, v: int, j: int) -> bool:
-        lab = self.labels
-        m = lab[v]
+        """Move voxel v to piece j if that keeps every condition of the module docstring; returns whether
+        it moved. A refusal whose reason still holds (see :meth:`_still_refused`) is not worked out again."""
+        m = self.labels[v]
         if not 1 <= j < m or self.sizes[m] - self.sizes[j] < self.gap:
             return False
+        key = v * (self.count + 1) + j
+        refusal = self.refused.get(key)
+        if refusal is not None and self._still_refused(v, j, refusal):
+            return False
+        # P_m - v coming apart refuses v to every receiver.
+        refusal = self.split.get(v)
+        if refusal is not None and self._still_refused(v, j, refusal):
+            return False
+        refusal = self._refusal(v, j)
+        if refusal is None:
+            self.refused.pop(key, None)
+            return True
+        self.refused[key] = refusal
+        if refusal[0] == _LINK and refusal[3] < 0:
+            self.split[v] = refusal
+        return False
+
+    def _still_refused(self, v: int, j: int, refusal: tuple) -> bool:
+        """Does the reason recorded when moving v to P_j was refused still hold? Labels change only by
+        moves, and each move stamps its voxel (``moved``): a reason holds while the labels it read are
+        unchanged (for the connectivity of a set: while the set's cells around v are the same and no cell
+        the search read has moved)."""
+        kind, when = refusal[0], refusal[1]
+        if when == self.moves:
+            return True
+        lab, moved, offsets = self.labels, self.moved, self.offsets
+        if kind == _RAY:
+            return lab[refusal[2]] > j
+        if kind == _LINK:
+            m, i, rest, read = refusal[2:]
+            if lab[v] != m or (read and max(map(moved.__getitem__, read)) > when):
+                return False
+            cells = [v + o for o in self.around]
+            if max(map(moved.__getitem__, cells)) <= when:
+                return True
+            around = [lab[u] for u in cells]
+            if i < 0:
+                now = tuple(map(m.__eq__, around))
+            elif i == j or i in around:   # the test of R_i is made for i = j and for the labels around v
+                now = tuple(map(i.__lt__, around))
+            else:
+                return False
+            return now == rest
+        if moved[v] > when or max(moved[v + o] for o in offsets) > when:
+            return False
+        return kind == _TOUCH or self.counts[refusal[2]] + refusal[3] <= 0
+
+    def _refusal(self, v: int, j: int) -> tuple | None:
+        """Move v (in a piece after j) to P_j and return None, or return why not: (_TOUCH, t), (_RAY, t,
+        blocker), (_LINK, t, m, i, pattern, cells read) or (_COUNT, t, counter, change), t the number of
+        moves so far, i = -1 for P_m and i for R_i, pattern the cells of that set around v.
+        (The checks are independent: they run cheapest and most often failing first.)"""
+        lab = self.labels
+        m = lab[v]
+        when = self.moves
+        offsets = self.offsets
+        up = [lab[v + o] for o in offsets]
         # v must touch P_j (a label read when the sweep was planned may have changed since).
-        if not any(lab[v + o] == j for o in self.offsets):
-            return False
-        if not self._ray_free(v, j):
-            return False
-        delta: dict[tuple, int] = {}
-        for e, o in enumerate(self.offsets):
-            ly = lab[v + o]
+        if j not in up:
+            return (_TOUCH, when)
+        blocker = self._ray_blocker(v, j)
+        if blocker >= 0:
+            return (_RAY, when, blocker)
+        last = self.count
+        # P_m - v, and every remainder R_i - v for j <= i < m (the neighbourhood pattern of R_i changes
+        # only where i passes a label found around v): the face neighbours in the set stay face-connected
+        # inside the 3x3x3 block around v, or a bounded search joins them.
+        around = [lab[v + o] for o in self.around]
+        rest = tuple(map(m.__eq__, around))
+        ok = _LOCAL.get(rest)
+        if not (_local_ok(rest) if ok is None else ok):
+            read: list[int] = []
+            if not self._joined_without(v, m, m, read):
+                return (_LINK, when, m, -1, rest, read)
+        for i in sorted({j} | {lb for lb in around if j < lb < m}):
+            rest = tuple(map(i.__lt__, around))   # labels in [i + 1, last]
+            ok = _LOCAL.get(rest)
+            if not (_local_ok(rest) if ok is None else ok):
+                read = []
+                if not self._joined_without(v, i + 1, last, read):
+                    return (_LINK, when, m, i, rest, read)
+        # The witness counters that change: pairs (v, v + e) lose their keys with v in P_m and gain them
+        # with v in P_j (the inlined :meth:`_keys`), pairs (v - e, v) likewise with v as the second voxel.
+        dirs = self.dirs
+        dm, dj, dm1, dj1 = dirs[m], dirs[j], dirs[m + 1], dirs[j + 1]
+        delta: dict[int, int] = {}
+        get = delta.get
+        for e, o in enumerate(offsets):
+            ly = up[e]
             if ly:
-                for key in self._keys(m, ly, e):
-                    delta[key] = delta.get(key, 0) - 1
-                for key in self._keys(j, ly, e):
-                    delta[key] = delta.get(key, 0) + 1
+                if m < last:
+                    if e != dm:
+                        if ly > m:
+                            k = 8 * m + e
+                            delta[k] = get(k, 0) - 1
+                    elif m >= 2 and ly == m - 1:
+                        k = 8 * m + _A
+                        delta[k] = get(k, 0) - 1
+                    if e == dm1 and ly > m + 1 and m + 1 <= last - 1:
+                        k = 8 * m + 8 + _B
+                        delta[k] = get(k, 0) - 1
+                if e != dj:
+                    if ly > j:
+                        k = 8 * j + e
+                        delta[k] = get(k, 0) + 1
+                elif j >= 2 and ly == j - 1:
+                    k = 8 * j + _A
+                    delta[k] = get(k, 0) + 1
+                if e == dj1 and ly > j + 1 and j + 1 <= last - 1:
+                    k = 8 * j + 8 + _B
+                    delta[k] = get(k, 0) + 1
             lx = lab[v - o]
             if lx:
-                for key in self._keys(lx, m, e):
-                    delta[key] = delta.get(key, 0) - 1
-                for key in self._keys(lx, j, e):
-                    delta[key] = delta.get(key, 0) + 1
+                if lx < last:
+                    d = dirs[lx]
+                    if e != d:
+                        if j <= lx < m:
+                            k = 8 * lx + e
+                            delta[k] = get(k, 0) - 1
+                    elif lx >= 2:
+                        if m == lx - 1:
+                            k = 8 * lx + _A
+                            delta[k] = get(k, 0) - 1
+                        elif j == lx - 1:
+                            k = 8 * lx + _A
+                            delta[k] = get(k, 0) + 1
+                i = lx + 1
+                if j <= i < m and i <= last - 1 and e == dirs[i]:
+                    k = 8 * i + _B
+                    delta[k] = get(k, 0) - 1
         counts = self.counts
-        for key, change in delta.items():
-            if change < 0 and counts.get(key, 0) + change <= 0:
-                return False
-        # P_m - v, and every remainder R_i - v for j <= i < m (the neighbourhood pattern of R_i changes
-        # only where i passes a label found around v).
-        around = [lab[v + o] for o in self.around]
-        if not self._connected_without(v, around, m, m):
-            return False
-        last = self.count
-        for i in sorted({j} | {lb for lb in around if j < lb < m}):
-            if not self._connected_without(v, around, i + 1, last):
-                return False
-        for key, change in delta.items():
-            counts[key] = counts.get(key, 0) + change
+        for k, change in delta.items():
+            if change < 0 and counts[k] + change <= 0:
+                return (_COUNT, when, k, change)
+        for k, change in delta.items():
+            counts[k] += change
+        self._relabel(v, j)
+        return None
+
+    def _relabel(self, v: int, j: int) -> None:
+        """Give v to P_j: labels, sizes, v's stamp, and the boundary groups of v
+        and of its face neighbours (a neighbour u can only lose P_m, v's old piece, from its lower
+        neighbours and gain P_j)."""
+        lab = self.labels
+        m = lab[v]
+        touching = self.touching
+        stride = self.count + 1
+        offsets = self.offsets
+        up = [lab[v + o] for o in offsets]
+        for lb in set(up):
+            if 0 < lb < m:
+                group = touching[m * stride + lb]
+                group.discard(v)
+                if not group:
+                    del touching[m * stride + lb]
         lab[v] = j
+        for lb in set(up):
+            if 0 < lb < j:
+                touching.setdefault(j * stride + lb, set()).add(v)
+        for o, lu in zip(offsets, up):
+            u = v + o
+            if m < lu and not any(lab[u + p] == m for p in offsets):
+                group = touching[lu * stride + m]
+                group.discard(u)
+                if not group:
+                    del touching[lu * stride + m]
+            if j < lu:
+                touching.setdefault(lu * stride + j, set()).add(u)
         self.sizes[m] -= 1
         self.sizes[j] += 1
-        return True
+        self.moves += 1
+        self.moved[v] = self.moves
 
     def sweep(self) -> int:
         """One pass over the boundary voxels, largest size difference first; returns the moves made."""
-        flat = np.asarray(self.labels, dtype=np.int32)
-        sizes = np.asarray(self.sizes)
-        candidates = []
-        for o in self.offsets:
-            x = np.flatnonzero(flat)
-            y = x + o
-            ly = flat[y]
-            keep = (ly > 0) & (ly < flat[x])
-            x, ly = x[keep], ly[keep]
-            gap = sizes[flat[x]] - sizes[ly]
-            keep = gap >= self.gap
-            candidates.append(np.stack([-gap[keep], x[keep], ly[keep]], axis=1))
-        if not candidates:
-            return 0
-        # np.unique sorts the rows: largest gap first, then voxel, then receiver; a voxel touching its
-        # receiver on several faces is tried once.
-        table = np.unique(np.concatenate(candidates), axis=0)
+        sizes = list(self.sizes)
+        stride = self.count + 1
+        spread = len(self.labels) * stride
+        top = max(sizes) + 1
+        # A candidate (gap, voxel, receiver) as one integer, ordered like the tuple (-gap, voxel, receiver):
+        # largest gap first, then voxel, then receiver.
+        table = []
+        for pair, members in self.touching.items():
+            m, j = divmod(pair, stride)
+            gap = sizes[m] - sizes[j]
+            if gap >= self.gap:
+                base = (top - gap) * spread + j
+                table += [base + v * stride for v in members]
+        table.sort()
         moved = 0
-        for _, v, j in table.tolist():
+        for key in table:
+            v, j = divmod(key % spread, stride)
             if self.try_move(v, j):
                 moved += 1
         return moved
