@@ -28,6 +28,16 @@ A puzzle whose counts are not all positive at the start (one from the exact solv
 definitions instead of these sufficient conditions) is left unchanged. Each move lowers the sum of squared
 piece sizes by at least 2, so the process ends; it is deterministic (fixed scan order, no randomness).
 The independent checker (:mod:`interlock.core.verify`) still verifies every written puzzle.
+
+Cost
+----
+Each sweep tries the boundary voxels (kept per pair of touching pieces and updated at every move, not
+rescanned from the grid) of every donor/receiver pair whose size gap is large enough, in a fixed order. Most
+tries are refused, and most refusals repeat in the next sweep, so a refusal is kept together with what it
+read: the blocker on the ray, the labels of the voxels around v, the cells a connectivity search visited, the
+counter that would reach zero. It is worked out again only once one of those changed (each move stamps its
+voxel), so the work follows the moves rather than the grid, and the moves made are exactly those of trying
+every candidate afresh.
 """
 
 from __future__ import annotations
@@ -84,12 +94,16 @@ _TOUCH, _RAY, _COUNT, _LINK = range(4)
 
 
 class _Balancer:
+    """The state of one rebalancing: flat labels (a list, for fast single-voxel access), piece sizes, witness
+    counters, boundary groups and remembered refusals. ``labels`` is the padded (X, Y, Z) grid of piece ids,
+    ``directions`` the direction index of pieces 1..K-1."""
+
     def __init__(self, labels: np.ndarray, directions: list[int]):
         self.shape = labels.shape
         sy, sz = self.shape[1], self.shape[2]
         self.offsets = tuple(a * sy * sz + b * sz + c for a, b, c in _FACES)
         self.around = tuple(a * sy * sz + b * sz + c for a, b, c in _AROUND)
-        # For each direction: the stride of a step and the number of steps from voxel v to the border.
+        # The flat index stride along each axis.
         self.strides = (sy * sz, sz, 1)
         self.labels = labels.ravel().tolist()
         self.count = len(directions) + 1
