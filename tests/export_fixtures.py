@@ -6,6 +6,7 @@ import json
 import os
 import shutil
 import subprocess
+import textwrap
 from pathlib import Path
 
 import numpy as np
@@ -55,6 +56,39 @@ def require_program(name: str) -> str:
     if path is None:
         pytest.skip(f"{name} is not installed (external program test)")
     return path
+
+
+# freecadcmd exits 0 even when a script raises: the wrapper catches everything and exits 1 itself.
+_FREECAD_CHECK = r'''
+import json, os, traceback
+try:
+    import FreeCAD
+    doc = FreeCAD.openDocument(os.environ["CHECK_FCSTD"])
+@@BODY@@
+    with open(os.environ["CHECK_OUT"], "w") as f:
+        json.dump(result, f)
+except BaseException:
+    traceback.print_exc()
+    os._exit(1)
+'''
+
+
+def freecad_check(fcstd: Path, body: str, tmp_path: Path, timeout: float = 600, **env: str) -> dict:
+    """Open ``fcstd`` in the real freecadcmd, run ``body`` there and return the ``result`` it sets.
+
+    ``body`` is Python run inside freecadcmd with ``doc`` (the opened document), ``json`` and ``os`` at hand
+    and ``env`` added to the environment; it must assign a JSON-serialisable ``result``. Skips the test when
+    freecadcmd is absent; fails with FreeCAD's output when the script raised or wrote no result.
+    """
+    program = require_program("freecadcmd")
+    out = tmp_path / "freecad-check.json"
+    out.unlink(missing_ok=True)
+    script = tmp_path / "freecad_check.py"
+    script.write_text(_FREECAD_CHECK.replace("@@BODY@@", textwrap.indent(textwrap.dedent(body).strip("\n"), "    ")))
+    run = subprocess.run([program, str(script)], env=dict(os.environ, CHECK_FCSTD=str(fcstd), CHECK_OUT=str(out), **env),
+                         capture_output=True, text=True, timeout=timeout, stdin=subprocess.DEVNULL)
+    assert run.returncode == 0 and out.is_file(), run.stdout[-2000:] + run.stderr[-2000:]
+    return json.loads(out.read_text())
 
 
 FREECAD_LIB = Path("/usr/lib/freecad-python3/lib")

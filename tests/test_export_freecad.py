@@ -2,13 +2,11 @@
 
 from __future__ import annotations
 
-import json
-import os
 import subprocess
 import zipfile
 
 import pytest
-from export_fixtures import cup_and_plug, layered_bar, require_program, three_piece_cube
+from export_fixtures import cup_and_plug, freecad_check, layered_bar, require_program, three_piece_cube
 
 from interlock.errors import BadInputError, OutputError
 from interlock.export import freecad as export_freecad
@@ -17,32 +15,23 @@ from interlock.solids.erosion import eroded_volume
 
 CLEARANCE = 0.1
 
-# Runs inside freecadcmd: open the document, measure every piece, change the sheet's clearance, measure again.
-CHECK_SCRIPT = r'''
-import json, os, traceback
-try:
-    import FreeCAD
-    doc = FreeCAD.openDocument(os.environ["CHECK_FCSTD"])
-    def measure():
-        out = {}
-        for obj in doc.Objects:
-            if obj.Label.startswith("piece-") and " box " not in obj.Label:
-                shape = obj.Shape
-                out[obj.Label] = {"valid": bool(shape.isValid()), "solids": len(shape.Solids),
-                                  "volume": shape.Volume, "type": obj.TypeId,
-                                  "bounds": [shape.BoundBox.XMin, shape.BoundBox.YMin, shape.BoundBox.ZMin]}
-        return out
-    sheet = doc.getObject("Params")
-    result = {"before": measure(), "pitch": sheet.get("pitch"), "clearance": sheet.get("clearance"),
-              "expressions": len(doc.getObject("piece_01_box001").ExpressionEngine)}
-    sheet.set("clearance", os.environ["CHECK_CLEARANCE"])
-    doc.recompute()
-    result["after"] = measure()
-    with open(os.environ["CHECK_OUT"], "w") as f:
-        json.dump(result, f)
-except BaseException:
-    traceback.print_exc()
-    os._exit(1)
+# Runs inside freecadcmd: measure every piece, change the sheet's clearance, measure again.
+CHECK_BODY = r'''
+def measure():
+    out = {}
+    for obj in doc.Objects:
+        if obj.Label.startswith("piece-") and " box " not in obj.Label:
+            shape = obj.Shape
+            out[obj.Label] = {"valid": bool(shape.isValid()), "solids": len(shape.Solids),
+                              "volume": shape.Volume, "type": obj.TypeId,
+                              "bounds": [shape.BoundBox.XMin, shape.BoundBox.YMin, shape.BoundBox.ZMin]}
+    return out
+sheet = doc.getObject("Params")
+result = {"before": measure(), "pitch": sheet.get("pitch"), "clearance": sheet.get("clearance"),
+          "expressions": len(doc.getObject("piece_01_box001").ExpressionEngine)}
+sheet.set("clearance", os.environ["CHECK_CLEARANCE"])
+doc.recompute()
+result["after"] = measure()
 '''
 
 
@@ -70,15 +59,7 @@ def test_clearance_out_of_range_is_rejected(tmp_path):
 
 
 def run_check(fcstd, clearance, tmp_path):
-    program = require_program("freecadcmd")
-    out = tmp_path / "check.json"
-    script = tmp_path / "check_fcstd.py"
-    script.write_text(CHECK_SCRIPT)
-    env = dict(os.environ, CHECK_FCSTD=str(fcstd), CHECK_CLEARANCE=str(clearance), CHECK_OUT=str(out))
-    proc = subprocess.run([program, str(script)], env=env, capture_output=True, text=True, timeout=300,
-                          stdin=subprocess.DEVNULL)
-    assert proc.returncode == 0 and out.is_file(), proc.stdout[-2000:] + proc.stderr[-2000:]
-    return json.loads(out.read_text())
+    return freecad_check(fcstd, CHECK_BODY, tmp_path, timeout=300, CHECK_CLEARANCE=str(clearance))
 
 
 @pytest.mark.external
@@ -144,35 +125,18 @@ def test_exporter_runs_the_macro_without_extra_arguments(tmp_path, monkeypatch):
 
 
 # Runs inside freecadcmd: every piece's validity, solid count, volume and Refine flag.
-SURVEY_SCRIPT = r'''
-import json, os, traceback
-try:
-    import FreeCAD
-    doc = FreeCAD.openDocument(os.environ["CHECK_FCSTD"])
-    out = {}
-    for obj in doc.Objects:
-        if obj.Label.startswith("piece-") and " box " not in obj.Label:
-            shape = obj.Shape
-            out[obj.Label] = {"valid": bool(shape.isValid()), "solids": len(shape.Solids), "volume": shape.Volume,
-                              "refine": bool(getattr(obj, "Refine", False))}
-    with open(os.environ["CHECK_OUT"], "w") as f:
-        json.dump(out, f)
-except BaseException:
-    traceback.print_exc()
-    os._exit(1)
+SURVEY_BODY = r'''
+result = {}
+for obj in doc.Objects:
+    if obj.Label.startswith("piece-") and " box " not in obj.Label:
+        shape = obj.Shape
+        result[obj.Label] = {"valid": bool(shape.isValid()), "solids": len(shape.Solids), "volume": shape.Volume,
+                             "refine": bool(getattr(obj, "Refine", False))}
 '''
 
 
 def survey(fcstd, tmp_path):
-    program = require_program("freecadcmd")
-    out = tmp_path / "survey.json"
-    script = tmp_path / "survey_fcstd.py"
-    script.write_text(SURVEY_SCRIPT)
-    env = dict(os.environ, CHECK_FCSTD=str(fcstd), CHECK_OUT=str(out))
-    proc = subprocess.run([program, str(script)], env=env, capture_output=True, text=True, timeout=600,
-                          stdin=subprocess.DEVNULL)
-    assert proc.returncode == 0 and out.is_file(), proc.stdout[-2000:] + proc.stderr[-2000:]
-    return json.loads(out.read_text())
+    return freecad_check(fcstd, SURVEY_BODY, tmp_path)
 
 
 @pytest.mark.external

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import json
-import os
 import re
 import subprocess
 
@@ -11,7 +9,7 @@ import numpy as np
 import pytest
 import smooth_fixtures as sf
 import trimesh
-from export_fixtures import require_program
+from export_fixtures import freecad_check, require_program
 
 from interlock.core.verify_geometry import piece_region
 from interlock.export.freecad import build_fcstd, macro_source, write_freecad_macro
@@ -94,40 +92,24 @@ def test_openscad_renders_a_smooth_piece_at_another_clearance(folder, meshes, tm
     assert volumes[0.6] < volumes[0] - 1.0  # the bevel stays live on smooth pieces
 
 
-FREECAD_CHECK = r'''
-import json, os, traceback
-try:
-    import FreeCAD
-    doc = FreeCAD.openDocument(os.environ["CHECK_FCSTD"])
-    def measure():
-        return {obj.Label: {"valid": bool(obj.Shape.isValid()), "solids": len(obj.Shape.Solids),
-                            "volume": obj.Shape.Volume}
-                for obj in doc.Objects if obj.TypeId == "Part::Common"}
-    result = {"before": measure()}
-    doc.getObject("Params").set("clearance", os.environ["CHECK_CLEARANCE"])
-    doc.recompute()
-    result["after"] = measure()
-    with open(os.environ["CHECK_OUT"], "w") as f:
-        json.dump(result, f)
-except BaseException:
-    traceback.print_exc()
-    os._exit(1)
+FREECAD_BODY = r'''
+def measure():
+    return {obj.Label: {"valid": bool(obj.Shape.isValid()), "solids": len(obj.Shape.Solids),
+                        "volume": obj.Shape.Volume}
+            for obj in doc.Objects if obj.TypeId == "Part::Common"}
+result = {"before": measure()}
+doc.getObject("Params").set("clearance", os.environ["CHECK_CLEARANCE"])
+doc.recompute()
+result["after"] = measure()
 '''
 
 
 @pytest.mark.external
 def test_freecad_builds_valid_smooth_solids_live_in_clearance(folder, meshes, tmp_path):
-    program = require_program("freecadcmd")
+    require_program("freecadcmd")
     macro = write_freecad_macro(sf.puzzle(), sf.CLEARANCE, folder, smooth=SmoothSurface("source.stl", meshes))
     fcstd = build_fcstd(macro)
-    script = tmp_path / "check.py"
-    script.write_text(FREECAD_CHECK)
-    out = tmp_path / "check.json"
-    env = dict(os.environ, CHECK_FCSTD=str(fcstd), CHECK_CLEARANCE="0.35", CHECK_OUT=str(out))
-    proc = subprocess.run([program, str(script)], env=env, capture_output=True, text=True, timeout=600,
-                          stdin=subprocess.DEVNULL)
-    assert proc.returncode == 0 and out.is_file(), proc.stdout[-2000:] + proc.stderr[-2000:]
-    result = json.loads(out.read_text())
+    result = freecad_check(fcstd, FREECAD_BODY, tmp_path, CHECK_CLEARANCE="0.35")
     labels = ["piece-01 (key)", "piece-02", "piece-03", "piece-04"]
     for stage, expected in (("before", meshes), ("after", sf.piece_meshes(0.35))):
         assert sorted(result[stage]) == labels

@@ -4,14 +4,13 @@ format (meshes, STEP, OpenSCAD, FreeCAD), puzzle.json unchanged but for the reco
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 from pathlib import Path
 
 import numpy as np
 import pytest
 import trimesh
-from export_fixtures import cup_and_plug, require_program, three_piece_cube
+from export_fixtures import cup_and_plug, freecad_check, require_program, three_piece_cube
 
 import interlock
 from interlock.cli import main as cli_main
@@ -320,44 +319,28 @@ def test_openscad_renders_the_engraved_volume(tmp_path, clearance):
         assert mesh.volume == pytest.approx(full - cut, rel=1e-6)
 
 
-FREECAD_CHECK = r'''
-import json, os, traceback
-try:
-    import FreeCAD
-    doc = FreeCAD.openDocument(os.environ["CHECK_FCSTD"])
-    wanted = json.loads(os.environ["CHECK_LABELS"])
-    def measure():
-        found = {o.Label: o for o in doc.Objects}
-        return {label: {"valid": bool(found[label].Shape.isValid()), "solids": len(found[label].Shape.Solids),
-                        "volume": found[label].Shape.Volume, "type": found[label].TypeId} for label in wanted}
-    result = {"before": measure()}
-    doc.getObject("Params").set("clearance", os.environ["CHECK_CLEARANCE"])
-    doc.recompute()
-    result["after"] = measure()
-    with open(os.environ["CHECK_OUT"], "w") as f:
-        json.dump(result, f)
-except BaseException:
-    traceback.print_exc()
-    os._exit(1)
+FREECAD_BODY = r'''
+wanted = json.loads(os.environ["CHECK_LABELS"])
+def measure():
+    found = {o.Label: o for o in doc.Objects}
+    return {label: {"valid": bool(found[label].Shape.isValid()), "solids": len(found[label].Shape.Solids),
+                    "volume": found[label].Shape.Volume, "type": found[label].TypeId} for label in wanted}
+result = {"before": measure()}
+doc.getObject("Params").set("clearance", os.environ["CHECK_CLEARANCE"])
+doc.recompute()
+result["after"] = measure()
 '''
 
 
 @pytest.mark.external
 def test_freecad_document_is_valid_and_engraved(tmp_path):
-    program = require_program("freecadcmd")
+    require_program("freecadcmd")
     puzzle = three_piece_cube()
     engravings, _ = plan_labels(puzzle.labels, puzzle.pitch, CLEARANCE, MIN_WALL)
     fcstd = build_fcstd(write_freecad_macro(puzzle, CLEARANCE, tmp_path, engravings=engravings))
     names = {piece: piece_label(piece, 3) for piece in (1, 2, 3)}
-    script = tmp_path / "check.py"
-    script.write_text(FREECAD_CHECK)
-    out = tmp_path / "check.json"
-    env = dict(os.environ, CHECK_FCSTD=str(fcstd), CHECK_OUT=str(out), CHECK_CLEARANCE="0.2",
-               CHECK_LABELS=json.dumps(sorted(names.values())))
-    run = subprocess.run([program, str(script)], env=env, capture_output=True, text=True, timeout=600,
-                         stdin=subprocess.DEVNULL)
-    assert run.returncode == 0 and out.is_file(), run.stdout[-2000:] + run.stderr[-2000:]
-    result = json.loads(out.read_text())
+    result = freecad_check(fcstd, FREECAD_BODY, tmp_path, CHECK_CLEARANCE="0.2",
+                           CHECK_LABELS=json.dumps(sorted(names.values())))
     for when, clearance in (("before", CLEARANCE), ("after", 0.2)):
         for piece, label in names.items():
             info = result[when][label]
