@@ -23,6 +23,7 @@ import numpy as np
 
 from . import __version__
 from .errors import BadInputError, OutputError, UnreachableError, param
+from .export.formats import FORMATS
 from .options import MakeOptions, WriteOptions, check_clearance, check_make_options, check_write_options, default_of
 from .puzzle import Puzzle, VoxelGrid
 
@@ -89,8 +90,9 @@ def check_destination(destination: Path, force: bool, model: Path | None = None)
 
 #: Names interlock writes at the top of an output folder, and inside its ``pieces/`` folder. A folder holding
 #: anything else (a user's notes, another subfolder, a link) is not an earlier output and is never replaced.
-_OUTPUT_NAME = re.compile(r"(puzzle\.json|puzzle\.params\.json|report\.md|viewer\.html|[A-Za-z0-9_-]+\.(png|gif|step|scad|3mf|py|FCStd|"
-                          r"xmpuzzle|stl))")
+# [tidy] the extensions of the formats' files come from the registry (Format.suffix); png/gif are the pictures.
+_OUTPUT_NAME = re.compile(r"(puzzle\.json|puzzle\.params\.json|report\.md|viewer\.html|[A-Za-z0-9_-]+\.(png|gif|"
+                          + "|".join(sorted({re.escape(f.suffix) for f in FORMATS.values()})) + "))")
 _PIECE_NAME = re.compile(r"piece-[0-9]+\.(stl|step)")
 
 

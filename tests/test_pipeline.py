@@ -77,6 +77,20 @@ def test_existing_output_needs_force(tmp_path: Path, box_file: Path, capsys) -> 
     assert sorted(p.name for p in tmp_path.iterdir()) == ["box.stl", "out"]   # no temporary folder left
 
 
+def test_force_replaces_a_folder_of_every_format_s_files_and_nothing_else(tmp_path: Path) -> None:
+    from interlock.export.formats import FORMATS
+    from interlock.pipeline import replaceable_output
+
+    folder = tmp_path / "out"
+    interlock.make(pieces=4, voxels=6).write(folder, formats=("stl",), render=False)
+    for entry in FORMATS.values():
+        assert entry.suffix, entry.name   # every format says what it writes
+        (folder / f"extra_{entry.name}.{entry.suffix}").write_text("")
+    assert replaceable_output(folder) is None
+    (folder / "notes.txt").write_text("mine")
+    assert replaceable_output(folder) == "notes.txt is not a file interlock writes"
+
+
 def test_clearance_too_large_for_the_pitch_names_the_size(tmp_path: Path, capsys) -> None:
     small = _write_mesh(tmp_path, trimesh.creation.box(extents=(1.0, 1.0, 1.0)), "tiny.stl")
     code = main(["make", str(small), "--voxels", "10", "--out", str(tmp_path / "o")])

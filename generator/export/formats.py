@@ -257,6 +257,9 @@ class Format:
     uses : tuple of str
         Shared inputs of :class:`ExportJob` it reads (``"solids"``, ``"layout"``), built before its stage is
         timed so each stage's time is its own.
+    suffix : str
+        The extension of the files it writes (without the dot); an output folder that ``--force`` may
+        replace holds only such files (:func:`interlock.pipeline.replaceable_output`).
     """
 
     name: str
@@ -267,26 +270,27 @@ class Format:
     modules: tuple[str, ...] = ()
     needs: tuple[str, ...] = ()
     uses: tuple[str, ...] = ()
+    suffix: str = ""   # [tidy] one definition of the written file names' extensions (pipeline._OUTPUT_NAME)
 
 
 #: Every format, in the order they are written.
 FORMATS: dict[str, Format] = {f.name: f for f in (
     Format("stl", "pieces/piece-NN.stl, one watertight mesh per piece", _write_stl, "export stl", True,
-           ("interlock.export.stl",)),
+           ("interlock.export.stl",), suffix="stl"),
     Format("step", "pieces/piece-NN.step and assembly.step, B-rep solids", _write_step, "export step", True,
-           ("interlock.export.step", "interlock.solids.brep"), uses=("solids",)),
+           ("interlock.export.step", "interlock.solids.brep"), uses=("solids",), suffix="step"),
     Format("scad", "puzzle.scad, parametric OpenSCAD", _write_scad, "export scad", True,
-           ("interlock.solids.plate", "interlock.export.scad"), uses=("layout",)),
+           ("interlock.solids.plate", "interlock.export.scad"), uses=("layout",), suffix="scad"),
     Format("3mf", "plate-1.3mf, plate-2.3mf, ..., the pieces laid out for the slicer", _write_3mf, "export 3mf", True,
-           ("interlock.solids.plate", "interlock.export.threemf"), uses=("layout",)),
+           ("interlock.solids.plate", "interlock.export.threemf"), uses=("layout",), suffix="3mf"),
     Format("freecad", "puzzle_freecad.py, a FreeCAD macro", _write_freecad, "export freecad", True,
-           ("interlock.export.freecad",)),
+           ("interlock.export.freecad",), suffix="py"),
     Format("fcstd", "puzzle.FCStd, built by running the macro in FreeCAD", _write_fcstd, "export fcstd", False,
-           ("interlock.export.freecad",), needs=("freecad",)),
+           ("interlock.export.freecad",), needs=("freecad",), suffix="FCStd"),
     Format("xmpuzzle", "puzzle.xmpuzzle for BurrTools", _write_xmpuzzle, "export burr", False,
-           ("interlock.export.burr",)),
+           ("interlock.export.burr",), suffix="xmpuzzle"),
     Format("puzzlecad", "puzzlecad.scad for the puzzlecad library", _write_puzzlecad, "export burr", False,
-           ("interlock.export.burr", "interlock.solids.plate"), uses=("layout",)),
+           ("interlock.export.burr", "interlock.solids.plate"), uses=("layout",), suffix="scad"),
 )}
 ALL_FORMATS: tuple[str, ...] = tuple(FORMATS)
 DEFAULT_FORMATS: tuple[str, ...] = tuple(name for name, f in FORMATS.items() if f.default)
