@@ -309,7 +309,8 @@ class _Scene:
                 actor.GetProperty().SetLineWidth(width if antialias else max(1.0, width / 2))
 
     def add(self, dataset, **kwargs):
-        actor = self.plotter.add_mesh(dataset, reset_camera=False, **kwargs)
+        # render=False: add_mesh would otherwise draw the scene once more (a tile's arrow cost a second render)
+        actor = self.plotter.add_mesh(dataset, reset_camera=False, render=False, **kwargs)
         self.extra.append(actor)
         return actor
 
