@@ -12,6 +12,10 @@ Design notes:
 * Workers ignore Ctrl-C and take SIGTERM's default action: the parent alone turns an interrupt (or a
   failed item) into an exception; it then cancels the queued items and terminates the workers, so an
   interrupted run stops at once instead of finishing the queue.
+* :func:`first_stop` runs an open-ended sequence of tries (restarts of a search) instead of a list: try i
+  always runs on worker i mod jobs, each worker takes its tries in increasing order, and the caller gets
+  the lowest-numbered try that ends the sequence, only once every lower try has reported; so it is the
+  try a serial loop would have stopped at, whichever worker is faster.
 * Forking after an OpenGL (EGL) context exists is not safe; the renderer forks before it opens any
   window (see :func:`interlock.show.render.render_all`).
 """
@@ -19,13 +23,15 @@ Design notes:
 from __future__ import annotations
 
 import multiprocessing
+import multiprocessing.connection
 import os
 import signal
+import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from typing import Any, TypeVar
 
-__all__ = ["default_jobs", "map_ordered"]
+__all__ = ["default_jobs", "first_stop", "map_ordered"]
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -86,3 +92,89 @@ def map_ordered(fn: Callable[[T], R], items: Sequence[T], jobs: int | None = Non
         _TASK = None
     pool.shutdown(wait=True)
     return results
+
+
+def _try_loop(fn: Callable[[int], tuple[bool, Any]], first: int, step: int, conn: Any) -> None:
+    """Worker of :func:`first_stop`: tries first, first + step, ... until one ends the sequence."""
+    _worker_init()
+    index = first
+    try:
+        while True:
+            stop, value = fn(index)
+            conn.send((index, stop, value))
+            if stop:
+                break
+            index += step
+    except BaseException as error:  # reported to the parent, which raises it
+        conn.send((index, None, error))
+    finally:
+        conn.close()
+        os._exit(0)
+
+
+def first_stop(fn: Callable[[int], tuple[bool, R]], jobs: int | None = None,
+               stagger: float = 0.0) -> tuple[int, R, list[R]]:
+    """Call ``fn(0)``, ``fn(1)``, ... until one returns ``(True, value)``, on up to ``jobs`` forked processes.
+
+    ``fn(i)`` returns ``(stop, value)``; ``stop`` ends the sequence. Returns ``(i, value, earlier)`` for the
+    lowest ``i`` that stops, with ``earlier`` the values of tries 0 .. i-1 in order: the same as the serial
+    loop (``jobs=1``, no fork, or a daemonic process), whichever process finishes first, provided each
+    ``fn(i)`` depends on ``i`` alone. The other processes start only when try 0 has not stopped within
+    ``stagger`` seconds (quick sequences then do not compete with themselves on a busy machine); tries
+    above ``i`` that were running are stopped. Values must pickle. Raises whatever ``fn`` raised for the
+    lowest failing try (if no lower try stopped first).
+    """
+    jobs = default_jobs() if jobs is None else int(jobs)
+    if jobs < 1:
+        raise ValueError(f"jobs must be at least 1, not {jobs}")
+    earlier: list[R] = []
+    if (jobs == 1 or "fork" not in multiprocessing.get_all_start_methods() or _TASK is not None
+            or multiprocessing.current_process().daemon):
+        index = 0
+        while True:
+            stop, value = fn(index)
+            if stop:
+                return index, value, earlier
+            earlier.append(value)
+            index += 1
+    context = multiprocessing.get_context("fork")
+    workers: list[tuple[Any, Any]] = []
+
+    def start() -> None:
+        receive, send = context.Pipe(duplex=False)
+        process = context.Process(target=_try_loop, args=(fn, len(workers), jobs, send), daemon=True)
+        process.start()
+        send.close()
+        workers.append((process, receive))
+
+    reported: dict[int, tuple[bool | None, Any]] = {}
+    try:
+        start()
+        started = time.monotonic()
+        index = 0
+        while True:
+            while index in reported:
+                stop, value = reported.pop(index)
+                if stop is None:
+                    raise value
+                if stop:
+                    return index, value, earlier
+                earlier.append(value)
+                index += 1
+            if len(workers) < jobs:
+                wait = stagger - (time.monotonic() - started)
+                if index > 0 or wait <= 0 or not workers[0][1].poll(wait):
+                    while len(workers) < jobs:
+                        start()
+            receive = workers[index % jobs][1]
+            try:
+                got, stop, value = receive.recv()
+            except EOFError:
+                raise RuntimeError(f"worker of try {index} ended without a result") from None
+            reported[got] = (stop, value)
+    finally:
+        for process, receive in workers:
+            if process.is_alive():
+                process.terminate()
+            process.join()
+            receive.close()

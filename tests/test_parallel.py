@@ -6,7 +6,7 @@ import os
 
 import pytest
 
-from interlock.parallel import default_jobs, map_ordered
+from interlock.parallel import default_jobs, first_stop, map_ordered
 
 
 def test_results_come_back_in_input_order_from_other_processes():
@@ -81,3 +81,61 @@ def test_a_daemonic_process_runs_the_items_itself():
     assert queue.get(timeout=60) == [0, 1, 4, 9, 16]
     worker.join(timeout=60)
     assert worker.exitcode == 0
+
+
+def _slow_even(index: int) -> tuple[bool, tuple[int, int]]:
+    """Try ``index`` of a search: even tries are slow, tries 3 and up succeed (odd ones first, in time)."""
+    import time
+
+    if index % 2 == 0:
+        time.sleep(0.3)
+    return index >= 3, (index * index, os.getpid())
+
+
+def test_first_stop_returns_the_lowest_stopping_try_like_a_serial_loop():
+    serial = first_stop(_slow_even, jobs=1)
+    index, (value, pid), earlier = first_stop(_slow_even, jobs=2)
+    # Try 3 (odd: fast) ends before try 2 has reported, yet 3 is only returned after 0, 1, 2 failed; with
+    # a stop at 2 it would have been 2, as in the serial loop.
+    assert (index, value, [e[0] for e in earlier]) == (serial[0], serial[1][0], [e[0] for e in serial[2]])
+    assert (index, value, [e[0] for e in earlier]) == (3, 9, [0, 1, 4])
+    assert pid != os.getpid() and serial[1][1] == os.getpid()
+
+
+def _stop_at_two(index: int) -> tuple[bool, int]:
+    import time
+
+    if index == 3:
+        return True, 30   # a faster, higher try that must not win
+    time.sleep(0.2)
+    return index == 2, index
+
+
+def test_first_stop_waits_for_a_lower_try_that_is_still_running():
+    assert first_stop(_stop_at_two, jobs=2) == (2, 2, [0, 1]) == first_stop(_stop_at_two, jobs=1)
+
+
+def test_first_stop_passes_on_an_error_of_the_lowest_try():
+    def fail_on_one(index: int) -> tuple[bool, int]:
+        if index == 1:
+            raise ValueError("one")
+        return index > 4, index
+
+    with pytest.raises(ValueError, match="one"):
+        first_stop(fail_on_one, jobs=2)
+    with pytest.raises(ValueError, match="at least 1"):
+        first_stop(fail_on_one, jobs=0)
+
+
+def test_first_stop_starts_the_other_processes_only_after_the_stagger(tmp_path):
+    def mark(index: int) -> tuple[bool, int]:
+        import time
+
+        (tmp_path / f"try{index}").write_text("ran")
+        time.sleep(0.5 if index == 0 else 5.0)   # the second process is stopped in its first try
+        return index == 0, index
+
+    assert first_stop(mark, jobs=2, stagger=30.0) == (0, 0, [])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["try0"]
+    assert first_stop(mark, jobs=2, stagger=0.0) == (0, 0, [])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["try0", "try1"]

@@ -274,3 +274,31 @@ def test_stats_report_the_piece_size_spread() -> None:
     assert puzzle.stats["piece_min_mean"] == round(sizes.min() / sizes.mean(), 3)
     assert puzzle.stats["piece_last_mean"] == round(sizes[-1] / sizes.mean(), 3)
 
+
+
+def test_parallel_restarts_give_the_serial_puzzle(monkeypatch):
+    """Restart r runs on process r mod 2 and the lowest successful restart wins, so two processes give the
+    serial run's puzzle. Searches are made to give up at their first back-up, so that restarts happen
+    (the mug at 12 pieces, seed 0, succeeds at restart 3, which runs on the second process)."""
+    import interlock.core.partition as partition_module
+
+    monkeypatch.setattr(partition_module, "ATTEMPT_BACKUPS", 0)
+    monkeypatch.setattr(partition_module, "PARALLEL_AFTER", 0.0)
+    filled = mug()
+    results = [partition(grid(filled), PartitionOptions(pieces=12, seed=0, time_limit=60, jobs=jobs))
+               for jobs in (1, 2)]
+    for puzzle in results:
+        assert_valid(puzzle, filled, 12)
+        assert puzzle.stats["restarts"] == 3
+    np.testing.assert_array_equal(results[0].labels, results[1].labels)
+    assert results[0].disassembly == results[1].disassembly
+    assert results[0].stats["backups"] == results[1].stats["backups"]
+
+
+def test_parallel_restarts_report_the_best_depth_when_out_of_time(monkeypatch):
+    import interlock.core.partition as partition_module
+
+    monkeypatch.setattr(partition_module, "PARALLEL_AFTER", 0.0)
+    with pytest.raises(UnreachableError, match="within time_limit=1 s") as failure:
+        partition(grid(cube(8)), PartitionOptions(pieces=60, seed=0, time_limit=1, jobs=2))
+    assert 3 <= failure.value.best_pieces < 60

@@ -55,10 +55,20 @@ How a piece is grown (Song 2012, section 4)
   that leaves the next one no seed is refused. A failed piece is retried from other seeds (every seed,
   when the remainder is small), then the previous pieces are re-cut; after STALL_BACKUPS failures without
   reaching a new depth the last fifth of the pieces is re-cut, and after too many back-ups the whole
-  search restarts with another random stream, until ``time_limit``. On models of at most
+  search restarts with another random stream (after ATTEMPT_BACKUPS back-ups per piece), until
+  ``time_limit``. On models of at most
   PORTFOLIO_MAX_VOXELS voxels, restarts cycle the last piece's share and the depth weight through a few
   values (LAST_MIN_CYCLE, DEPTH_POWER_CYCLE): small models often need a bigger last piece or a weaker
   pull to the outside.
+* Restarts on several processes (``PartitionOptions.jobs``, :func:`interlock.parallel.first_stop`):
+  restart r depends on r alone (its random stream and plan), runs on process r mod jobs, and the lowest
+  restart that succeeds wins once every lower one has failed; so the puzzle is the serial run's whenever
+  both find one, and only the time limit depends on the load. The second process starts once restart 0
+  has run PARALLEL_AFTER seconds (quick models then run as before). Models that may go to the exact
+  solver stay serial: that step depends on the best depth of all earlier restarts.
+* A blocking path brings at least its own voxels, so its breadth-first search stops at the room left
+  under the piece's size cap: the same candidates, without searching the whole remainder (at 500 pieces
+  of the 25^3 cube each search had walked most of the grid, computing the ray closure of every path).
 
 Before and after the growth search
 ----------------------------------
@@ -126,6 +136,8 @@ SMALL_GROWTHS = 4
 #: the chain of pieces ran into a dead end that re-cutting the last one or two does not get out of.
 STALL_BACKUPS = 40
 STALL_UNDO = 0.2
+#: One search gives up (and the next restart begins) after ATTEMPT_BACKUPS back-ups per piece.
+ATTEMPT_BACKUPS = 4
 #: Models of at most this many voxels go to the exact solver after EXACT_AFTER_RESTARTS failed growth
 #: searches, for EXACT_BUDGET deterministic CP-SAT seconds (then the growth search goes on). On such small
 #: models a growth search takes well under a second, so it gets its 16 tries first (the butterfly at 10
@@ -140,6 +152,10 @@ EXACT_BUDGET = 120.0
 #: pins the first pieces, so it stays cheap above EXACT_MAX_VOXELS (6^3 cube: 216).
 EXTEND_MAX_VOXELS = 400
 EXTEND_SHARE = 0.5
+#: With several processes (PartitionOptions.jobs), restart 1 starts on a second process once restart 0
+#: has run this many seconds without a puzzle (most models are done by then, and a second search would
+#: only compete with the first for a busy machine); restarts then alternate between the processes.
+PARALLEL_AFTER = 20.0
 
 
 @dataclass(frozen=True)
@@ -155,6 +171,8 @@ class PartitionOptions:
     accessibility_passes: int = 3
     #: Even out the piece sizes once the puzzle is found (:mod:`interlock.core.balance`).
     balance: bool = True
+    #: Processes for the restarts (None: every core); the puzzle does not depend on it.
+    jobs: int | None = None
 
 
 ProgressCallback = Callable[[int, int], None]
@@ -582,12 +600,17 @@ class _Growth:
         offsets = v.geometry.offsets
         offset = offsets[direction]
         parent: dict[int, int] = {}
+        # Path lengths: a path brings at least its own voxels, so none longer than the room left under the
+        # cap can give a candidate, and the search stops there (the same candidates, found sooner).
+        length: dict[int, int] = {}
+        room = self.cap - len(self.members)
         queue: deque[int] = deque()
         for p in self.members:
             for o in offsets:
                 u = p + o
                 if u not in parent and self.allowed(u) and v.gapfree[u]:
                     parent[u] = -1
+                    length[u] = 1
                     queue.append(u)
         candidates: list[tuple[float, float, list[int], int]] = []
         while queue and len(candidates) < BLOCKING_CANDIDATES:
@@ -608,10 +631,13 @@ class _Growth:
                     anchor, _ = self.line_anchor(q, direction, seen)
                     cost = sum(v.access[x] for x in added)
                     candidates.append((cost, self.rng.random(), added, anchor))
+            if length[u] >= room:
+                continue
             for o in offsets:
                 w = u + o
                 if w not in parent and self.allowed(w) and v.gapfree[w]:
                     parent[w] = u
+                    length[w] = length[u] + 1
                     queue.append(w)
         for cost, _, added, anchor in sorted(candidates, key=lambda c: (c[0], c[1])):
             if self.try_add(added):
@@ -673,14 +699,15 @@ class _Partitioner:
     def run(self) -> list[tuple[np.ndarray, int]]:
         options = self.options
         deadline = time.monotonic() + options.time_limit
-        restart = 0
         exact = self.total <= EXTEND_MAX_VOXELS and self.exact_allowed   # [records]
+        from ..parallel import default_jobs
+
+        jobs = default_jobs() if options.jobs is None else options.jobs
+        if jobs > 1 and not exact:
+            return self.run_parallel(deadline, jobs)
+        restart = 0
         while True:
-            rng = np.random.default_rng([options.seed, restart])
-            if self.total <= PORTFOLIO_MAX_VOXELS:
-                self.last_min = LAST_MIN_CYCLE[restart % len(LAST_MIN_CYCLE)]
-                self.depth_power = DEPTH_POWER_CYCLE[restart % len(DEPTH_POWER_CYCLE)]
-            pieces = self.attempt(rng, deadline)
+            pieces = self.restart_attempt(restart, deadline)
             if pieces is not None:
                 return pieces
             restart += 1
@@ -691,12 +718,53 @@ class _Partitioner:
                     return pieces
                 exact = False
             if time.monotonic() > deadline:
-                raise UnreachableError(
-                    f"could not cut {options.pieces} pieces within {param('time_limit', format(options.time_limit, 'g'))} s "
-                    f"(best: {self.best} pieces from {self.total} voxels); use more {param('voxels')}, fewer {param('pieces')} "
-                    f"or a longer {param('time_limit')}",
-                    best_pieces=self.best,
-                )
+                self.give_up()
+
+    def give_up(self) -> None:
+        options = self.options
+        raise UnreachableError(
+            f"could not cut {options.pieces} pieces within {param('time_limit', format(options.time_limit, 'g'))} s "
+            f"(best: {self.best} pieces from {self.total} voxels); use more {param('voxels')}, fewer {param('pieces')} "
+            f"or a longer {param('time_limit')}",
+            best_pieces=self.best,
+        )
+
+    def restart_attempt(self, restart: int, deadline: float) -> list[tuple[np.ndarray, int]] | None:
+        """Search number ``restart``: its random stream and (on small models) its plan depend on
+        ``restart`` alone, so every restart is the same whichever process runs it, and whenever."""
+        rng = np.random.default_rng([self.options.seed, restart])
+        if self.total <= PORTFOLIO_MAX_VOXELS:
+            self.last_min = LAST_MIN_CYCLE[restart % len(LAST_MIN_CYCLE)]
+            self.depth_power = DEPTH_POWER_CYCLE[restart % len(DEPTH_POWER_CYCLE)]
+        return self.attempt(rng, deadline)
+
+    def run_parallel(self, deadline: float, jobs: int) -> list[tuple[np.ndarray, int]]:
+        """The restarts of :meth:`run` on ``jobs`` processes (:func:`interlock.parallel.first_stop`): restart
+        r runs on process r mod jobs, and the lowest restart that succeeds wins once every lower one has
+        failed, so the puzzle is the serial run's whenever both find one. Only the first process reports
+        progress. Not used while the exact solver may run (it depends on the best depth of earlier restarts)."""
+        from ..parallel import first_stop
+
+        progress = self.progress
+
+        def one(restart: int) -> tuple[bool, tuple]:
+            self.progress = progress if restart % jobs == 0 else None
+            before = dict(self.stats)
+            pieces = self.restart_attempt(restart, deadline)
+            spent = {k: self.stats[k] - before.get(k, 0) for k in ("backups", "failed_pieces")}
+            stop = pieces is not None or time.monotonic() > deadline
+            return stop, (pieces, self.best, spent)
+
+        restart, (pieces, best, spent), earlier = first_stop(one, jobs, stagger=PARALLEL_AFTER)
+        self.progress = progress
+        for _, earlier_best, earlier_spent in earlier + [(None, best, spent)]:
+            self.best = max(self.best, earlier_best)
+            for key, value in earlier_spent.items():
+                self.stats[key] += value
+        self.stats["restarts"] = restart + (pieces is None)
+        if pieces is None:
+            self.give_up()
+        return pieces
 
     def exact(self, deadline: float) -> list[tuple[np.ndarray, int]] | None:
         """Hand the whole puzzle to the exact solver (:mod:`interlock.core.partition_exact`) for EXACT_BUDGET
@@ -778,7 +846,7 @@ class _Partitioner:
                 continue
             self.stats["failed_pieces"] += 1
             failures_at[level] = failures_at.get(level, 0) + 1
-            if level == 0 or backups > 4 * count:
+            if level == 0 or backups > ATTEMPT_BACKUPS * count:
                 return None
             undo = min(level, 1 + failures_at[level] // 3)
             stalled += 1
