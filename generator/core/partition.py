@@ -65,10 +65,12 @@ How a piece is grown (Song 2012, section 4)
   restart that succeeds wins once every lower one has failed; so the puzzle is the serial run's whenever
   both find one, and only the time limit depends on the load. The second process starts once restart 0
   has run PARALLEL_AFTER seconds (quick models then run as before). Models that may go to the exact
-  solver stay serial: that step depends on the best depth of all earlier restarts.
+  solver stay serial, and so do the growth runs the exact extension starts from: that step depends on
+  the best depth of all earlier restarts, and a second process would take the solver's core.
 * A blocking path brings at least its own voxels, so its breadth-first search stops at the room left
-  under the piece's size cap: the same candidates, without searching the whole remainder (at 500 pieces
-  of the 25^3 cube each search had walked most of the grid, computing the ray closure of every path).
+  under the piece's size cap: the same candidates, found without searching the whole remainder. (The
+  default search seldom ran into this, so it is no faster on the measured rows; a test version that kept
+  the remainder two voxels thick spent most of its time walking whole-grid paths there.)
 
 Before and after the growth search
 ----------------------------------
@@ -91,6 +93,7 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, replace
+from typing import NoReturn
 
 import numpy as np
 from scipy import ndimage
@@ -720,7 +723,8 @@ class _Partitioner:
             if time.monotonic() > deadline:
                 self.give_up()
 
-    def give_up(self) -> None:
+    def give_up(self) -> NoReturn:
+        """Raise UnreachableError with the most pieces reached (the time limit has passed)."""
         options = self.options
         raise UnreachableError(
             f"could not cut {options.pieces} pieces within {param('time_limit', format(options.time_limit, 'g'))} s "
@@ -764,6 +768,8 @@ class _Partitioner:
         self.stats["restarts"] = restart + (pieces is None)
         if pieces is None:
             self.give_up()
+        if progress is not None:   # the bar of this process has not seen the winning restart
+            progress(len(pieces) - 1, self.options.pieces)
         return pieces
 
     def exact(self, deadline: float) -> list[tuple[np.ndarray, int]] | None:
@@ -809,7 +815,7 @@ class _Partitioner:
     def grown(self, count: int, time_limit: float) -> tuple[np.ndarray, tuple[int, ...]] | None:
         """[records] A ``count``-piece puzzle by the growth search alone (labels on the padded grid,
         directions), or None when it is not found within ``time_limit`` seconds."""
-        search = _Partitioner(self.grid, replace(self.options, pieces=count, time_limit=time_limit), None)
+        search = _Partitioner(self.grid, replace(self.options, pieces=count, time_limit=time_limit, jobs=1), None)
         search.exact_allowed = False
         try:
             pieces = search.run()
