@@ -725,7 +725,8 @@ def _plan(quick: bool) -> _Plan:
 
     song = []
     for model, target, k, minutes in SONG_TABLE1:
-        limit = 120.0 if k <= 10 else (180.0 if k <= 100 else 240.0)
+        # the largest rows get the 5 minutes of issue 16's done-when (the most pieces reached in that time otherwise)
+        limit = 120.0 if k <= 10 else (180.0 if k <= 100 else 300.0)
         extra = {"song_minutes": minutes, "song_grid": list(target)}
         if model == "cube":
             song.append(Case("song", "cube 25^3", "cube", pieces=k, cube=target[0], time_limit=limit,
