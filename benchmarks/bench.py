@@ -660,6 +660,8 @@ def _shape(rec: dict) -> str:
 
 def _line(rec: dict) -> str:
     """One progress line for a finished case."""
+    if rec["kind"] == "whole_run":
+        return _whole_run_line(rec)
     t = rec.get("times") or {}
     head = f"{rec['label']} K={rec['pieces_asked']} seed {rec['seed']} [{_shape(rec)}, {_fmt(rec.get('voxels'))} vox]"
     if rec["kind"] == "records" and rec["status"] == "ok":
@@ -1297,13 +1299,8 @@ def run_bench(quick: bool, out_dir: Path, only: str | None = None) -> int:
     if "cad" in wanted:
         cases += _cad_section(runner, plan)
     if "whole-run" in wanted:
-        print(f"== whole run: interlock make, default against {' '.join(WHOLE_RUN_YARDSTICK)} "
-              f"({len(plan.whole_run)} cases)", flush=True)
-        for n, case in enumerate(plan.whole_run, 1):
-            print(f"  [whole run {n}/{len(plan.whole_run)}] {case.label} K={case.pieces} ...", flush=True)
-            rec = runner.run("whole_run", case)
-            print(f"    {_whole_run_line(rec)}", flush=True)
-            cases.append(rec)
+        cases += section(f"whole run: interlock make, default against {' '.join(WHOLE_RUN_YARDSTICK)}",
+                         plan.whole_run, job="whole_run")
 
     starts = [c["start_rss_mb"] for c in cases if c.get("start_rss_mb")]
     results = {
