@@ -104,26 +104,18 @@ class ExportJob:
     def solids(self) -> dict[int, Any]:
         """The B-rep solid of every piece (built once, on first use): OCP ``TopoDS_Solid`` shapes
         (:func:`interlock.solids.brep.shape_from_polygons`; build123d objects with ``--labels``)."""
-        from ..solids.brep import shape_from_polygons
-        from ..solids.erosion import piece_polygons
+        from ..solids.brep import piece_shape, shape_from_polygons
 
         with self.stage("solids"):
-            import numpy as np
-
             puzzle, clearance, polygons = self.puzzle, self.clearance, self.polygons
-            counts = np.bincount(np.asarray(puzzle.labels).ravel(), minlength=puzzle.piece_count + 1)
             if polygons is None:  # extract them here (issue 19: the pipeline passes the meshes' polygons)
-                from ..solids.erosion import contact_fills
-
-                fills = contact_fills(puzzle.labels)
-
-                def shape(piece: int) -> Any:
-                    return shape_from_polygons(*piece_polygons(puzzle.piece_voxels(piece), puzzle.pitch, clearance,
-                                                               puzzle.origin, fills.get(piece)), int(counts[piece]))
+                solids = build_per_piece(piece_shape, puzzle, clearance, self.bar_factory, "solids", self.jobs)
             else:
-                def shape(piece: int) -> Any:
-                    return shape_from_polygons(*polygons[piece], int(counts[piece]))
-            solids = map_pieces(shape, puzzle, self.bar_factory, "solids", self.jobs)
+                import numpy as np
+
+                counts = np.bincount(np.asarray(puzzle.labels).ravel(), minlength=puzzle.piece_count + 1)
+                solids = map_pieces(lambda piece: shape_from_polygons(*polygons[piece], int(counts[piece])),
+                                    puzzle, self.bar_factory, "solids", self.jobs)
             if self.engravings:  # --labels (issue 20): the same boxes as the meshes, cut by OCP
                 from ..solids.labels import engrave_all, engrave_solid
 

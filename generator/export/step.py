@@ -72,11 +72,6 @@ def _file_name(name: bytes) -> bytes:
 _Part = tuple[Any, str | None, tuple[float, float, float] | None]
 
 
-def _occ(shape: Any) -> Any:
-    """The OCP shape of ``shape`` (an OCP ``TopoDS_Shape``, or a build123d object wrapping one)."""
-    return getattr(shape, "wrapped", shape)
-
-
 def _rgba(rgb: tuple[float, float, float]):
     """An OCCT colour from sRGB components in 0..1, opaque (as build123d's ``Color(r, g, b)``)."""
     from OCP.Quantity import Quantity_Color, Quantity_ColorRGBA, Quantity_TypeOfColor
@@ -184,8 +179,10 @@ def _step_bytes(shape, label: str | None = None, rgb: tuple[float, float, float]
     """The STEP text of a shape (OCP, or a build123d object) named ``label`` and coloured ``rgb``, or of an
     assembly of ``children`` ``(shape, name, rgb)`` named ``label``: the same bytes for the same input in any
     process."""
-    data = _occ_step((_occ(shape) if shape is not None else None, label, rgb),
-                     None if children is None else [(_occ(s), n, c) for s, n, c in children])
+    from ..solids.brep import occ_shape
+
+    data = _occ_step((occ_shape(shape) if shape is not None else None, label, rgb),
+                     None if children is None else [(occ_shape(s), n, c) for s, n, c in children])
     data = _FILE_NAME.sub(lambda m: _file_name(m.group(1)), data, count=1)
     counter = iter(range(1, 1 << 31))
 

@@ -44,7 +44,8 @@ from .erosion import PolygonFace, contact_fills, piece_polygons, shoelace
 if TYPE_CHECKING:
     from build123d import Solid
 
-__all__ = ["piece_solid", "puzzle_solids", "shape_from_polygons", "shape_is_valid", "solid_from_polygons"]
+__all__ = ["occ_shape", "piece_shape", "piece_solid", "puzzle_solids", "shape_from_polygons", "shape_is_valid",
+           "solid_from_polygons"]
 
 
 def _solid_from_bytes(data: bytes) -> TopoDS_Solid:
@@ -136,9 +137,14 @@ def _shell_faces(vertices: np.ndarray, faces: list[PolygonFace]):
     return out
 
 
+def occ_shape(shape):
+    """The OCP shape of ``shape``: an OCP ``TopoDS_Shape`` itself, or the one a build123d object wraps."""
+    return getattr(shape, "wrapped", shape)
+
+
 def shape_is_valid(shape) -> bool:
     """BRepCheck_Analyzer's verdict on an OCP shape (or a build123d object wrapping one)."""
-    return bool(BRepCheck_Analyzer(getattr(shape, "wrapped", shape)).IsValid())
+    return bool(BRepCheck_Analyzer(occ_shape(shape)).IsValid())
 
 
 def _closed_surface_error(faces: list[PolygonFace]) -> str | None:
@@ -220,19 +226,27 @@ def solid_from_polygons(vertices: np.ndarray, faces: list[PolygonFace], cell_cou
     return Solid(shape_from_polygons(vertices, faces, cell_count))
 
 
-def piece_solid(cells: np.ndarray, pitch: float, clearance: float, origin: ArrayLike = (0.0, 0.0, 0.0),
-                fills: ArrayLike | None = None) -> Solid:
-    """The eroded piece as one valid build123d Solid in model coordinates (mm).
+def piece_shape(cells: np.ndarray, pitch: float, clearance: float, origin: ArrayLike = (0.0, 0.0, 0.0),
+                fills: ArrayLike | None = None) -> TopoDS_Solid:
+    """The eroded piece as one valid OCP ``TopoDS_Solid`` in model coordinates (mm).
 
     ``fills`` (:func:`interlock.solids.erosion.contact_fills`) close the piece's self-contact slits.
 
     One closed outer shell (plus one per enclosed cavity, if the piece wraps around empty cells), one planar
     face per flat region, no internal faces. Raises ValueError when the cells are not 6-connected (the
     erosion would fall apart into several solids) or if the polygons do not close into a valid shell
-    (:func:`solid_from_polygons`).
+    (:func:`shape_from_polygons`).
     """
     vertices, faces = piece_polygons(cells, pitch, clearance, origin, fills)
-    return solid_from_polygons(vertices, faces, len(np.asarray(cells)))
+    return shape_from_polygons(vertices, faces, len(np.asarray(cells)))
+
+
+def piece_solid(cells: np.ndarray, pitch: float, clearance: float, origin: ArrayLike = (0.0, 0.0, 0.0),
+                fills: ArrayLike | None = None) -> Solid:
+    """:func:`piece_shape` as a build123d ``Solid`` (same arguments and errors)."""
+    from build123d import Solid
+
+    return Solid(piece_shape(cells, pitch, clearance, origin, fills))
 
 
 def puzzle_solids(puzzle: Puzzle, clearance: float) -> dict[int, Solid]:

@@ -453,8 +453,10 @@ def engrave_solid(solid, engraving: Engraving | None, pitch: float, clearance: f
     from OCP.TopExp import TopExp_Explorer
     from OCP.TopoDS import TopoDS
 
+    from .brep import occ_shape
+
     arguments, tools = List_TopoDS_Shape(), List_TopoDS_Shape()
-    arguments.Append(getattr(solid, "wrapped", solid))
+    arguments.Append(occ_shape(solid))
     for lo, hi in engraving.boxes(pitch, clearance, origin):
         tools.Append(BRepPrimAPI_MakeBox(gp_Pnt(*(float(t) for t in lo)), gp_Pnt(*(float(t) for t in hi))).Shape())
     cut = BRepAlgoAPI_Cut()
