@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy import ndimage
 
 from interlock.core.partition import PartitionOptions, accessibility, partition, piece_count_bound, ray_counts
 from interlock.core.verify import verify_puzzle
@@ -279,7 +280,7 @@ def test_stats_report_the_piece_size_spread() -> None:
 def test_parallel_restarts_give_the_serial_puzzle(monkeypatch):
     """Restart r runs on process r mod 2 and the lowest successful restart wins, so two processes give the
     serial run's puzzle. Searches are made to give up at their first back-up, so that restarts happen
-    (the mug at 12 pieces, seed 0, succeeds at restart 3, which runs on the second process)."""
+    (the mug at 12 pieces, seed 0, succeeds at restart 1, which runs on the second process)."""
     import interlock.core.partition as partition_module
 
     monkeypatch.setattr(partition_module, "ATTEMPT_BACKUPS", 0)
@@ -289,7 +290,7 @@ def test_parallel_restarts_give_the_serial_puzzle(monkeypatch):
                for jobs in (1, 2)]
     for puzzle in results:
         assert_valid(puzzle, filled, 12)
-        assert puzzle.stats["restarts"] == 3
+        assert puzzle.stats["restarts"] == 1
     np.testing.assert_array_equal(results[0].labels, results[1].labels)
     assert results[0].disassembly == results[1].disassembly
     assert results[0].stats["backups"] == results[1].stats["backups"]
@@ -302,3 +303,24 @@ def test_parallel_restarts_report_the_best_depth_when_out_of_time(monkeypatch):
     with pytest.raises(UnreachableError, match="within time_limit=1 s") as failure:
         partition(grid(cube(8)), PartitionOptions(pieces=60, seed=0, time_limit=1, jobs=2))
     assert 3 <= failure.value.best_pieces < 60
+
+
+def test_a_stalled_search_replans_smaller_pieces_and_reaches_the_count() -> None:
+    """The 12^3 cube at 60 pieces: the first plan stalls (the search of issue 16 ended at 58 pieces after
+    60 s); planning the pieces still to come smaller, with a bigger last piece, reaches 60."""
+    shape = cube(12)
+    puzzle = partition(grid(shape), PartitionOptions(pieces=60, seed=0, time_limit=120, jobs=1))
+    assert_valid(puzzle, shape, 60)
+    assert puzzle.stats["replans"] >= 1
+
+
+def test_pieces_are_cut_from_the_outside_in() -> None:
+    """Onion order: the first pieces lie near the model's surface, the late ones deep inside (without it the
+    chain of pieces wanders through the whole solid and leaves a sponge of thin walls)."""
+    shape = cube(12)
+    puzzle = partition(grid(shape), PartitionOptions(pieces=30, seed=0, time_limit=60, jobs=1, balance=False))
+    depth = ndimage.distance_transform_cdt(np.pad(shape, 1), metric="taxicab")[1:-1, 1:-1, 1:-1]
+    mean_depth = ndimage.mean(depth, puzzle.labels, range(1, 30))
+    first, late = np.mean(mean_depth[:7]), np.mean(mean_depth[-7:])
+    # (1.11 and 3.18 here; 1.51 and 1.88 without the onion order)
+    assert first < 1.3 and late > first + 1.6, (first, late)

@@ -40,6 +40,12 @@ How a piece is grown (Song 2012, section 4)
   its depth in the remainder (taxicab distance to the outside) cubed: pieces then peel the remainder from
   the outside, and it stays compact instead of being tunnelled into a skeleton of thin walls on which the
   last pieces can no longer grow.
+* Onion order: the cost also grows by a factor exp(ONION_GROWTH) per layer of the *model* (the taxicab
+  depth of the voxel in the uncut solid) above the shallowest layer the remainder still has. The remainder
+  depth alone is local: every piece taken out makes new surface next to it, so the chain of pieces (each
+  seeded next to the one before) wandered through the whole solid, and after some 440 pieces of the 25^3
+  cube the remainder was a sponge of one-voxel walls (3,602 voxels, 95 % at depth 1) on which no piece could
+  be blocked any more. With the model's own layers the chain eats the solid from its surface inwards.
 * Target sizes: the pieces left share the remainder evenly, with the last piece (which stays) counted as
   K / LAST_SHARE pieces (at least LAST_MIN), about a ninth of the volume: a bigger, solid final remainder
   keeps the last stages feasible.
@@ -54,9 +60,11 @@ How a piece is grown (Song 2012, section 4)
   piece through that test, so the remainder never falls apart and no global flood fill is needed. A piece
   that leaves the next one no seed is refused. A failed piece is retried from other seeds (every seed,
   when the remainder is small), then the previous pieces are re-cut; after STALL_BACKUPS failures without
-  reaching a new depth the last fifth of the pieces is re-cut, and after too many back-ups the whole
-  search restarts with another random stream (after ATTEMPT_BACKUPS back-ups per piece), until
-  ``time_limit``. On models of at most
+  reaching a new depth the last fifth of the pieces is re-cut and *re-planned*: the last piece's share
+  grows by STALL_LAST_GROWTH, so the pieces still to come are smaller (a remainder too thin for pieces of
+  the first plan's size still holds smaller ones; the price is a bigger last piece). After STALL_REPLANS
+  re-plans, or too many back-ups (ATTEMPT_BACKUPS per piece), the whole search restarts with another
+  random stream and the first plan, until ``time_limit``. On models of at most
   PORTFOLIO_MAX_VOXELS voxels, restarts cycle the last piece's share and the depth weight through a few
   values (LAST_MIN_CYCLE, DEPTH_POWER_CYCLE): small models often need a bigger last piece or a weaker
   pull to the outside.
@@ -120,6 +128,21 @@ DEPTH_POWER = 3.0
 #: bigger, more solid final remainder keeps the hard last stages feasible (about 1/9 of the volume).
 LAST_SHARE = 8.0
 LAST_MIN = 2.5
+#: Onion order: a voxel's growth cost also grows by exp(ONION_GROWTH) per layer of the *model* (its taxicab
+#: depth in the solid before any piece was cut) above the shallowest layer the remainder still has, counted
+#: up to ONION_LAYERS layers. The chain of pieces then eats the model from its surface inwards, instead of
+#: wandering through it and leaving a sponge of one-voxel walls on which no piece can be blocked (the cube
+#: 25^3 went from 441 to 482 pieces before stalling, the 30-voxel bunny from 139 to 148).
+ONION_GROWTH = 4.0
+ONION_LAYERS = 8
+#: Each time a search stalls (see STALL_BACKUPS), the last piece's planned share grows by this factor: the
+#: pieces still to come are planned smaller, so a remainder too thin for pieces of the first plan's size
+#: still holds the pieces asked for (at the price of a bigger last piece, which balancing then evens out
+#: as far as it can). A search that stalls again after STALL_REPLANS such re-plans gives way to the next
+#: restart. (The cube 25^3 at 500 pieces and the bunny at 150 and at 75 need it: without it they stall at
+#: 482, 148 and 70 pieces.)
+STALL_LAST_GROWTH = 1.5
+STALL_REPLANS = 5
 #: Restarts cycle LAST_MIN and DEPTH_POWER through these values (the cycles have coprime lengths, so
 #: every pair comes up within 12 restarts); the first restart uses the defaults. Small models often
 #: only work out with a bigger last piece (the 3x3x12 cylinder and the featuretype model at 10 pieces
@@ -693,6 +716,8 @@ class _Partitioner:
         self.best = 0
         self.last_min = LAST_MIN
         self.depth_power = DEPTH_POWER
+        self.last_growth = 1.0
+        self.model_depth = ndimage.distance_transform_cdt(self.filled, metric="taxicab").astype(np.float64)
         self.key_direction = DIRECTION_NAMES.index(options.key_direction)
         self.stats = {"restarts": 0, "backups": 0, "failed_pieces": 0}
         self.grid = grid   # [records] for the growth runs of grown()
@@ -830,6 +855,7 @@ class _Partitioner:
         """One search from scratch; None when it backs up past the key or runs out of patience."""
         count = self.options.pieces
         pieces: list[tuple[np.ndarray, int]] = []
+        self.last_growth = 1.0
         remainder = self.filled.copy()
         rays = _Rays(self.geometry, remainder)
         failures_at: dict[int, int] = {}
@@ -857,9 +883,16 @@ class _Partitioner:
             undo = min(level, 1 + failures_at[level] // 3)
             stalled += 1
             if stalled > STALL_BACKUPS:
-                # The chain of pieces ran into a dead end that local re-cuts do not get out of.
+                # The chain of pieces ran into a dead end that local re-cuts do not get out of: re-cut the
+                # last fifth with the pieces to come planned smaller; after STALL_REPLANS such re-plans, the
+                # next restart.
+                self.last_growth *= STALL_LAST_GROWTH
+                self.stats["replans"] = self.stats.get("replans", 0) + 1
+                if self.last_growth > STALL_LAST_GROWTH ** STALL_REPLANS:
+                    return None
                 undo = min(level, max(undo, int(level * STALL_UNDO)))
                 stalled = 0
+                deepest = level - undo
                 for k in list(failures_at):
                     if k > level - undo:
                         del failures_at[k]
@@ -884,12 +917,13 @@ class _Partitioner:
         left = self.options.pieces - len(pieces)
         size = int(remainder.sum())
         # Plan the sizes: the pieces left share the remainder evenly, the last one counting as several.
-        last_weight = max(self.last_min, self.options.pieces / LAST_SHARE)
+        last_weight = max(self.last_min, self.options.pieces / LAST_SHARE) * self.last_growth
         target = max(1, int(round(size / (left - 1 + last_weight))))
         cap = max(target + 2, int(target * 1.5))
         access = accessibility(remainder, self.options.alpha, self.options.accessibility_passes)
         depth = ndimage.distance_transform_cdt(remainder, metric="taxicab").astype(np.float64)
-        cost = access * depth**self.depth_power
+        layer = self.model_depth - self.model_depth[remainder].min()
+        cost = access * depth**self.depth_power * np.exp(ONION_GROWTH * np.minimum(layer, ONION_LAYERS))
         if not pieces:
             pool = self.key_seeds(remainder, cost, rng)
         else:
