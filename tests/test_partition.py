@@ -324,3 +324,13 @@ def test_pieces_are_cut_from_the_outside_in() -> None:
     first, late = np.mean(mean_depth[:7]), np.mean(mean_depth[-7:])
     # (1.11 and 3.18 here; 1.51 and 1.88 without the onion order)
     assert first < 1.3 and late > first + 1.6, (first, late)
+
+
+def test_no_piece_under_half_the_mean_when_the_first_plan_succeeds() -> None:
+    """Pieces grown to less than half their target are refused under the first plan, so after balancing the
+    smallest piece holds at least half the mean (0.904 here; 0.015, a 1-voxel piece, without the rule)."""
+    shape = cube(14)
+    puzzle = partition(grid(shape), PartitionOptions(pieces=40, seed=0, time_limit=60, jobs=1))
+    assert_valid(puzzle, shape, 40)
+    assert "replans" not in puzzle.stats
+    assert puzzle.stats["piece_min_mean"] >= 0.5

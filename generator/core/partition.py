@@ -143,6 +143,11 @@ ONION_LAYERS = 8
 #: 482, 148 and 70 pieces.)
 STALL_LAST_GROWTH = 1.5
 STALL_REPLANS = 5
+#: Under the first plan a grown piece of less than MIN_SHARE of its target size is refused (another seed
+#: or growth is tried): balancing can seldom fill such a piece up (the 25^3 cube at 100 pieces kept a
+#: 4-voxel piece, 0.026 of the mean; with the rule its smallest holds 0.9 of the mean). Re-planned searches
+#: accept every size: there the rule cost the 25^3 cube its 500 pieces in 280 s.
+MIN_SHARE = 0.5
 #: Restarts cycle LAST_MIN and DEPTH_POWER through these values (the cycles have coprime lengths, so
 #: every pair comes up within 12 restarts); the first restart uses the defaults. Small models often
 #: only work out with a bigger last piece (the 3x3x12 cylinder and the featuretype model at 10 pieces
@@ -941,6 +946,8 @@ class _Partitioner:
                 growth = self.grow(view, seed_voxel, pieces, target, cap, rng)
                 if growth is None:
                     continue
+                if self.last_growth == 1.0 and len(growth.members) < MIN_SHARE * target:
+                    continue   # too small for the first plan (a re-planned search takes what it gets)
                 cells = self.finish(growth, rays, pieces)
                 if cells is None:
                     continue
