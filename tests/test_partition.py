@@ -334,3 +334,11 @@ def test_no_piece_under_half_the_mean_when_the_first_plan_succeeds() -> None:
     assert_valid(puzzle, shape, 40)
     assert "replans" not in puzzle.stats
     assert puzzle.stats["piece_min_mean"] >= 0.5
+
+
+def test_the_5_cube_goes_past_songs_record_of_13_pieces() -> None:
+    """Song et al. 2012 cut at most 13 pieces from a 5^3 cube; the growth search reaches 14 at seed 0
+    (the exact extension then reaches 15, in about 36 s: BENCHMARKS.md)."""
+    shape = cube(5)
+    puzzle = partition(grid(shape), PartitionOptions(pieces=14, seed=0, time_limit=120, jobs=1))
+    assert_valid(puzzle, shape, 14)
