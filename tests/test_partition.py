@@ -332,7 +332,7 @@ def test_no_piece_under_half_the_mean_when_the_first_plan_succeeds() -> None:
     shape = cube(14)
     puzzle = partition(grid(shape), PartitionOptions(pieces=40, seed=0, time_limit=60, jobs=1))
     assert_valid(puzzle, shape, 40)
-    assert "replans" not in puzzle.stats
+    assert puzzle.stats["replans"] == 0
     assert puzzle.stats["piece_min_mean"] >= 0.5
 
 

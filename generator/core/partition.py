@@ -724,7 +724,7 @@ class _Partitioner:
         self.last_growth = 1.0
         self.model_depth = ndimage.distance_transform_cdt(self.filled, metric="taxicab").astype(np.float64)
         self.key_direction = DIRECTION_NAMES.index(options.key_direction)
-        self.stats = {"restarts": 0, "backups": 0, "failed_pieces": 0}
+        self.stats = {"restarts": 0, "backups": 0, "failed_pieces": 0, "replans": 0}
         self.grid = grid   # [records] for the growth runs of grown()
         self.exact_allowed = True   # [records] False in the growth runs that the exact extension starts from
 
@@ -785,7 +785,7 @@ class _Partitioner:
             self.progress = progress if restart % jobs == 0 else None
             before = dict(self.stats)
             pieces = self.restart_attempt(restart, deadline)
-            spent = {k: self.stats[k] - before.get(k, 0) for k in ("backups", "failed_pieces")}
+            spent = {k: self.stats[k] - before.get(k, 0) for k in ("backups", "failed_pieces", "replans")}
             stop = pieces is not None or time.monotonic() > deadline
             return stop, (pieces, self.best, spent)
 
@@ -892,7 +892,7 @@ class _Partitioner:
                 # last fifth with the pieces to come planned smaller; after STALL_REPLANS such re-plans, the
                 # next restart.
                 self.last_growth *= STALL_LAST_GROWTH
-                self.stats["replans"] = self.stats.get("replans", 0) + 1
+                self.stats["replans"] += 1
                 if self.last_growth > STALL_LAST_GROWTH ** STALL_REPLANS:
                     return None
                 undo = min(level, max(undo, int(level * STALL_UNDO)))
