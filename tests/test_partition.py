@@ -306,8 +306,8 @@ def test_parallel_restarts_report_the_best_depth_when_out_of_time(monkeypatch):
 
 
 def test_a_stalled_search_replans_smaller_pieces_and_reaches_the_count() -> None:
-    """The 12^3 cube at 60 pieces: the first plan stalls (the search of issue 16 ended at 58 pieces after
-    60 s); planning the pieces still to come smaller, with a bigger last piece, reaches 60."""
+    """The 12^3 cube at 60 pieces: the first plan stalls (the search before re-planning ended at 58 pieces
+    after 60 s); planning the pieces still to come smaller, with a bigger last piece, reaches 60."""
     shape = cube(12)
     puzzle = partition(grid(shape), PartitionOptions(pieces=60, seed=0, time_limit=120, jobs=1))
     assert_valid(puzzle, shape, 60)

@@ -721,7 +721,7 @@ class _Partitioner:
         self.best = 0
         self.last_min = LAST_MIN
         self.depth_power = DEPTH_POWER
-        self.last_growth = 1.0
+        self.replans = 0   # re-plans of the current search: its last piece's share is STALL_LAST_GROWTH ** replans
         self.model_depth = ndimage.distance_transform_cdt(self.filled, metric="taxicab").astype(np.float64)
         self.key_direction = DIRECTION_NAMES.index(options.key_direction)
         self.stats = {"restarts": 0, "backups": 0, "failed_pieces": 0, "replans": 0}
@@ -860,7 +860,7 @@ class _Partitioner:
         """One search from scratch; None when it backs up past the key or runs out of patience."""
         count = self.options.pieces
         pieces: list[tuple[np.ndarray, int]] = []
-        self.last_growth = 1.0
+        self.replans = 0
         remainder = self.filled.copy()
         rays = _Rays(self.geometry, remainder)
         failures_at: dict[int, int] = {}
@@ -891,9 +891,9 @@ class _Partitioner:
                 # The chain of pieces ran into a dead end that local re-cuts do not get out of: re-cut the
                 # last fifth with the pieces to come planned smaller; after STALL_REPLANS such re-plans, the
                 # next restart.
-                self.last_growth *= STALL_LAST_GROWTH
+                self.replans += 1
                 self.stats["replans"] += 1
-                if self.last_growth > STALL_LAST_GROWTH ** STALL_REPLANS:
+                if self.replans > STALL_REPLANS:
                     return None
                 undo = min(level, max(undo, int(level * STALL_UNDO)))
                 stalled = 0
@@ -922,7 +922,7 @@ class _Partitioner:
         left = self.options.pieces - len(pieces)
         size = int(remainder.sum())
         # Plan the sizes: the pieces left share the remainder evenly, the last one counting as several.
-        last_weight = max(self.last_min, self.options.pieces / LAST_SHARE) * self.last_growth
+        last_weight = max(self.last_min, self.options.pieces / LAST_SHARE) * STALL_LAST_GROWTH**self.replans
         target = max(1, int(round(size / (left - 1 + last_weight))))
         cap = max(target + 2, int(target * 1.5))
         access = accessibility(remainder, self.options.alpha, self.options.accessibility_passes)
@@ -946,7 +946,7 @@ class _Partitioner:
                 growth = self.grow(view, seed_voxel, pieces, target, cap, rng)
                 if growth is None:
                     continue
-                if self.last_growth == 1.0 and len(growth.members) < MIN_SHARE * target:
+                if self.replans == 0 and len(growth.members) < MIN_SHARE * target:
                     continue   # too small for the first plan (a re-planned search takes what it gets)
                 cells = self.finish(growth, rays, pieces)
                 if cells is None:
