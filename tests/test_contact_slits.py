@@ -71,9 +71,8 @@ def test_slits_are_counted_and_closed_where_free(name):
 
 
 def test_the_built_in_model_has_fewer_slits():
-    """The built-in model at 12 voxels / 10 pieces has edge and corner contacts; some are closed. (Seed 1:
-    since issue 16's onion order, seed 0 cuts a puzzle with no corner slit and no edge slit a fill can close.)"""
-    result = interlock.make(voxels=12, pieces=10, seed=1)
+    """The built-in model at 12 voxels / 10 pieces has edge and corner contacts; some are closed."""
+    result = interlock.make(voxels=12, pieces=10)
     labels = result.puzzle.labels
     before, after = contact_slits(labels), contact_slits(labels, contact_fills(labels))
     assert before[0] > 0 and before[1] > 0

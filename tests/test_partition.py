@@ -6,7 +6,14 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from interlock.core.partition import PartitionOptions, accessibility, partition, piece_count_bound, ray_counts
+from interlock.core.partition import (
+    PartitionOptions,
+    accessibility,
+    cuts_in_layers,
+    partition,
+    piece_count_bound,
+    ray_counts,
+)
 from interlock.core.verify import verify_puzzle
 from interlock.errors import EXIT_BAD_INPUT, EXIT_UNREACHABLE, BadInputError, UnreachableError
 from interlock.puzzle import DIRECTION_NAMES, VoxelGrid, direction_vector
@@ -280,7 +287,7 @@ def test_stats_report_the_piece_size_spread() -> None:
 def test_parallel_restarts_give_the_serial_puzzle(monkeypatch):
     """Restart r runs on process r mod 2 and the lowest successful restart wins, so two processes give the
     serial run's puzzle. Searches are made to give up at their first back-up, so that restarts happen
-    (the mug at 12 pieces, seed 0, succeeds at restart 1, which runs on the second process)."""
+    (the mug at 12 pieces, seed 0, succeeds at restart 3, which runs on the second process)."""
     import interlock.core.partition as partition_module
 
     monkeypatch.setattr(partition_module, "ATTEMPT_BACKUPS", 0)
@@ -290,7 +297,7 @@ def test_parallel_restarts_give_the_serial_puzzle(monkeypatch):
                for jobs in (1, 2)]
     for puzzle in results:
         assert_valid(puzzle, filled, 12)
-        assert puzzle.stats["restarts"] == 1
+        assert puzzle.stats["restarts"] == 3
     np.testing.assert_array_equal(results[0].labels, results[1].labels)
     assert results[0].disassembly == results[1].disassembly
     assert results[0].stats["backups"] == results[1].stats["backups"]
@@ -317,19 +324,43 @@ def test_a_stalled_search_replans_smaller_pieces_and_reaches_the_count() -> None
 def test_pieces_are_cut_from_the_outside_in() -> None:
     """Onion order: the first pieces lie near the model's surface, the late ones deep inside (without it the
     chain of pieces wanders through the whole solid and leaves a sponge of thin walls)."""
-    shape = cube(12)
-    puzzle = partition(grid(shape), PartitionOptions(pieces=30, seed=0, time_limit=60, jobs=1, balance=False))
+    shape = cube(16)
+    assert cuts_in_layers(shape, 80)
+    puzzle = partition(grid(shape), PartitionOptions(pieces=80, seed=0, time_limit=60, jobs=1, balance=False))
     depth = ndimage.distance_transform_cdt(np.pad(shape, 1), metric="taxicab")[1:-1, 1:-1, 1:-1]
-    mean_depth = ndimage.mean(depth, puzzle.labels, range(1, 30))
-    first, late = np.mean(mean_depth[:7]), np.mean(mean_depth[-7:])
-    # (1.11 and 3.18 here; 1.51 and 1.88 without the onion order)
-    assert first < 1.3 and late > first + 1.6, (first, late)
+    mean_depth = ndimage.mean(depth, puzzle.labels, range(1, 80))
+    first, late = np.mean(mean_depth[:20]), np.mean(mean_depth[-20:])
+    # (1.45 and 4.37 here; 1.77 and 2.99 without the onion order)
+    assert first < 1.6 and late > first + 2.0, (first, late)
+
+
+def test_only_models_thicker_than_their_pieces_are_cut_in_layers() -> None:
+    """Layers of pieces (the onion order, the half-target rule) need a model at least 1.5 piece widths deep:
+    the 16^3 cube at 80 pieces (depth 8, pieces of about 46 voxels, 3.6 wide) and the 14^3 cube at 40 are
+    cut in layers; the 16^3 cube at 10 pieces, the 6^3 cube at 20 and a plate 3 voxels thick are not."""
+    assert cuts_in_layers(cube(16), 80)
+    assert cuts_in_layers(cube(14), 40)
+    assert not cuts_in_layers(cube(16), 10)
+    assert not cuts_in_layers(cube(6), 20)
+    assert not cuts_in_layers(np.ones((30, 30, 3), dtype=bool), 200)
+
+
+def test_thin_models_take_pieces_of_any_size() -> None:
+    """The 3x3x12 cylinder at 12 pieces, seed 0: with the half-target rule no puzzle is found in 20 s; thin
+    models take pieces of every size, and the growth search finds it at restart 7 (about 2.5 s)."""
+    shape = np.ones((3, 3, 12), dtype=bool)
+    assert not cuts_in_layers(shape, 12)
+    puzzle = partition(grid(shape), PartitionOptions(pieces=12, seed=0, time_limit=60, jobs=1))
+    assert_valid(puzzle, shape, 12)
+    assert puzzle.stats["restarts"] == 7 and "exact" not in puzzle.stats
 
 
 def test_no_piece_under_half_the_mean_when_the_first_plan_succeeds() -> None:
     """Pieces grown to less than half their target are refused under the first plan, so after balancing the
-    smallest piece holds at least half the mean (0.904 here; 0.015, a 1-voxel piece, without the rule)."""
+    smallest piece holds at least half the mean (0.904 here; 0.073, a 5-voxel piece, when the cube is not
+    cut in layers)."""
     shape = cube(14)
+    assert cuts_in_layers(shape, 40)
     puzzle = partition(grid(shape), PartitionOptions(pieces=40, seed=0, time_limit=60, jobs=1))
     assert_valid(puzzle, shape, 40)
     assert puzzle.stats["replans"] == 0

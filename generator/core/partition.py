@@ -46,6 +46,10 @@ How a piece is grown (Song 2012, section 4)
   seeded next to the one before) wandered through the whole solid, and after some 440 pieces of the 25^3
   cube the remainder was a sponge of one-voxel walls (3,602 voxels, 95 % at depth 1) on which no piece could
   be blocked any more. With the model's own layers the chain eats the solid from its surface inwards.
+  Layers only mean something on a model thicker than its pieces: the order is used when the model's
+  deepest voxel lies at least LAYER_MIN_RATIO piece widths (cube roots of the first plan's piece size)
+  inside (:func:`cuts_in_layers`); on thinner ones (a knotted tube, a 3x3x12 cylinder, the 6^3 cube at
+  20 pieces) it only bends the pieces into shells, and those searches took many more restarts.
 * Target sizes: the pieces left share the remainder evenly, with the last piece (which stays) counted as
   K / LAST_SHARE pieces (at least LAST_MIN), about a ninth of the volume: a bigger, solid final remainder
   keeps the last stages feasible.
@@ -135,6 +139,13 @@ LAST_MIN = 2.5
 #: 25^3 went from 441 to 482 pieces before stalling, the 30-voxel bunny from 139 to 148).
 ONION_GROWTH = 4.0
 ONION_LAYERS = 8
+#: The onion order and the half-target rule (MIN_SHARE) are used only when the model's deepest voxel lies
+#: at least this many piece widths inside (a piece's width: the cube root of the first plan's piece size).
+#: Used everywhere, they cost the corpus (12 and 20 voxels, 10 s each; every case lies under 1.4) 6 of the
+#: 98 puzzles it had without them (for 2 new ones), and the 6^3 cube at 20 pieces (1.39) took 75 s instead
+#: of 3.5 s; the 14^3 cube at 40 pieces (1.77) gets its balance from them (smallest piece 0.90 of the mean,
+#: 0.07 without), and the bunny at 20 voxels and 75 pieces (2.24) needs them.
+LAYER_MIN_RATIO = 1.5
 #: Each time a search stalls (see STALL_BACKUPS), the last piece's planned share grows by this factor: the
 #: pieces still to come are planned smaller, so a remainder too thin for pieces of the first plan's size
 #: still holds the pieces asked for (at the price of a bigger last piece, which balancing then evens out
@@ -143,10 +154,13 @@ ONION_LAYERS = 8
 #: 482, 148 and 70 pieces.)
 STALL_LAST_GROWTH = 1.5
 STALL_REPLANS = 5
-#: Under the first plan a grown piece of less than MIN_SHARE of its target size is refused (another seed
-#: or growth is tried): balancing can seldom fill such a piece up (the 25^3 cube at 100 pieces kept a
-#: 4-voxel piece, 0.026 of the mean; with the rule its smallest holds 0.9 of the mean). Re-planned searches
-#: accept every size: there the rule cost the 25^3 cube its 500 pieces in 280 s.
+#: Under the first plan, on a model cut in layers (LAYER_MIN_RATIO), a grown piece of less than MIN_SHARE of
+#: its target size is refused (another seed or growth is tried): balancing can seldom fill such a piece up
+#: (the 25^3 cube at 100 pieces kept a 4-voxel piece, 0.026 of the mean; with the rule its smallest holds
+#: 0.9 of the mean). Re-planned searches accept every size: there the rule cost the 25^3 cube its 500
+#: pieces in 280 s. Thin models accept every size too: walls thinner than the pieces often leave no room
+#: for the planned size (the rule lost the 3x3x12 cylinder at 12 pieces and the 20-voxel fertility model at
+#: 12 in the corpus).
 MIN_SHARE = 0.5
 #: Restarts cycle LAST_MIN and DEPTH_POWER through these values (the cycles have coprime lengths, so
 #: every pair comes up within 12 restarts); the first restart uses the defaults. Small models often
@@ -723,6 +737,9 @@ class _Partitioner:
         self.depth_power = DEPTH_POWER
         self.replans = 0   # re-plans of the current search: its last piece's share is STALL_LAST_GROWTH ** replans
         self.model_depth = ndimage.distance_transform_cdt(self.filled, metric="taxicab").astype(np.float64)
+        # Layered cutting (the onion order and the half-target rule) only on models thicker than their pieces.
+        self.layered = _thicker_than_pieces(float(self.model_depth.max()), self.total, options.pieces)
+        self.onion_growth = ONION_GROWTH if self.layered else 0.0
         self.key_direction = DIRECTION_NAMES.index(options.key_direction)
         self.stats = {"restarts": 0, "backups": 0, "failed_pieces": 0, "replans": 0}
         self.grid = grid   # [records] for the growth runs of grown()
@@ -928,7 +945,7 @@ class _Partitioner:
         access = accessibility(remainder, self.options.alpha, self.options.accessibility_passes)
         depth = ndimage.distance_transform_cdt(remainder, metric="taxicab").astype(np.float64)
         layer = self.model_depth - self.model_depth[remainder].min()
-        cost = access * depth**self.depth_power * np.exp(ONION_GROWTH * np.minimum(layer, ONION_LAYERS))
+        cost = access * depth**self.depth_power * np.exp(self.onion_growth * np.minimum(layer, ONION_LAYERS))
         if not pieces:
             pool = self.key_seeds(remainder, cost, rng)
         else:
@@ -946,7 +963,7 @@ class _Partitioner:
                 growth = self.grow(view, seed_voxel, pieces, target, cap, rng)
                 if growth is None:
                     continue
-                if self.replans == 0 and len(growth.members) < MIN_SHARE * target:
+                if self.replans == 0 and self.layered and len(growth.members) < MIN_SHARE * target:
                     continue   # too small for the first plan (a re-planned search takes what it gets)
                 cells = self.finish(growth, rays, pieces)
                 if cells is None:
@@ -1142,6 +1159,23 @@ def _piece_is_valid(geometry: _Geometry, cells: np.ndarray, rays: _Rays,
                 reached.add(w)
                 stack.append(w)
     return len(reached) == len(members)
+
+
+def _thicker_than_pieces(deepest: float, total: int, pieces: int) -> bool:
+    """Does the model's deepest voxel lie at least LAYER_MIN_RATIO piece widths inside? (The width: the cube
+    root of the first plan's piece size.)"""
+    first_target = total / (pieces - 1 + max(LAST_MIN, pieces / LAST_SHARE))
+    return deepest >= LAYER_MIN_RATIO * first_target ** (1 / 3)
+
+
+def cuts_in_layers(filled: np.ndarray, pieces: int) -> bool:
+    """Whether the growth search cuts ``pieces`` pieces from ``filled`` (an (X, Y, Z) bool array) in layers:
+    in onion order, from the model's surface inwards, and refusing pieces under MIN_SHARE of their target
+    under the first plan. Only a model thick enough for layers of pieces is (LAYER_MIN_RATIO); thin models
+    and coarse cuts are grown without both."""
+    filled = np.asarray(filled, dtype=bool)
+    deepest = ndimage.distance_transform_cdt(np.pad(filled, 1), metric="taxicab").max()
+    return _thicker_than_pieces(float(deepest), int(filled.sum()), pieces)
 
 
 def piece_count_bound(filled: np.ndarray) -> tuple[int, str, int]:
