@@ -739,7 +739,6 @@ class _Partitioner:
         self.model_depth = ndimage.distance_transform_cdt(self.filled, metric="taxicab").astype(np.float64)
         # Layered cutting (the onion order and the half-target rule) only on models thicker than their pieces.
         self.layered = _thicker_than_pieces(float(self.model_depth.max()), self.total, options.pieces)
-        self.onion_growth = ONION_GROWTH if self.layered else 0.0
         self.key_direction = DIRECTION_NAMES.index(options.key_direction)
         self.stats = {"restarts": 0, "backups": 0, "failed_pieces": 0, "replans": 0}
         self.grid = grid   # [records] for the growth runs of grown()
@@ -940,12 +939,14 @@ class _Partitioner:
         size = int(remainder.sum())
         # Plan the sizes: the pieces left share the remainder evenly, the last one counting as several.
         last_weight = max(self.last_min, self.options.pieces / LAST_SHARE) * STALL_LAST_GROWTH**self.replans
-        target = max(1, int(round(size / (left - 1 + last_weight))))
+        target = max(1, int(round(_planned_size(size, left, last_weight))))
         cap = max(target + 2, int(target * 1.5))
         access = accessibility(remainder, self.options.alpha, self.options.accessibility_passes)
         depth = ndimage.distance_transform_cdt(remainder, metric="taxicab").astype(np.float64)
-        layer = self.model_depth - self.model_depth[remainder].min()
-        cost = access * depth**self.depth_power * np.exp(self.onion_growth * np.minimum(layer, ONION_LAYERS))
+        cost = access * depth**self.depth_power
+        if self.layered:
+            layer = self.model_depth - self.model_depth[remainder].min()
+            cost *= np.exp(ONION_GROWTH * np.minimum(layer, ONION_LAYERS))
         if not pieces:
             pool = self.key_seeds(remainder, cost, rng)
         else:
@@ -1161,18 +1162,24 @@ def _piece_is_valid(geometry: _Geometry, cells: np.ndarray, rays: _Rays,
     return len(reached) == len(members)
 
 
+def _planned_size(remainder: int, left: int, last_weight: float) -> float:
+    """The size planned for the next piece: the ``left`` pieces still to come (the last one counting as
+    ``last_weight`` pieces) share the ``remainder`` voxels evenly."""
+    return remainder / (left - 1 + last_weight)
+
+
 def _thicker_than_pieces(deepest: float, total: int, pieces: int) -> bool:
     """Does the model's deepest voxel lie at least LAYER_MIN_RATIO piece widths inside? (The width: the cube
     root of the first plan's piece size.)"""
-    first_target = total / (pieces - 1 + max(LAST_MIN, pieces / LAST_SHARE))
+    first_target = _planned_size(total, pieces, max(LAST_MIN, pieces / LAST_SHARE))
     return deepest >= LAYER_MIN_RATIO * first_target ** (1 / 3)
 
 
 def cuts_in_layers(filled: np.ndarray, pieces: int) -> bool:
     """Whether the growth search cuts ``pieces`` pieces from ``filled`` (an (X, Y, Z) bool array) in layers:
     in onion order, from the model's surface inwards, and refusing pieces under MIN_SHARE of their target
-    under the first plan. Only a model thick enough for layers of pieces is (LAYER_MIN_RATIO); thin models
-    and coarse cuts are grown without both."""
+    under the first plan. Only a model thick enough for layers of pieces is cut so (LAYER_MIN_RATIO); thin
+    models and coarse cuts are grown without either."""
     filled = np.asarray(filled, dtype=bool)
     deepest = ndimage.distance_transform_cdt(np.pad(filled, 1), metric="taxicab").max()
     return _thicker_than_pieces(float(deepest), int(filled.sum()), pieces)
