@@ -262,17 +262,15 @@ def test_extension_chain_reaches_k_from_a_grower_with_fewer_pieces() -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(("pieces", "found_by"), [(8, "extension"), (9, "extension_in_layers")])
-def test_the_4_cube_reaches_songs_record_and_one_more(pieces: int, found_by: str) -> None:
-    """Song 2012's record on the 4^3 cube is 8 pieces. At seed 0 the growth search alone does not get 8;
-    the exact extension of its 7-piece puzzle does. For 9, neither that extension nor the whole-grid model
-    finds a puzzle; the extension of a puzzle grown in layers does (in about 3 minutes)."""
+def test_the_4_cube_reaches_8_pieces_through_the_extension() -> None:
+    """Song 2012's record on the 4^3 cube at seed 0: the growth search alone does not get 8 pieces; the
+    exact extension of its 7-piece puzzle does."""
     filled = np.ones((4, 4, 4), dtype=bool)
     grid = VoxelGrid(filled=filled, pitch=1.0, origin=np.zeros(3), mesh_volume=64.0)
-    puzzle = partition(grid, PartitionOptions(pieces=pieces, seed=0, time_limit=300))
+    puzzle = partition(grid, PartitionOptions(pieces=8, seed=0, time_limit=240))
     directions = tuple(DIRECTION_NAMES.index(step.direction) for step in puzzle.disassembly)
-    _verified(puzzle.labels, directions, filled, pieces)
-    assert puzzle.stats[found_by] == "found"
+    _verified(puzzle.labels, directions, filled, 8)
+    assert puzzle.stats["extension"] == "found"
 
 
 def test_symmetric_grids_keep_one_puzzle_of_each_mirror_set() -> None:

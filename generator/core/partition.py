@@ -92,10 +92,7 @@ Before and after the growth search
 * Models of at most EXACT_MAX_VOXELS voxels go to the exact solver (:mod:`interlock.core.partition_exact`,
   CP-SAT) after EXACT_AFTER_RESTARTS failed growth searches. It states the definitions themselves (not
   the local conditions above) and either finds a puzzle, proves that none exists (exit 3 with that
-  proof), or runs out of its budget, after which the growth search goes on. Models of at most
-  EXTEND_MAX_VOXELS first try the exact extension of a grown puzzle with fewer pieces; when neither
-  finds or proves anything, a model that is not cut in layers also tries the extension of puzzles grown
-  in layers, whose other first pieces reach other counts (the 4^3 cube's 9 pieces come only from them).
+  proof), or runs out of its budget, after which the growth search goes on.
 * Once a growth-search puzzle is found, :func:`interlock.core.balance.rebalance` evens out the piece sizes
   (the planned big last piece, and small pieces grown in thin places) by moving boundary voxels to earlier
   adjacent pieces under the same local conditions (``PartitionOptions.balance``, on by default). The stats
@@ -108,7 +105,6 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, replace
-from functools import partial
 from typing import NoReturn
 
 import numpy as np
@@ -846,15 +842,6 @@ class _Partitioner:
             result = solve_puzzle(self.filled, count, self.key_direction, budget=EXACT_BUDGET,
                                   time_limit=deadline - time.monotonic(), seed=self.options.seed)
             self.stats["exact"] = result.status
-        if "extension" in self.stats and not self.layered and (result is None or result.status == "unknown"):
-            # Extend puzzles grown in layers as well: other first pieces, from which other counts are
-            # reached (the 4^3 cube's 9 pieces only from these).
-            remaining = deadline - time.monotonic()
-            if remaining > 0:
-                result = reach_by_extension(self.filled, count, self.key_direction,
-                                            partial(self.grown, in_layers=True),
-                                            time.monotonic() + EXTEND_SHARE * remaining, seed=self.options.seed)
-                self.stats["extension_in_layers"] = result.status
         if result is None:
             return None
         # [records] end
@@ -871,14 +858,11 @@ class _Partitioner:
         pieces.append((np.flatnonzero(flat == count), -1))
         return pieces
 
-    def grown(self, count: int, time_limit: float, in_layers: bool = False
-              ) -> tuple[np.ndarray, tuple[int, ...]] | None:
+    def grown(self, count: int, time_limit: float) -> tuple[np.ndarray, tuple[int, ...]] | None:
         """[records] A ``count``-piece puzzle by the growth search alone (labels on the padded grid,
-        directions), or None when it is not found within ``time_limit`` seconds. ``in_layers`` cuts it in
-        layers whatever the model's depth (otherwise as :func:`cuts_in_layers` says)."""
+        directions), or None when it is not found within ``time_limit`` seconds."""
         search = _Partitioner(self.grid, replace(self.options, pieces=count, time_limit=time_limit, jobs=1), None)
         search.exact_allowed = False
-        search.layered = search.layered or in_layers
         try:
             pieces = search.run()
         except UnreachableError:
