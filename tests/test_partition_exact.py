@@ -3,6 +3,7 @@ independent verifier, and its proofs against brute force on grids small enough t
 
 from __future__ import annotations
 
+import functools
 import itertools
 import signal
 import time
@@ -12,11 +13,13 @@ import pytest
 from conftest import shared_model
 from scipy import ndimage
 
+from interlock.core import partition_exact as exact_module
 from interlock.core.load import load_mesh
-from interlock.core.partition import PartitionOptions, partition
+from interlock.core.partition import PartitionOptions, _Partitioner, partition
 from interlock.core.partition_exact import extend_puzzle, reach_by_extension, solve_puzzle
 from interlock.core.verify import verify_puzzle
 from interlock.core.voxelize import voxelize
+from interlock.errors import UnreachableError
 from interlock.puzzle import DIRECTION_NAMES, DisassemblyStep, VoxelGrid
 
 UP = DIRECTION_NAMES.index("+z")
@@ -262,15 +265,59 @@ def test_extension_chain_reaches_k_from_a_grower_with_fewer_pieces() -> None:
 
 
 @pytest.mark.slow
-def test_the_4_cube_reaches_8_pieces_through_the_extension() -> None:
-    """Song 2012's record on the 4^3 cube at seed 0: the growth search alone does not get 8 pieces; the
-    exact extension of its 7-piece puzzle does."""
+@pytest.mark.parametrize(("pieces", "found_by"), [(8, "extension"), (9, "extension_in_layers")])
+def test_the_4_cube_reaches_songs_record_and_one_more(pieces: int, found_by: str) -> None:
+    """Song 2012's record on the 4^3 cube is 8 pieces. At seed 0 the growth search alone does not get 8;
+    the exact extension of its 7-piece puzzle does. For 9, neither that extension nor the whole-grid model
+    finds a puzzle; the extension of a puzzle grown in layers does (about 90 s on two processes, where it
+    starts beside the whole-grid model, 179 s on one)."""
     filled = np.ones((4, 4, 4), dtype=bool)
     grid = VoxelGrid(filled=filled, pitch=1.0, origin=np.zeros(3), mesh_volume=64.0)
-    puzzle = partition(grid, PartitionOptions(pieces=8, seed=0, time_limit=240))
+    puzzle = partition(grid, PartitionOptions(pieces=pieces, seed=0, time_limit=300))
     directions = tuple(DIRECTION_NAMES.index(step.direction) for step in puzzle.disassembly)
-    _verified(puzzle.labels, directions, filled, 8)
-    assert puzzle.stats["extension"] == "found"
+    _verified(puzzle.labels, directions, filled, pieces)
+    assert puzzle.stats[found_by] == "found"
+    if found_by == "extension_in_layers":
+        assert puzzle.stats["extension"] == puzzle.stats["exact"] == "unknown"
+
+
+@pytest.mark.parametrize("jobs", [1, 2])
+@pytest.mark.parametrize("whole_grid", ["unknown", "infeasible"])
+def test_exact_tries_give_the_first_answer_in_order_on_one_or_two_processes(
+        monkeypatch, jobs: int, whole_grid: str) -> None:
+    """The exact tries (extension, whole-grid model, extension in layers) run as a portfolio: on two
+    processes the extension in layers finishes before the whole-grid model, but its puzzle is taken only
+    once the model has run out of budget, and a proof by the model wins over it, as in a serial run."""
+    filled = np.ones((4, 4, 4), dtype=bool)
+    grid = VoxelGrid(filled=filled, pitch=1.0, origin=np.zeros(3), mesh_volume=64.0)
+    search = _Partitioner(grid, PartitionOptions(pieces=9, seed=0, jobs=jobs), None)
+    search.best = 8
+    assert not search.layered
+    answer = np.zeros(search.filled.shape, dtype=np.int32)
+    answer[search.filled] = np.arange(search.total) % 9 + 1
+
+    def extension(filled, count, key, grower, deadline, seed=0):
+        if isinstance(grower, functools.partial):   # the extension in layers: at once
+            return exact_module.ExactResult("found", answer, tuple(range(8)), 1.0)
+        time.sleep(0.2)
+        return exact_module.ExactResult("unknown", deterministic_time=1.0)
+
+    def whole(filled, pieces, key, budget, time_limit, seed=0):
+        time.sleep(1.5)
+        return exact_module.ExactResult(whole_grid, deterministic_time=1.0)
+
+    monkeypatch.setattr(exact_module, "reach_by_extension", extension)
+    monkeypatch.setattr(exact_module, "solve_puzzle", whole)
+    if whole_grid == "infeasible":
+        with pytest.raises(UnreachableError, match="exhaustive search proves that no 9-piece puzzle"):
+            search.exact(time.monotonic() + 60)
+        assert search.stats["exact"] == "infeasible" and "extension_in_layers" not in search.stats
+        return
+    pieces = search.exact(time.monotonic() + 60)
+    assert [d for _, d in pieces] == [*range(8), -1]
+    assert all(np.array_equal(cells, np.flatnonzero(answer.ravel() == n + 1)) for n, (cells, _) in enumerate(pieces))
+    assert {k: search.stats[k] for k in ("extension", "exact", "extension_in_layers")} == {
+        "extension": "unknown", "exact": "unknown", "extension_in_layers": "found"}
 
 
 def test_symmetric_grids_keep_one_puzzle_of_each_mirror_set() -> None:

@@ -76,9 +76,10 @@ How a piece is grown (Song 2012, section 4)
   restart r depends on r alone (its random stream and plan), runs on process r mod jobs, and the lowest
   restart that succeeds wins once every lower one has failed; so the puzzle is the serial run's whenever
   both find one, and only the time limit depends on the load. The second process starts once restart 0
-  has run PARALLEL_AFTER seconds (quick models then run as before). Models that may go to the exact
-  solver stay serial, and so do the growth runs the exact extension starts from: that step depends on
-  the best depth of all earlier restarts, and a second process would take the solver's core.
+  has run PARALLEL_AFTER seconds (quick models then run as before). The growth restarts of models that
+  may go to the exact solver stay serial, and so do the growth runs the exact extension starts from: that
+  step depends on the best depth of all earlier restarts. The exact tries themselves run on both
+  processes (below).
 * A blocking path brings at least its own voxels, so its breadth-first search stops at the room left
   under the piece's size cap: the same candidates, found without searching the whole remainder. (The
   default search seldom ran into this, so it is no faster on the measured rows; a test version that kept
@@ -92,7 +93,15 @@ Before and after the growth search
 * Models of at most EXACT_MAX_VOXELS voxels go to the exact solver (:mod:`interlock.core.partition_exact`,
   CP-SAT) after EXACT_AFTER_RESTARTS failed growth searches. It states the definitions themselves (not
   the local conditions above) and either finds a puzzle, proves that none exists (exit 3 with that
-  proof), or runs out of its budget, after which the growth search goes on.
+  proof), or runs out of its budget, after which the growth search goes on. Models of at most
+  EXTEND_MAX_VOXELS first try the exact extension of a grown puzzle with fewer pieces; when neither
+  finds or proves anything, a model that is not cut in layers also tries the extension of puzzles grown
+  in layers, whose other first pieces reach other counts (the 4^3 cube's 9 pieces come only from them).
+  These tries are a portfolio on ``jobs`` processes (:func:`interlock.parallel.first_stop`): try i runs
+  on process i mod jobs, each is bounded by deterministic CP-SAT budgets, and the first try in order
+  that finds or proves something wins once every earlier one has failed, so the puzzle (or the proof)
+  is the serial run's and two processes only make it sooner. On the 4^3 cube at 9 pieces the extension
+  in layers starts beside the whole-grid model instead of after it (about 90 s instead of 179 s).
 * Once a growth-search puzzle is found, :func:`interlock.core.balance.rebalance` evens out the piece sizes
   (the planned big last piece, and small pieces grown in thin places) by moving boundary voxels to earlier
   adjacent pieces under the same local conditions (``PartitionOptions.balance``, on by default). The stats
@@ -105,6 +114,7 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, replace
+from functools import partial
 from typing import NoReturn
 
 import numpy as np
@@ -819,32 +829,56 @@ class _Partitioner:
         return pieces
 
     def exact(self, deadline: float) -> list[tuple[np.ndarray, int]] | None:
-        """Hand the whole puzzle to the exact solver (:mod:`interlock.core.partition_exact`) for EXACT_BUDGET
-        deterministic seconds. None when it runs out of budget; raises UnreachableError when it proves
-        that no puzzle exists."""
+        """Hand the puzzle to the exact solver (:mod:`interlock.core.partition_exact`): a portfolio of
+        tries on ``jobs`` processes (:func:`interlock.parallel.first_stop`), each bounded by deterministic
+        budgets, and the first in order that finds or proves something wins. None when all run out of
+        budget; raises UnreachableError when one proves that no puzzle exists."""
         count = self.options.pieces
-        remaining = deadline - time.monotonic()
-        if remaining <= 0:
+        if deadline - time.monotonic() <= 0:
             return None
         # imports OR-Tools (~1 s): only when the exact solver runs
-        from .partition_exact import EXTEND_DEPTH, reach_by_extension, solve_puzzle
+        from ..parallel import default_jobs, first_stop
+        from .partition_exact import EXTEND_DEPTH, ExactResult, reach_by_extension, solve_puzzle
 
-        # [records] begin: a grown puzzle of fewer pieces, extended exactly (only when the growth search
-        # came within EXTEND_DEPTH pieces, for at most EXTEND_SHARE of the time left); then the
-        # whole-grid model.
-        result = None
-        if self.best >= count - EXTEND_DEPTH:
-            result = reach_by_extension(self.filled, count, self.key_direction, self.grown,
-                                        time.monotonic() + EXTEND_SHARE * remaining, seed=self.options.seed)
-            self.stats["extension"] = result.status
-        if (result is None or result.status != "found") and self.total <= EXACT_MAX_VOXELS \
-                and time.monotonic() < deadline:
-            result = solve_puzzle(self.filled, count, self.key_direction, budget=EXACT_BUDGET,
-                                  time_limit=deadline - time.monotonic(), seed=self.options.seed)
-            self.stats["exact"] = result.status
-        if result is None:
+        def extension(grower: Callable[[int, float], tuple[np.ndarray, tuple[int, ...]] | None]
+                      ) -> Callable[[], ExactResult]:
+            # a share of the time left when the try starts, so that a serial run keeps time for the next
+            return lambda: reach_by_extension(
+                self.filled, count, self.key_direction, grower,
+                time.monotonic() + EXTEND_SHARE * (deadline - time.monotonic()), seed=self.options.seed)
+
+        # [records] The tries, in order: a grown puzzle of fewer pieces extended exactly (only when the
+        # growth search came within EXTEND_DEPTH pieces); the whole-grid model, which alone can prove
+        # that no puzzle exists; on a model not cut in layers, the extension of puzzles grown in layers
+        # (other first pieces, from which other counts are reached: the 4^3 cube's 9 pieces only from
+        # these). On two processes the first and third run one after the other beside the second.
+        tries: list[tuple[str, Callable[[], ExactResult]]] = []
+        near = self.best >= count - EXTEND_DEPTH
+        if near:
+            tries.append(("extension", extension(self.grown)))
+        if self.total <= EXACT_MAX_VOXELS:
+            tries.append(("exact", lambda: solve_puzzle(
+                self.filled, count, self.key_direction, budget=EXACT_BUDGET,
+                time_limit=deadline - time.monotonic(), seed=self.options.seed)))
+        if near and not self.layered:
+            tries.append(("extension_in_layers", extension(partial(self.grown, in_layers=True))))
+        if not tries:
             return None
-        # [records] end
+
+        def one(index: int) -> tuple[bool, tuple[str, ExactResult] | None]:
+            if index >= len(tries) or time.monotonic() >= deadline:
+                return True, None
+            name, solve = tries[index]
+            result = solve()
+            return result.status != "unknown", (name, result)
+
+        jobs = default_jobs() if self.options.jobs is None else self.options.jobs
+        _, last, earlier = first_stop(one, min(jobs, len(tries)))
+        for name, result in earlier + ([last] if last is not None else []):
+            self.stats[name] = result.status
+        if last is None:
+            return None
+        result = last[1]
         if result.status == "infeasible":
             raise UnreachableError(
                 f"could not cut {count} pieces (best: {self.best} pieces from {self.total} voxels): an "
@@ -858,11 +892,14 @@ class _Partitioner:
         pieces.append((np.flatnonzero(flat == count), -1))
         return pieces
 
-    def grown(self, count: int, time_limit: float) -> tuple[np.ndarray, tuple[int, ...]] | None:
+    def grown(self, count: int, time_limit: float, in_layers: bool = False
+              ) -> tuple[np.ndarray, tuple[int, ...]] | None:
         """[records] A ``count``-piece puzzle by the growth search alone (labels on the padded grid,
-        directions), or None when it is not found within ``time_limit`` seconds."""
+        directions), or None when it is not found within ``time_limit`` seconds. ``in_layers`` cuts it in
+        layers whatever the model's depth (otherwise as :func:`cuts_in_layers` says)."""
         search = _Partitioner(self.grid, replace(self.options, pieces=count, time_limit=time_limit, jobs=1), None)
         search.exact_allowed = False
+        search.layered = search.layered or in_layers
         try:
             pieces = search.run()
         except UnreachableError:
