@@ -269,8 +269,8 @@ def test_extension_chain_reaches_k_from_a_grower_with_fewer_pieces() -> None:
 def test_the_4_cube_reaches_songs_record_and_one_more(pieces: int, found_by: str) -> None:
     """Song 2012's record on the 4^3 cube is 8 pieces. At seed 0 the growth search alone does not get 8;
     the exact extension of its 7-piece puzzle does. For 9, neither that extension nor the whole-grid model
-    finds a puzzle; the extension of a puzzle grown in layers does (about 90 s on two processes, where it
-    starts beside the whole-grid model, 179 s on one)."""
+    finds a puzzle; the extension of a puzzle grown in layers does (90 to 100 s on two processes, where it
+    starts beside the whole-grid model, 179 to 203 s on one)."""
     filled = np.ones((4, 4, 4), dtype=bool)
     grid = VoxelGrid(filled=filled, pitch=1.0, origin=np.zeros(3), mesh_volume=64.0)
     puzzle = partition(grid, PartitionOptions(pieces=pieces, seed=0, time_limit=300))

@@ -101,7 +101,7 @@ Before and after the growth search
   on process i mod jobs, each is bounded by deterministic CP-SAT budgets, and the first try in order
   that finds or proves something wins once every earlier one has failed, so the puzzle (or the proof)
   is the serial run's and two processes only make it sooner. On the 4^3 cube at 9 pieces the extension
-  in layers starts beside the whole-grid model instead of after it (about 90 s instead of 179 s).
+  in layers starts beside the whole-grid model instead of after it (90 to 100 s instead of 179 s).
 * Once a growth-search puzzle is found, :func:`interlock.core.balance.rebalance` evens out the piece sizes
   (the planned big last piece, and small pieces grown in thin places) by moving boundary voxels to earlier
   adjacent pieces under the same local conditions (``PartitionOptions.balance``, on by default). The stats
