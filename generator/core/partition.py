@@ -759,9 +759,7 @@ class _Partitioner:
         options = self.options
         deadline = time.monotonic() + options.time_limit
         exact = self.total <= EXTEND_MAX_VOXELS and self.exact_allowed   # [records]
-        from ..parallel import default_jobs
-
-        jobs = default_jobs() if options.jobs is None else options.jobs
+        jobs = self.processes()
         if jobs > 1 and not exact:
             return self.run_parallel(deadline, jobs)
         restart = 0
@@ -778,6 +776,13 @@ class _Partitioner:
                 exact = False
             if time.monotonic() > deadline:
                 self.give_up()
+
+    def processes(self) -> int:
+        """How many processes the restarts and the exact tries may use: ``PartitionOptions.jobs``, or every
+        core when it is None."""
+        from ..parallel import default_jobs
+
+        return default_jobs() if self.options.jobs is None else self.options.jobs
 
     def give_up(self) -> NoReturn:
         """Raise UnreachableError with the most pieces reached (the time limit has passed)."""
@@ -837,7 +842,7 @@ class _Partitioner:
         if deadline - time.monotonic() <= 0:
             return None
         # imports OR-Tools (~1 s): only when the exact solver runs
-        from ..parallel import default_jobs, first_stop
+        from ..parallel import first_stop
         from .partition_exact import EXTEND_DEPTH, ExactResult, reach_by_extension, solve_puzzle
 
         def extension(grower: Callable[[int, float], tuple[np.ndarray, tuple[int, ...]] | None]
@@ -872,8 +877,7 @@ class _Partitioner:
             result = solve()
             return result.status != "unknown", (name, result)
 
-        jobs = default_jobs() if self.options.jobs is None else self.options.jobs
-        _, last, earlier = first_stop(one, min(jobs, len(tries)))
+        _, last, earlier = first_stop(one, min(self.processes(), len(tries)))
         for name, result in earlier + ([last] if last is not None else []):
             self.stats[name] = result.status
         if last is None:
