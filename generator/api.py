@@ -58,7 +58,8 @@ class Result:
               render: bool = True, force: bool = False, plate: tuple[float, float] = default_of(WriteOptions, "plate"),
               plate_margin: float = default_of(WriteOptions, "plate_margin"),
               progress: Callable[..., Any] | None = None,
-              labels: bool = default_of(WriteOptions, "labels")) -> Path:
+              labels: bool = default_of(WriteOptions, "labels"),
+              jobs: int | None = default_of(WriteOptions, "jobs")) -> Path:
         """Write the output folder atomically, as ``interlock make`` does.
 
         Parameters
@@ -81,6 +82,9 @@ class Result:
             Engrave each piece's number, 0.4 mm deep, on a face hidden when assembled, in every format
             (:mod:`interlock.solids.labels`; voxel surface only). A piece with no room is skipped with a
             warning in ``summary["warnings"]`` and report.md.
+        jobs : int or None
+            Processes for the per-piece work (meshes, solids, STEP files, pictures); None: every core. The
+            files are the same bytes for any value.
 
         Returns
         -------
@@ -101,7 +105,7 @@ class Result:
         folder = Path(folder)
         self.summary = write(self._computed, folder,
                              WriteOptions(formats=chosen, plate=tuple(plate), plate_margin=float(plate_margin),
-                                          render=render, force=force, labels=bool(labels)),
+                                          render=render, force=force, labels=bool(labels), jobs=jobs),
                              bar_factory=progress)
         return folder
 
@@ -112,7 +116,7 @@ def make(model: str | Path | trimesh.Trimesh | None = None, *, pieces: int = _de
          seed: int = _default("seed"), beta: float = _default("beta"),
          key_direction: str = _default("key_direction"), time_limit: float = _default("time_limit"),
          surface: str = _default("surface"), min_wall: float = _default("min_wall"),
-         up: str = _default("up"), repair: bool = _default("repair"),
+         up: str = _default("up"), repair: bool = _default("repair"), jobs: int | None = _default("jobs"),
          progress: Callable[..., Any] | None = None) -> Result:
     """Compute a verified recursive interlocking puzzle in memory; nothing is written.
 
@@ -149,6 +153,8 @@ def make(model: str | Path | trimesh.Trimesh | None = None, *, pieces: int = _de
         Rebuild a surface that is open or not manifold (a typical scan) with MeshFix: holes closed,
         non-manifold edges and self-intersections removed; what changed is in ``summary["input"]["repair"]``.
         A surface that cannot be made one closed solid is still refused.
+    jobs : int or None
+        Processes for the partition search; None: every core. The puzzle is the same for any value.
     progress : callable, optional
         Makes progress bars, e.g. ``tqdm.tqdm``.
 
@@ -172,7 +178,7 @@ def make(model: str | Path | trimesh.Trimesh | None = None, *, pieces: int = _de
     options = MakeOptions(model=model, pieces=pieces, voxels=voxels if pitch is None else None, pitch=pitch,
                           clearance=clearance, size=size, seed=seed, beta=beta, key_direction=key_direction,
                           time_limit=time_limit, up=up, repair=repair, surface=surface,
-                          min_wall=min_wall)
+                          min_wall=min_wall, jobs=jobs)
     computed = compute(options, bar_factory=progress)
     import warnings
 

@@ -187,8 +187,8 @@ def build_parser() -> argparse.ArgumentParser:
     make.add_argument("--force", "-f", action="store_true", help="replace an existing output folder")
     make.add_argument("--no-render", action="store_true", help="skip pictures and the 3D viewer")
     make.add_argument("--jobs", "-j", type=int, default=write_default("jobs"),
-                      help="processes for the per-piece work: meshes, solids, STEP files, pictures (default: every "
-                           "core); the files are the same for any value")
+                      help="processes for the partition search and the per-piece work: meshes, solids, STEP files, "
+                           "pictures (default: every core); the files are the same for any value")
     make.add_argument("--quiet", "-q", action="store_true", help="print nothing but errors")
     make.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
 
@@ -325,7 +325,7 @@ def _cmd_make(args: argparse.Namespace) -> int:
         voxels=args.voxels if args.voxels is not None or args.pitch is not None else default_of(MakeOptions, "voxels"),
         pitch=args.pitch, clearance=args.clearance, size=args.size, seed=args.seed, beta=args.beta,
         key_direction=args.key_direction, time_limit=args.time_limit, up=args.up, repair=args.repair,
-        surface=args.surface, min_wall=args.min_wall)
+        surface=args.surface, min_wall=args.min_wall, jobs=args.jobs)
     output = WriteOptions(formats=parse_formats(args.formats) if args.formats is not None
                           else default_of(WriteOptions, "formats"),
                           plate=args.plate, plate_margin=args.plate_margin, render=not args.no_render,

@@ -68,6 +68,9 @@ class MakeOptions:
         scaling and voxelizing (many scans and game models are y-up).
     repair : bool
         Rebuild a surface that is open or not manifold (a scan) with MeshFix before the checks.
+    jobs : int or None
+        Processes for the partition search (its restarts and exact tries); None: every core. The puzzle is
+        the same for any value, only the time to find it changes.
     """
 
     model: str | Path | "trimesh.Trimesh" | None = None
@@ -84,6 +87,7 @@ class MakeOptions:
     min_wall: float = 0.8
     up: str = "+z"
     repair: bool = False
+    jobs: int | None = None
 
 
 @dataclass
@@ -130,6 +134,12 @@ def default_of(options_class: type, name: str) -> Any:
 
 def _finite(value: float | None) -> bool:
     return value is not None and math.isfinite(value)
+
+
+def _check_jobs(jobs: int | None) -> None:
+    """Refuse a process count that is not a whole number of at least 1 (None: every core)."""
+    if jobs is not None and (isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1):
+        raise BadInputError(f"{param('jobs', jobs)} must be a whole number of processes, 1 or more")
 
 
 def check_make_options(options: MakeOptions) -> None:
@@ -180,6 +190,7 @@ def check_make_options(options: MakeOptions) -> None:
                             f"of seconds")
     if options.seed < 0:
         raise BadInputError(f"{param('seed', options.seed)} must be 0 or more")
+    _check_jobs(options.jobs)
     if options.surface not in SURFACES:
         raise BadInputError(f"{param('surface', repr(options.surface))}: use one of {', '.join(SURFACES)}")
     if not _finite(options.min_wall) or options.min_wall <= 0:
@@ -207,9 +218,7 @@ def check_write_options(options: WriteOptions) -> None:
     if unknown:
         raise BadInputError(f"{param('formats')}: unknown format {unknown[0]!r}; use a comma list of "
                             f"{', '.join(FORMATS)} or 'all'")
-    if options.jobs is not None and (isinstance(options.jobs, bool) or not isinstance(options.jobs, int)
-                                     or options.jobs < 1):
-        raise BadInputError(f"{param('jobs', options.jobs)} must be a whole number of processes, 1 or more")
+    _check_jobs(options.jobs)
     width, depth = options.plate
     if not (_finite(width) and _finite(depth) and min(width, depth) > 0):
         raise BadInputError(f"{param('plate', format(width, 'g'))}x{depth:g} must be positive millimetres, "

@@ -557,7 +557,8 @@ def compute(options: MakeOptions, bar_factory: Callable[..., object] | None = No
         with watch.stage("partition"), time_limit(options.time_limit * 1.1 + 1.0, overrun):
             puzzle = partition(grid, PartitionOptions(
                 pieces=options.pieces, seed=options.seed, beta=options.beta,
-                key_direction=options.key_direction, time_limit=options.time_limit), progress=progress)
+                key_direction=options.key_direction, time_limit=options.time_limit, jobs=options.jobs),
+                progress=progress)
     finally:
         progress.close()
 

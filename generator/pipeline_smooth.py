@@ -155,7 +155,7 @@ def compute_smooth(options, loaded, watch, bar_factory: Callable | None = None):
             try:
                 result = smooth_partition(cover, PartitionOptions(
                     pieces=options.pieces, seed=options.seed, beta=options.beta, key_direction=options.key_direction,
-                    time_limit=options.time_limit), cell_volume=cell_volume, model_volume=model_volume,
+                    time_limit=options.time_limit, jobs=options.jobs), cell_volume=cell_volume, model_volume=model_volume,
                     progress=progress)
             except UnreachableError as err:
                 raise UnreachableError(f"{label}: {err.message}", best_pieces=err.best_pieces) from err

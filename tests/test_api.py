@@ -45,6 +45,36 @@ def test_make_writes_nothing_and_write_gives_the_cli_bytes(tmp_path: Path, box_s
         assert (tmp_path / "api" / name).read_bytes() == (tmp_path / "cli" / name).read_bytes(), name
 
 
+def test_jobs_reach_the_partition_search_from_the_cli_and_the_api(tmp_path: Path, box_stl: Path, monkeypatch,
+                                                                   capsys):
+    from interlock.core import partition as voxel_partition
+    from interlock.core import smooth_partition
+
+    seen: list[tuple[str, int | None]] = []
+
+    def spy(module, name):
+        real = module.partition
+
+        def partition(grid, options, progress=None):
+            seen.append((name, options.jobs))
+            return real(grid, options, progress)
+        monkeypatch.setattr(module, "partition", partition)
+
+    spy(voxel_partition, "voxel")
+    spy(smooth_partition, "smooth")
+    assert main(["make", str(box_stl), "--pieces", "4", "--voxels", "8", "--jobs", "1", "--no-render",
+                 "--formats", "stl", "--out", str(tmp_path / "cli"), "--quiet"]) == 0
+    capsys.readouterr()
+    one = interlock.make(box_stl, pieces=4, voxels=8, jobs=1)
+    every = interlock.make(box_stl, pieces=4, voxels=8)
+    interlock.make(box_stl, pieces=4, voxels=8, surface="smooth", jobs=2)
+    assert seen[:3] == [("voxel", 1), ("voxel", 1), ("voxel", None)]
+    assert set(seen[3:]) == {("smooth", 2)}
+    assert np.array_equal(one.puzzle.labels, every.puzzle.labels)
+    with pytest.raises(BadInputError, match="jobs"):
+        interlock.make(box_stl, pieces=4, voxels=8, jobs=0)
+
+
 def test_make_takes_an_in_memory_mesh_and_verify_and_load_read_it_back(tmp_path: Path):
     mesh = trimesh.creation.box(extents=(24.0, 16.0, 16.0))
     result = interlock.make(mesh, pieces=4, voxels=6)

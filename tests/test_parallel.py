@@ -55,15 +55,18 @@ def test_a_failure_stops_the_queue_at_once(tmp_path):
     assert len(list(marks.iterdir())) < 100
 
 
-def test_write_options_refuse_a_jobs_below_one():
+def test_make_and_write_options_refuse_a_jobs_below_one():
     from interlock.errors import BadInputError
-    from interlock.options import WriteOptions, check_write_options
+    from interlock.options import MakeOptions, WriteOptions, check_make_options, check_write_options
 
-    check_write_options(WriteOptions(jobs=1))
-    check_write_options(WriteOptions(jobs=None))
+    for jobs in (1, None):
+        check_write_options(WriteOptions(jobs=jobs))
+        check_make_options(MakeOptions(jobs=jobs))
     for bad in (0, -2, 1.5, True):
         with pytest.raises(BadInputError, match="jobs"):
             check_write_options(WriteOptions(jobs=bad))
+        with pytest.raises(BadInputError, match="jobs"):
+            check_make_options(MakeOptions(jobs=bad))
 
 
 def _square_in_a_daemon(queue) -> None:

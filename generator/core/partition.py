@@ -979,7 +979,7 @@ class _Partitioner:
         left = self.options.pieces - len(pieces)
         size = int(remainder.sum())
         # Plan the sizes: the pieces left share the remainder evenly, the last one counting as several.
-        last_weight = max(self.last_min, self.options.pieces / LAST_SHARE) * STALL_LAST_GROWTH**self.replans
+        last_weight = _first_last_weight(self.options.pieces, self.last_min) * STALL_LAST_GROWTH**self.replans
         target = max(1, int(round(_planned_size(size, left, last_weight))))
         cap = max(target + 2, int(target * 1.5))
         access = accessibility(remainder, self.options.alpha, self.options.accessibility_passes)
@@ -1209,10 +1209,16 @@ def _planned_size(remainder: int, left: int, last_weight: float) -> float:
     return remainder / (left - 1 + last_weight)
 
 
+def _first_last_weight(pieces: int, last_min: float = LAST_MIN) -> float:
+    """How many ordinary pieces the last piece counts as under the first plan: ``pieces`` / LAST_SHARE, at
+    least ``last_min``."""
+    return max(last_min, pieces / LAST_SHARE)
+
+
 def _thicker_than_pieces(deepest: float, total: int, pieces: int) -> bool:
     """Does the model's deepest voxel lie at least LAYER_MIN_RATIO piece widths inside? (The width: the cube
     root of the first plan's piece size.)"""
-    first_target = _planned_size(total, pieces, max(LAST_MIN, pieces / LAST_SHARE))
+    first_target = _planned_size(total, pieces, _first_last_weight(pieces))
     return deepest >= LAYER_MIN_RATIO * first_target ** (1 / 3)
 
 

@@ -176,7 +176,8 @@ def smooth_partition(cover: Cover, options: PartitionOptions,
         seed = options.seed + attempt
         opts = PartitionOptions(pieces=options.pieces, seed=seed, beta=options.beta,
                                 key_direction=options.key_direction, time_limit=options.time_limit,
-                                alpha=options.alpha, accessibility_passes=options.accessibility_passes)
+                                alpha=options.alpha, accessibility_passes=options.accessibility_passes,
+                                balance=options.balance, jobs=options.jobs)
         try:
             core_puzzle = partition(grid, opts, progress=progress)
         except UnreachableError as err:
