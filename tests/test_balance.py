@@ -108,7 +108,7 @@ class _Forgetful:
 @pytest.mark.parametrize(("shape", "pieces", "seed"), [(np.ones((10, 10, 10), bool), 12, 0), (l_shape(), 8, 1),
                                                        (np.ones((12, 12, 12), bool), 30, 0)])
 def test_kept_state_matches_a_recount_and_remembered_refusals_change_nothing(shape, pieces, seed) -> None:
-    from interlock.core.balance import _Balancer
+    from interlock.core.balance import CONNECT_BUDGET, DEEP_CONNECT_BUDGET, _Balancer
 
     puzzle = partition(grid(shape), PartitionOptions(pieces=pieces, seed=seed, time_limit=60, balance=False))
     labels = np.pad(puzzle.labels, 1).astype(np.int32)
@@ -116,15 +116,74 @@ def test_kept_state_matches_a_recount_and_remembered_refusals_change_nothing(sha
     fresh = type("Fresh", (_Forgetful, _Balancer), {})(labels, directions)
     kept = _Balancer(labels, directions)
     moves = fresh_moves = 0
-    while True:
-        moved, fresh_moved = kept.sweep(), fresh.sweep()
-        assert moved == fresh_moved and kept.labels == fresh.labels
-        moves, fresh_moves = moves + moved, fresh_moves + fresh_moved
-        if not moved:
-            break
+    for budget in (CONNECT_BUDGET, DEEP_CONNECT_BUDGET):
+        kept.budget = fresh.budget = budget
+        while True:
+            moved, fresh_moved = kept.sweep() or kept.column_sweep(), fresh.sweep() or fresh.column_sweep()
+            assert moved == fresh_moved and kept.labels == fresh.labels
+            moves, fresh_moves = moves + moved, fresh_moves + fresh_moved
+            if not moved:
+                break
     assert moves > 0 and kept.refused   # refusals were remembered and reused, with the same outcome
     # The counters, sizes and boundary groups kept up to date move by move equal those of the final labels.
     final = np.asarray(kept.labels, dtype=np.int32).reshape(labels.shape)
     recount = _Balancer(final, directions)
     assert kept.counts == recount.counts == pair_by_pair_counts(kept)
     assert kept.sizes == recount.sizes and kept.touching == recount.touching
+
+
+def _web_puzzle():
+    """A grown 10^3 cube at 40 pieces (0.9 s): its last piece is thin enough for columns and deep searches."""
+    shape = np.ones((10, 10, 10), bool)
+    puzzle = partition(grid(shape), PartitionOptions(pieces=40, seed=0, time_limit=60, jobs=1, balance=False))
+    labels = np.pad(puzzle.labels, 1).astype(np.int32)
+    return shape, puzzle, labels, [DIRECTION_NAMES.index(step.direction) for step in puzzle.disassembly]
+
+
+def _sound_and_verified(balancer, shape, puzzle, directions) -> None:
+    from interlock.core.balance import _Balancer
+
+    final = np.asarray(balancer.labels, dtype=np.int32).reshape(balancer.shape)
+    recount = _Balancer(final, directions)
+    assert balancer.counts == recount.counts and balancer.touching == recount.touching and recount.sound()
+    checks = verify_puzzle(final[1:-1, 1:-1, 1:-1], puzzle.disassembly, shape)
+    assert all(c.ok for c in checks), [c for c in checks if not c.ok]
+
+
+def test_a_column_moves_where_its_single_voxels_cannot() -> None:
+    from interlock.core.balance import _Balancer
+
+    shape, puzzle, labels, directions = _web_puzzle()
+    balancer = _Balancer(labels, directions)
+    while balancer.sweep():
+        pass
+    single = list(balancer.labels)
+    sizes = list(balancer.sizes)
+    moved = balancer.column_sweep()
+    # Single-voxel moves are exhausted, yet whole columns still move: each one leaves a later piece and joins
+    # an earlier one, and at least one holds two voxels or more.
+    changed = [v for v, (a, b) in enumerate(zip(single, balancer.labels)) if a != b]
+    assert moved == len(changed) > 1
+    assert all(balancer.labels[v] < single[v] for v in changed)
+    assert sum(n * n for n in balancer.sizes) < sum(n * n for n in sizes)
+    _sound_and_verified(balancer, shape, puzzle, directions)
+
+
+def test_searches_that_ran_out_of_budget_are_worked_out_again_deeper() -> None:
+    from interlock.core.balance import _LINK, CONNECT_BUDGET, DEEP_CONNECT_BUDGET, _Balancer
+
+    shape, puzzle, labels, directions = _web_puzzle()
+    balancer = _Balancer(labels, directions)
+    while balancer.sweep() or balancer.column_sweep():
+        pass
+    out_of_budget = {key for key, refusal in balancer.refused.items()
+                     if refusal[0] == _LINK and refusal[-1] == CONNECT_BUDGET}
+    assert out_of_budget
+    before = list(balancer.labels)
+    balancer.budget = DEEP_CONNECT_BUDGET
+    moved = balancer.sweep()
+    changed = {v for v, (a, b) in enumerate(zip(before, balancer.labels)) if a != b}
+    # Moves the short searches could not vouch for are made now (and may free others).
+    assert moved == len(changed) > 0
+    assert changed & {key // (balancer.count + 1) for key in out_of_budget}
+    _sound_and_verified(balancer, shape, puzzle, directions)

@@ -1,10 +1,14 @@
-"""Even out the piece sizes of a recursive interlocking puzzle by moving single voxels between pieces.
+"""Even out the piece sizes of a recursive interlocking puzzle by moving voxels, or columns of them, between
+pieces.
 
 The growth search (:mod:`interlock.core.partition`) plans a large last piece (about a ninth of the
 volume) because a big, solid final remainder keeps its last stages feasible, and pieces grown in thin places
 can stay small. Once the puzzle is found neither is needed any more: :func:`rebalance` moves boundary voxels
 from a piece to an adjacent *earlier* piece (one that leaves before it) whenever the donor is at least two
 voxels bigger, keeping every condition the growth search itself relies on, until no such move is left.
+On puzzles of many pieces the last piece is rather a web of one-voxel walls the chain of pieces left behind
+(see BENCHMARKS.md, issue 16): many of its voxels can move only as a column, and the web's own connectivity
+shows only in a longer search (DEEP_CONNECT_BUDGET).
 
 Why a move keeps the puzzle valid
 ---------------------------------
@@ -24,6 +28,17 @@ P_m to P_j (j < m) changes only:
 
 So the module keeps, for every stage, the number of voxel pairs witnessing (c) per direction, (a) and (b),
 updates them from the at most 12 pairs through v, and refuses a move that would take any of them to zero.
+
+*Columns.* A boundary voxel v of P_m often cannot move to P_j only because more voxels of P_m lie further
+along d_j (the big last piece is a web of such walls). Once single moves are exhausted, v moves together with
+that contiguous column of P_m, up to the last voxel of a piece after j on the ray (at most MAX_COLUMN), as
+single moves in a row: from the near end, with the ray test skipped (each voxel's ray meets only the column,
+which follows it), or else from the far end, with the touch test skipped (the column joins P_j at v). Every
+other test runs at each step, a refused step undoes the steps before it, and once the whole column has moved
+every ray from it is free (it ended at the last later voxel): the same conditions hold as after single
+moves. A column moves only when P_m is bigger than P_j by more than the column, so it too lowers the sum
+of squared sizes.
+
 A puzzle whose counts are not all positive at the start (one from the exact solver, which states the
 definitions instead of these sufficient conditions) is left unchanged. Each move lowers the sum of squared
 piece sizes by at least 2, so the process ends; it is deterministic (fixed scan order, no randomness).
@@ -37,22 +52,34 @@ tries are refused, and most refusals repeat in the next sweep, so a refusal is k
 read: the blocker on the ray, the labels of the voxels around v, the cells a connectivity search visited, the
 counter that would reach zero. It is worked out again only once one of those changed (each move stamps its
 voxel), so the work follows the moves rather than the grid, and the moves made are exactly those of trying
-every candidate afresh.
+every candidate afresh. Column tries remember nothing (a column reads many more labels); they run only once a
+sweep of single moves has moved nothing. Connectivity searches stop after CONNECT_BUDGET voxels until nothing
+moves any more, then the sweeps go on with DEEP_CONNECT_BUDGET, and only the refusals whose search ran out
+of budget are worked out again (a search that ran dry has shown the set comes apart).
 """
 
 from __future__ import annotations
 
+import math
 from collections import deque
 
 import numpy as np
 
-#: A search through a remainder to rejoin the neighbours of a moved voxel visits at most this many voxels.
+#: A search through a piece or remainder to rejoin the neighbours of a moved voxel visits at most this many
+#: voxels (in the first sweeps; see DEEP_CONNECT_BUDGET).
 CONNECT_BUDGET = 12
+#: Once no move is left under CONNECT_BUDGET, the sweeps go on with searches of up to this many voxels: the
+#: refusals whose search ran out of budget (without showing the set comes apart) are tried again. Thin
+#: pieces, like the web of walls the big last piece of a long search is, connect only far around.
+DEEP_CONNECT_BUDGET = 200
 #: A move is made only when the donor is bigger than the receiver by at least this share of the mean
 #: size (and by 2 voxels): sizes end within about this share of each other, with far fewer moves.
 TOLERANCE = 0.2
 #: At most this many sweeps over the piece boundaries (each sweep moves about one layer of voxels).
 MAX_SWEEPS = 60
+#: A voxel whose move is refused because its own piece lies further on the receiver's ray moves together
+#: with that contiguous column of its piece, up to this many voxels.
+MAX_COLUMN = 12
 
 _FACES = ((1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1))
 _AROUND = tuple((a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1) if (a, b, c) != (0, 0, 0))
@@ -118,6 +145,10 @@ class _Balancer:
         self.moved = [0] * len(self.labels)
         self.refused: dict[int, tuple] = {}
         self.split: dict[int, tuple] = {}   # by v: the last refusal because P_m - v came apart
+        # the connectivity searches' budget (CONNECT_BUDGET, then DEEP_CONNECT_BUDGET), and the last one's
+        # outcome (see _joined_without)
+        self.budget = CONNECT_BUDGET
+        self.searched = math.inf
         self.touching = self._boundary(labels.ravel().astype(np.int64))
 
     def _count_all(self, flat: np.ndarray) -> list[int]:
@@ -199,16 +230,17 @@ class _Balancer:
         return -1
 
     def _joined_without(self, v: int, low: int, high: int, read: list[int]) -> bool:
-        """Bounded search (at most CONNECT_BUDGET voxels) through the cells labelled in [low, high]
-        without v, from one face neighbour of v until all the others are reached. The cells whose labels it
-        reads beyond the face neighbours of v are appended to ``read``."""
+        """Bounded search (at most ``budget`` voxels) through the cells labelled in [low, high] without v,
+        from one face neighbour of v until all the others are reached. The cells whose labels it reads
+        beyond the face neighbours of v are appended to ``read``; ``searched`` is left at the budget when
+        the search ran out of it, or at infinity when it showed that the set comes apart."""
         lab = self.labels
         offsets = self.offsets
         targets = {v + o for o in offsets if low <= lab[v + o] <= high}
         start = targets.pop()
-        seen = {v, start}
+        seen = {v, start}   # every cell read, in the set or not
         queue = deque([start])
-        budget = CONNECT_BUDGET
+        budget = self.budget
         while queue and budget > 0:
             u = queue.popleft()
             budget -= 1
@@ -216,15 +248,17 @@ class _Balancer:
                 w = u + o
                 if w in seen:
                     continue
-                read.append(w)
+                seen.add(w)
                 if not low <= lab[w] <= high:
                     continue
                 if w in targets:
                     targets.discard(w)
                     if not targets:
                         return True
-                seen.add(w)
                 queue.append(w)
+        seen.discard(v)
+        read.extend(seen)
+        self.searched = self.budget if queue else math.inf
         return False
 
     def try_move(self, v: int, j: int) -> bool:
@@ -262,8 +296,8 @@ class _Balancer:
         if kind == _RAY:
             return lab[refusal[2]] > j
         if kind == _LINK:
-            m, i, rest, read = refusal[2:]
-            if lab[v] != m or (read and max(map(moved.__getitem__, read)) > when):
+            m, i, rest, read, searched = refusal[2:]
+            if searched < self.budget or lab[v] != m or (read and max(map(moved.__getitem__, read)) > when):
                 return False
             cells = [v + o for o in self.around]
             if max(map(moved.__getitem__, cells)) <= when:
@@ -280,9 +314,9 @@ class _Balancer:
             return False
         return kind == _TOUCH or self.counts[refusal[2]] + refusal[3] <= 0
 
-    def _refusal(self, v: int, j: int) -> tuple | None:
+    def _refusal(self, v: int, j: int, touch: bool = True, ray: bool = True) -> tuple | None:
         """Move v (in a piece after j) to P_j and return None, or return why not: (_TOUCH, t), (_RAY, t,
-        blocker), (_LINK, t, m, i, pattern, cells read) or (_COUNT, t, counter, change), t the number of
+        blocker), (_LINK, t, m, i, pattern, cells read, searched) or (_COUNT, t, counter, change), t the number of
         moves so far, i = -1 for P_m and i for R_i, pattern the cells of that set around v.
         (The checks are independent: they run cheapest and most often failing first.)"""
         lab = self.labels
@@ -291,9 +325,9 @@ class _Balancer:
         offsets = self.offsets
         up = [lab[v + o] for o in offsets]
         # v must touch P_j (a label read when the sweep was planned may have changed since).
-        if j not in up:
+        if touch and j not in up:
             return (_TOUCH, when)
-        blocker = self._ray_blocker(v, j)
+        blocker = self._ray_blocker(v, j) if ray else -1
         if blocker >= 0:
             return (_RAY, when, blocker)
         last = self.count
@@ -306,14 +340,14 @@ class _Balancer:
         if not (_local_ok(rest) if ok is None else ok):
             read: list[int] = []
             if not self._joined_without(v, m, m, read):
-                return (_LINK, when, m, -1, rest, read)
+                return (_LINK, when, m, -1, rest, read, self.searched)
         for i in sorted({j} | {lb for lb in around if j < lb < m}):
             rest = tuple(map(i.__lt__, around))   # labels in [i + 1, last]
             ok = _LOCAL.get(rest)
             if not (_local_ok(rest) if ok is None else ok):
                 read = []
                 if not self._joined_without(v, i + 1, last, read):
-                    return (_LINK, when, m, i, rest, read)
+                    return (_LINK, when, m, i, rest, read, self.searched)
         # The witness counters that change: pairs (v, v + e) lose their keys with v in P_m and gain them
         # with v in P_j (the inlined :meth:`_keys`), pairs (v - e, v) likewise with v as the second voxel.
         dirs = self.dirs
@@ -369,8 +403,50 @@ class _Balancer:
                 return (_COUNT, when, k, change)
         for k, change in delta.items():
             counts[k] += change
+        self.applied = delta
         self._relabel(v, j)
         return None
+
+    def _column(self, v: int, j: int) -> list[int] | None:
+        """The voxels of v's piece P_m from v along d_j up to the last voxel of a piece after j on that ray,
+        when they are all of P_m, contiguous and at most MAX_COLUMN; otherwise None."""
+        m = self.labels[v]
+        step = self.offsets[self.dirs[j]]
+        column = [v]
+        while len(column) <= MAX_COLUMN:
+            blocker = self._ray_blocker(column[-1], j)
+            if blocker < 0:
+                return column
+            if blocker != column[-1] + step or self.labels[blocker] != m:
+                return None
+            column.append(blocker)
+        return None
+
+    def _move_column(self, v: int, j: int) -> int:
+        """Move v together with the rest of its column (:meth:`_column`) to P_j, one voxel at a time: from
+        the near end (each voxel's ray then meets only the column, which follows it) or, when a step of that is
+        refused, from the far end (each voxel touches P_j only through the column, which ends at v). A refused
+        step undoes the moves before it. Only when the sizes still even out (the donor bigger than P_j by more
+        than the column)."""
+        column = self._column(v, j)
+        if column is None or len(column) < 2:
+            return 0
+        m = self.labels[v]
+        if self.sizes[m] - self.sizes[j] <= len(column):
+            return 0
+        for order, ray, touch in ((column, False, True), (column[::-1], True, False)):
+            done: list[tuple[int, dict[int, int]]] = []
+            for u in order:
+                if self._refusal(u, j, touch=touch, ray=ray) is not None:
+                    break
+                done.append((u, self.applied))
+            else:
+                return len(column)
+            for w, delta in reversed(done):
+                for k, change in delta.items():
+                    self.counts[k] -= change
+                self._relabel(w, m)
+        return 0
 
     def _relabel(self, v: int, j: int) -> None:
         """Give v to P_j: labels, sizes, v's stamp, and the boundary groups of v
@@ -406,8 +482,8 @@ class _Balancer:
         self.moves += 1
         self.moved[v] = self.moves
 
-    def sweep(self) -> int:
-        """One pass over the boundary voxels, largest size difference first; returns the moves made."""
+    def candidates(self) -> list[tuple[int, int]]:
+        """The (voxel, receiver) pairs worth trying, largest size difference first, then voxel, then receiver."""
         sizes = list(self.sizes)
         stride = self.count + 1
         spread = len(self.labels) * stride
@@ -422,11 +498,21 @@ class _Balancer:
                 base = (top - gap) * spread + j
                 table += [base + v * stride for v in members]
         table.sort()
+        return [divmod(key % spread, stride) for key in table]
+
+    def sweep(self) -> int:
+        """One pass of single-voxel moves over the boundary voxels (:meth:`candidates`); returns the moves."""
+        return sum(self.try_move(v, j) for v, j in self.candidates())
+
+    def column_sweep(self) -> int:
+        """One pass of column moves (:meth:`_move_column`) over the boundary voxels whose single move the ray
+        refuses; returns the voxels moved. Nothing is remembered between tries: a column read far more
+        labels than one voxel does."""
         moved = 0
-        for key in table:
-            v, j = divmod(key % spread, stride)
-            if self.try_move(v, j):
-                moved += 1
+        for v, j in self.candidates():
+            m = self.labels[v]
+            if j < m and self._ray_blocker(v, j) >= 0 and any(self.labels[v + o] == j for o in self.offsets):
+                moved += self._move_column(v, j)
         return moved
 
 
@@ -450,9 +536,11 @@ def rebalance(labels: np.ndarray, directions: list[int]) -> tuple[np.ndarray, in
     if balancer.count < 3 or not balancer.sound():
         return np.array(labels, copy=True), 0
     total = 0
-    for _ in range(MAX_SWEEPS):
-        moved = balancer.sweep()
-        total += moved
-        if moved == 0:
-            break
+    for budget in (CONNECT_BUDGET, DEEP_CONNECT_BUDGET):
+        balancer.budget = budget
+        for _ in range(MAX_SWEEPS):
+            moved = balancer.sweep() or balancer.column_sweep()
+            total += moved
+            if moved == 0:
+                break
     return np.asarray(balancer.labels, dtype=np.int32).reshape(balancer.shape), total
