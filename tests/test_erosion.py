@@ -138,6 +138,52 @@ def test_self_touching_face_loop_gives_a_manifold_mesh():
             assert len({tuple(p) for p in loop.tolist()}) == len(loop)
 
 
+# a plate with two holes in a row and a few bumps on top: the triangulator lays zero-area slivers along the
+# line through the holes' corners on the top face (the 25^3 cube at 10 pieces, seed 0, had such a piece)
+HOLES_IN_A_ROW = """
+#####  .#...
+#####  ..#.#
+#.#.#  .....
+#####  .#.#.
+#####  ..#..
+"""
+
+
+def plate_cells(picture: str) -> np.ndarray:
+    """Cells (x, y, z) from rows of layers side by side: column x, row y, block z; '#' is a cell."""
+    rows = [line.split() for line in picture.strip().splitlines()]
+    return np.array([(x, y, z) for y, row in enumerate(rows) for z, layer in enumerate(row)
+                     for x, mark in enumerate(layer) if mark == "#"])
+
+
+def random_plate(rng: np.random.Generator) -> np.ndarray | None:
+    """A plate with random holes and random bumps on top, when it is one 6-connected piece."""
+    n = int(rng.integers(5, 12))
+    plate = np.zeros((n, n, 2), dtype=bool)
+    holes = rng.random((n, n)) < 0.15
+    holes[[0, -1], :] = False
+    holes[:, [0, -1]] = False
+    plate[:, :, 0] = ~holes
+    plate[:, :, 1] = (rng.random((n, n)) < 0.2) & plate[:, :, 0]
+    return np.argwhere(plate) if ndimage.label(plate)[1] == 1 else None
+
+
+def test_holes_in_a_row_give_a_manifold_mesh_without_slivers():
+    cells = plate_cells(HOLES_IN_A_ROW)
+    assert len(cells) == 29
+    assert_good_mesh(piece_mesh(cells, P, C, (0, 0, 0)), cells)
+    assert eroded_volume(cells, P, C) == pytest.approx(oracle_volume(cells, P, C), rel=1e-13)
+
+
+def test_random_plates_give_manifold_meshes():
+    # about one plate in thirty gave an edge of four triangles before slivers were taken out
+    rng = np.random.default_rng(0)
+    plates = [cells for cells in (random_plate(rng) for _ in range(150)) if cells is not None]
+    assert len(plates) > 140
+    for cells in plates:
+        assert_good_mesh(piece_mesh(cells, P, C, (0, 0, 0)), cells)
+
+
 @pytest.mark.parametrize("seed", range(6))
 def test_random_pieces_match_the_sub_box_count(seed):
     rng = np.random.default_rng(seed)

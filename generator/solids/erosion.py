@@ -430,6 +430,51 @@ def piece_mesh(
     return polygon_mesh(*piece_polygons(cells, pitch, clearance, origin, fills))
 
 
+def _without_slivers(tris: np.ndarray, vertices: np.ndarray, u_ax: int, v_ax: int) -> np.ndarray:
+    """``tris`` (one planar face's triangles, wound one way) with no zero-area triangle left, and no side
+    of a triangle running past a corner.
+
+    Along a line through several corners of the face (holes in a row, a hole's side in line with the
+    outline, loops touching at a corner) the triangulator may lay slivers: zero-area triangles whose
+    sides add uses to the face's edges, so the mesh is not manifold there. Dropping them covers the same
+    area; where a remaining triangle's side then runs past a sliver's corner (a T-junction), the triangle is
+    split in two at that corner, until no side does."""
+    uv = vertices[:, [u_ax, v_ax]]
+    a, b, c = uv[tris[:, 0]], uv[tris[:, 1]], uv[tris[:, 2]]
+    area = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
+    tolerance = _sliver_tolerance(vertices)
+    flat = np.abs(area) <= tolerance
+    if not flat.any():
+        return tris
+    loose = np.unique(tris[flat]).tolist()   # the corners a side may now run past
+
+    def corner_inside(p: int, q: int) -> int | None:
+        d = uv[q] - uv[p]
+        length2 = float(d @ d)
+        for m in loose:
+            if m in (p, q):
+                continue
+            e = uv[m] - uv[p]
+            along = float(d @ e)
+            if 0.0 < along < length2 and abs(float(d[0] * e[1] - d[1] * e[0])) <= tolerance:
+                return m
+        return None
+
+    done: list[list[int]] = []
+    todo = tris[~flat].tolist()
+    while todo:
+        t = todo.pop()
+        for k in range(3):
+            p, q, r = t[k], t[(k + 1) % 3], t[(k + 2) % 3]
+            m = corner_inside(p, q)
+            if m is not None:
+                todo += [[p, m, r], [m, q, r]]   # (p, q, r) split at m on its side p-q, wound the same way
+                break
+        else:
+            done.append(t)
+    return np.asarray(done, dtype=np.int64).reshape(-1, 3)
+
+
 def polygon_mesh(vertices: np.ndarray, faces: list[PolygonFace]) -> trimesh.Trimesh:
     """The triangle mesh of an indexed polygon surface from :func:`piece_polygons` (what :func:`piece_mesh`
     returns): each face triangulated on its own corners, the vertices (and their order) kept as given."""
@@ -447,7 +492,20 @@ def polygon_mesh(vertices: np.ndarray, faces: list[PolygonFace]) -> trimesh.Trim
         # triangulator puts between the two copies vanish once they are one vertex again
         keep = (t[:, 0] != t[:, 1]) & (t[:, 1] != t[:, 2]) & (t[:, 2] != t[:, 0])
         tris.append(t[keep])
+    # slivers between distinct corners are rare: look for them over the whole mesh at once
+    corners = vertices[np.concatenate(tris)]
+    doubled = np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1)
+    if (doubled <= _sliver_tolerance(vertices)).any():
+        for n, f in enumerate(faces):
+            tris[n] = _without_slivers(tris[n], vertices, (f.axis + 1) % 3, (f.axis + 2) % 3)
     return trimesh.Trimesh(vertices=vertices, faces=np.concatenate(tris), process=False)
+
+
+def _sliver_tolerance(vertices: np.ndarray) -> float:
+    """Twice the area under which a triangle of a piece's surface counts as a sliver (zero area up to
+    rounding): 1e-9 of the square of the piece's extent."""
+    span = float(np.ptp(vertices, axis=0).max()) if len(vertices) else 0.0
+    return 1e-9 * max(span, 1.0) ** 2
 
 
 # --------------------------------------------------------------------------------------------------
