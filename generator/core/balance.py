@@ -428,10 +428,13 @@ class _Balancer:
         refused, from the far end (each voxel touches P_j only through the column, which ends at v). A refused
         step undoes the moves before it. Only when the sizes still even out (the donor bigger than P_j by more
         than the column)."""
-        column = self._column(v, j)
-        if column is None or len(column) < 2:
-            return 0
         m = self.labels[v]
+        # the far-end order skips the touch test: v itself must touch P_j
+        if not j < m or not any(self.labels[v + o] == j for o in self.offsets):
+            return 0
+        column = self._column(v, j)
+        if column is None or len(column) < 2:   # [v] alone: nothing lies on its ray
+            return 0
         if self.sizes[m] - self.sizes[j] <= len(column):
             return 0
         for order, ray, touch in ((column, False, True), (column[::-1], True, False)):
@@ -508,12 +511,7 @@ class _Balancer:
         """One pass of column moves (:meth:`_move_column`) over the boundary voxels whose single move the ray
         refuses; returns the voxels moved. Nothing is remembered between tries: a column read far more
         labels than one voxel does."""
-        moved = 0
-        for v, j in self.candidates():
-            m = self.labels[v]
-            if j < m and self._ray_blocker(v, j) >= 0 and any(self.labels[v + o] == j for o in self.offsets):
-                moved += self._move_column(v, j)
-        return moved
+        return sum(self._move_column(v, j) for v, j in self.candidates())
 
 
 def rebalance(labels: np.ndarray, directions: list[int]) -> tuple[np.ndarray, int]:

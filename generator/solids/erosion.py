@@ -430,7 +430,7 @@ def piece_mesh(
     return polygon_mesh(*piece_polygons(cells, pitch, clearance, origin, fills))
 
 
-def _without_slivers(tris: np.ndarray, vertices: np.ndarray, u_ax: int, v_ax: int) -> np.ndarray:
+def _without_slivers(tris: np.ndarray, vertices: np.ndarray, u_ax: int, v_ax: int, tolerance: float) -> np.ndarray:
     """``tris`` (one planar face's triangles, wound one way) with no zero-area triangle left, and no side
     of a triangle running past a corner.
 
@@ -438,11 +438,11 @@ def _without_slivers(tris: np.ndarray, vertices: np.ndarray, u_ax: int, v_ax: in
     outline, loops touching at a corner) the triangulator may lay slivers: zero-area triangles whose
     sides add uses to the face's edges, so the mesh is not manifold there. Dropping them covers the same
     area; where a remaining triangle's side then runs past a sliver's corner (a T-junction), the triangle is
-    split in two at that corner, until no side does."""
+    split in two at that corner, until no side does. ``tolerance``: twice the area under which a triangle is
+    a sliver (:func:`_sliver_tolerance`)."""
     uv = vertices[:, [u_ax, v_ax]]
     a, b, c = uv[tris[:, 0]], uv[tris[:, 1]], uv[tris[:, 2]]
     area = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
-    tolerance = _sliver_tolerance(vertices)
     flat = np.abs(area) <= tolerance
     if not flat.any():
         return tris
@@ -492,12 +492,15 @@ def polygon_mesh(vertices: np.ndarray, faces: list[PolygonFace]) -> trimesh.Trim
         # triangulator puts between the two copies vanish once they are one vertex again
         keep = (t[:, 0] != t[:, 1]) & (t[:, 1] != t[:, 2]) & (t[:, 2] != t[:, 0])
         tris.append(t[keep])
-    # slivers between distinct corners are rare: look for them over the whole mesh at once
+    # slivers between distinct corners are rare: look for them over the whole mesh at once, then mend only
+    # the faces that have one
     corners = vertices[np.concatenate(tris)]
     doubled = np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1)
-    if (doubled <= _sliver_tolerance(vertices)).any():
-        for n, f in enumerate(faces):
-            tris[n] = _without_slivers(tris[n], vertices, (f.axis + 1) % 3, (f.axis + 2) % 3)
+    tolerance = _sliver_tolerance(vertices)
+    face_of = np.repeat(np.arange(len(tris)), [len(t) for t in tris])
+    for n in np.unique(face_of[doubled <= tolerance]).tolist():
+        axis = faces[n].axis
+        tris[n] = _without_slivers(tris[n], vertices, (axis + 1) % 3, (axis + 2) % 3, tolerance)
     return trimesh.Trimesh(vertices=vertices, faces=np.concatenate(tris), process=False)
 
 
