@@ -119,7 +119,8 @@ def test_kept_state_matches_a_recount_and_remembered_refusals_change_nothing(sha
     for budget in (CONNECT_BUDGET, DEEP_CONNECT_BUDGET):
         kept.budget = fresh.budget = budget
         while True:
-            moved, fresh_moved = kept.sweep() or kept.column_sweep(), fresh.sweep() or fresh.column_sweep()
+            moved = kept.sweep() or kept.column_sweep() or kept.forward_sweep()
+            fresh_moved = fresh.sweep() or fresh.column_sweep() or fresh.forward_sweep()
             assert moved == fresh_moved and kept.labels == fresh.labels
             moves, fresh_moves = moves + moved, fresh_moves + fresh_moved
             if not moved:
@@ -132,10 +133,10 @@ def test_kept_state_matches_a_recount_and_remembered_refusals_change_nothing(sha
     assert kept.sizes == recount.sizes and kept.touching == recount.touching
 
 
-def _web_puzzle():
-    """A grown 10^3 cube at 40 pieces (0.9 s): its last piece is thin enough for columns and deep searches."""
+def _web_puzzle(seed: int):
+    """A grown 10^3 cube at 40 pieces (1 s): its last piece is thin enough for columns and deep searches."""
     shape = np.ones((10, 10, 10), bool)
-    puzzle = partition(grid(shape), PartitionOptions(pieces=40, seed=0, time_limit=60, jobs=1, balance=False))
+    puzzle = partition(grid(shape), PartitionOptions(pieces=40, seed=seed, time_limit=60, jobs=1, balance=False))
     labels = np.pad(puzzle.labels, 1).astype(np.int32)
     return shape, puzzle, labels, [DIRECTION_NAMES.index(step.direction) for step in puzzle.disassembly]
 
@@ -150,29 +151,36 @@ def _sound_and_verified(balancer, shape, puzzle, directions) -> None:
     assert all(c.ok for c in checks), [c for c in checks if not c.ok]
 
 
+def _one_more_sweep(balancer, exhaust, sweep) -> tuple[list[int], list[int]]:
+    """Run ``exhaust`` until it moves nothing, then ``sweep`` once; returns the labels before that sweep and
+    the voxels it moved, after checking that it reports them and that the sizes evened out."""
+    while exhaust():
+        pass
+    before, sizes = list(balancer.labels), list(balancer.sizes)
+    moved = sweep()
+    changed = [v for v, (a, b) in enumerate(zip(before, balancer.labels)) if a != b]
+    assert moved == len(changed)
+    assert sum(n * n for n in balancer.sizes) < sum(n * n for n in sizes)
+    return before, changed
+
+
 def test_a_column_moves_where_its_single_voxels_cannot() -> None:
     from interlock.core.balance import _Balancer
 
-    shape, puzzle, labels, directions = _web_puzzle()
+    shape, puzzle, labels, directions = _web_puzzle(seed=0)
     balancer = _Balancer(labels, directions)
-    while balancer.sweep():
-        pass
-    single = list(balancer.labels)
-    sizes = list(balancer.sizes)
-    moved = balancer.column_sweep()
     # Single-voxel moves are exhausted, yet whole columns still move: each one leaves a later piece and joins
     # an earlier one, and at least one holds two voxels or more.
-    changed = [v for v, (a, b) in enumerate(zip(single, balancer.labels)) if a != b]
-    assert moved == len(changed) > 1
+    single, changed = _one_more_sweep(balancer, balancer.sweep, balancer.column_sweep)
+    assert len(changed) > 1
     assert all(balancer.labels[v] < single[v] for v in changed)
-    assert sum(n * n for n in balancer.sizes) < sum(n * n for n in sizes)
     _sound_and_verified(balancer, shape, puzzle, directions)
 
 
 def test_searches_that_ran_out_of_budget_are_worked_out_again_deeper() -> None:
     from interlock.core.balance import _LINK, CONNECT_BUDGET, DEEP_CONNECT_BUDGET, _Balancer
 
-    shape, puzzle, labels, directions = _web_puzzle()
+    shape, puzzle, labels, directions = _web_puzzle(seed=1)
     balancer = _Balancer(labels, directions)
     while balancer.sweep() or balancer.column_sweep():
         pass
@@ -187,3 +195,43 @@ def test_searches_that_ran_out_of_budget_are_worked_out_again_deeper() -> None:
     assert moved == len(changed) > 0
     assert changed & {key // (balancer.count + 1) for key in out_of_budget}
     _sound_and_verified(balancer, shape, puzzle, directions)
+
+
+@pytest.mark.parametrize(("side", "pieces"), [(10, 40), (8, 20)])
+def test_small_late_pieces_gain_voxels_from_earlier_ones(side: int, pieces: int) -> None:
+    from interlock.core.balance import _Balancer
+
+    shape = np.ones((side, side, side), bool)
+    puzzle = partition(grid(shape), PartitionOptions(pieces=pieces, seed=0, time_limit=60, jobs=1, balance=False))
+    labels = np.pad(puzzle.labels, 1).astype(np.int32)
+    directions = [DIRECTION_NAMES.index(step.direction) for step in puzzle.disassembly]
+    balancer = _Balancer(labels, directions)
+    # Backward moves are exhausted, yet voxels still move to *later* pieces (which leave after their old
+    # ones), the sizes even out, and the puzzle stays sound: a voxel that stays in place longer is checked
+    # against the rays of every piece that leaves meanwhile (both puzzles break without that check).
+    backward, changed = _one_more_sweep(balancer, lambda: balancer.sweep() or balancer.column_sweep(),
+                                        balancer.forward_sweep)
+    assert changed
+    assert all(balancer.labels[v] > backward[v] for v in changed)
+    _sound_and_verified(balancer, shape, puzzle, directions)
+
+
+def test_a_forward_move_onto_a_ray_is_refused() -> None:
+    from interlock.core.balance import _RAY, _TOUCH, _Balancer
+
+    # A bar (piece 1) leaves along +x, the bar under it (piece 2) along +z; a slab (3) stays.
+    labels = np.zeros((6, 5, 6), dtype=np.int32)
+    labels[1:4, 1:4, 1] = 3
+    labels[1:4, 2, 2] = 2
+    labels[1:4, 2, 3] = 1
+    balancer = _Balancer(labels, [0, 4])
+    sy, sz = labels.shape[1:]
+    front, back = 3 * sy * sz + 2 * sz + 3, 1 * sy * sz + 2 * sz + 3
+    assert balancer.labels[front] == balancer.labels[back] == 1
+    # Given to piece 2, the front end would stay in place while the bar slides out through it; its own ray
+    # along +z is free, so only the line behind it refuses the move.
+    assert balancer._ray_blocker(front, 2) < 0
+    assert balancer._forward_refusal(front, 2) == _RAY
+    # The back end touches piece 2 too but has nothing of the bar behind it: the ray tests pass (another
+    # test may still refuse the move).
+    assert balancer._forward_refusal(back, 2) not in (_RAY, _TOUCH)

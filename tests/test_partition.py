@@ -367,6 +367,19 @@ def test_no_piece_under_half_the_mean_when_the_first_plan_succeeds() -> None:
     assert puzzle.stats["piece_min_mean"] >= 0.5
 
 
+@pytest.mark.parametrize(("side", "pieces", "seed"), [(12, 20, 2), (10, 20, 2), (8, 20, 0)])
+def test_no_piece_under_half_the_mean_on_cubes_not_cut_in_layers(side: int, pieces: int, seed: int) -> None:
+    """Cubes too thin for layers refuse no piece for its size, and small pieces came up at the end of the
+    chain: after balancing these cases kept a piece of 9 voxels (0.10 of the mean), four of 12 to 19 (0.24)
+    and two of 10 and 8 (0.31). Now the last cut looks through every seed for a piece of at least half its
+    target, and small late pieces gain voxels from earlier ones (:mod:`interlock.core.balance`)."""
+    shape = cube(side)
+    assert not cuts_in_layers(shape, pieces)
+    puzzle = partition(grid(shape), PartitionOptions(pieces=pieces, seed=seed, time_limit=60, jobs=1))
+    assert_valid(puzzle, shape, pieces)
+    assert puzzle.stats["piece_min_mean"] >= 0.5
+
+
 def test_the_5_cube_goes_past_songs_record_of_13_pieces() -> None:
     """Song et al. 2012 cut at most 13 pieces from a 5^3 cube; the growth search reaches 14 at seed 0
     (the exact extension then reaches 15, in about 36 s: BENCHMARKS.md)."""

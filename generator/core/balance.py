@@ -4,8 +4,9 @@ pieces.
 The growth search (:mod:`interlock.core.partition`) plans a large last piece (about a ninth of the
 volume) because a big, solid final remainder keeps its last stages feasible, and pieces grown in thin places
 can stay small. Once the puzzle is found neither is needed any more: :func:`rebalance` moves boundary voxels
-from a piece to an adjacent *earlier* piece (one that leaves before it) whenever the donor is at least two
-voxels bigger, keeping every condition the growth search itself relies on, until no such move is left.
+from a piece to an adjacent *earlier* piece (one that leaves before it), and failing that to an adjacent
+later one, whenever the donor is bigger by the margin, keeping every condition the growth search itself
+relies on, until no such move is left.
 On puzzles of many pieces the last piece is rather a web of one-voxel walls the chain of pieces left behind
 (see BENCHMARKS.md, issue 16): many of its voxels can move only as a column, and the web's own connectivity
 shows only in a longer search (DEEP_CONNECT_BUDGET).
@@ -38,6 +39,15 @@ other test runs at each step, a refused step undoes the steps before it, and onc
 every ray from it is free (it ended at the last later voxel): the same conditions hold as after single
 moves. A column moves only when P_m is bigger than P_j by more than the column, so it too lowers the sum
 of squared sizes.
+
+*Forward moves.* Pieces grown late in a thin remainder can stay small, and often their later neighbours have
+nothing left to give. Once backward and column moves are exhausted, a voxel v of P_m may also move to a
+*later* adjacent piece P_j (m < j) that is smaller by the same margin. Then v stays in place through stages
+m .. j - 1 instead of leaving with P_m, so it becomes an obstacle there: no voxel of P_i may lie on the line
+behind v along d_i, for m <= i < j (v on a ray from P_i breaks (r) at stage i), and v's own ray along d_j
+must meet no piece after j. The witness counters change only through the pairs that contain v, as before.
+For connectivity only P_m - v can come apart: every remainder R_i (m <= i < j) gains v next to P_j, and the
+others keep or lack v as before.
 
 A puzzle whose counts are not all positive at the start (one from the exact solver, which states the
 definitions instead of these sufficient conditions) is left unchanged. Each move lowers the sum of squared
@@ -507,6 +517,87 @@ class _Balancer:
         """One pass of single-voxel moves over the boundary voxels (:meth:`candidates`); returns the moves."""
         return sum(self.try_move(v, j) for v, j in self.candidates())
 
+    def _forward_refusal(self, v: int, j: int) -> int | None:
+        """Move v from its piece P_m to a *later* piece P_j (m < j) if that keeps every condition of the module
+        docstring, and return None; otherwise the reason (_TOUCH, _RAY, _LINK or _COUNT).
+
+        v now stays in place through stages m .. j - 1, so it must lie on no ray from P_i along d_i for those
+        stages (the line behind v along d_i holds no voxel of P_i), and its own ray along d_j meets no piece
+        after j. Only P_m - v can come apart: every remainder R_i (m <= i < j) gains v next to P_j."""
+        lab = self.labels
+        m = lab[v]
+        offsets = self.offsets
+        if not any(lab[v + o] == j for o in offsets):
+            return _TOUCH
+        last = self.count
+        if j < last and self._ray_blocker(v, j) >= 0:
+            return _RAY
+        dirs = self.dirs
+        behind: dict[int, set[int]] = {}
+        for i in range(m, min(j, last)):
+            d = dirs[i]
+            if d not in behind:
+                behind[d] = self._line_behind(v, d)
+            if i in behind[d]:
+                return _RAY
+        around = [lab[v + o] for o in self.around]
+        rest = tuple(map(m.__eq__, around))
+        ok = _LOCAL.get(rest)
+        if not (_local_ok(rest) if ok is None else ok) and not self._joined_without(v, m, m, []):
+            return _LINK
+        delta: dict[int, int] = {}
+        for e, o in enumerate(offsets):
+            # the pairs (v, v + e) and (v - e, v), with v in P_m and then in P_j
+            for u, before, after in ((v + o, (m, lab[v + o]), (j, lab[v + o])),
+                                     (v - o, (lab[v - o], m), (lab[v - o], j))):
+                if not lab[u]:
+                    continue
+                for k in self._keys(*before, e):
+                    delta[k] = delta.get(k, 0) - 1
+                for k in self._keys(*after, e):
+                    delta[k] = delta.get(k, 0) + 1
+        counts = self.counts
+        if any(change < 0 and counts[k] + change <= 0 for k, change in delta.items()):
+            return _COUNT
+        for k, change in delta.items():
+            counts[k] += change
+        self._relabel(v, j)
+        return None
+
+    def _line_behind(self, v: int, d: int) -> set[int]:
+        """The labels on the line from v against direction d, up to the border (v itself not included)."""
+        step = self.offsets[d]
+        axis = d // 2
+        position = (v // self.strides[axis]) % self.shape[axis]
+        count = position if d % 2 == 0 else self.shape[axis] - 1 - position
+        lab = self.labels
+        return {lab[v - t * step] for t in range(1, count + 1)}
+
+    def forward_candidates(self) -> list[tuple[int, int]]:
+        """The (voxel, later receiver) pairs worth a forward move, largest size difference first, then voxel,
+        then receiver: voxels of a piece with a face neighbour in a later piece smaller by at least the gap."""
+        flat = np.asarray(self.labels, dtype=np.int64)
+        sizes = np.asarray(self.sizes, dtype=np.int64)
+        x = np.flatnonzero(flat)
+        lx = flat[x]
+        found = []
+        for o in self.offsets:
+            ly = flat[x + o]
+            keep = (ly > lx) & (sizes[lx] - sizes[ly] >= self.gap)
+            found.append(np.stack([sizes[ly[keep]] - sizes[lx[keep]], x[keep], ly[keep]], axis=1))
+        table = np.unique(np.concatenate(found), axis=0)
+        return [(v, j) for _, v, j in table.tolist()]
+
+    def forward_sweep(self) -> int:
+        """One pass of forward moves (:meth:`_forward_refusal`): small pieces late in the order, grown in the thin
+        remainder, gain voxels from the earlier pieces around them. Returns the moves."""
+        moves = 0
+        for v, j in self.forward_candidates():
+            m = self.labels[v]
+            if m < j and self.sizes[m] - self.sizes[j] >= self.gap and self._forward_refusal(v, j) is None:
+                moves += 1
+        return moves
+
     def column_sweep(self) -> int:
         """One pass of column moves (:meth:`_move_column`) over the boundary voxels whose single move the ray
         refuses; returns the voxels moved. Nothing is remembered between tries: a column read far more
@@ -515,7 +606,7 @@ class _Balancer:
 
 
 def rebalance(labels: np.ndarray, directions: list[int]) -> tuple[np.ndarray, int]:
-    """Move voxels to earlier adjacent pieces while that evens the sizes and keeps the puzzle sound.
+    """Move voxels to adjacent pieces (earlier ones first) while that evens the sizes and keeps the puzzle sound.
 
     Parameters
     ----------
@@ -537,7 +628,7 @@ def rebalance(labels: np.ndarray, directions: list[int]) -> tuple[np.ndarray, in
     for budget in (CONNECT_BUDGET, DEEP_CONNECT_BUDGET):
         balancer.budget = budget
         for _ in range(MAX_SWEEPS):
-            moved = balancer.sweep() or balancer.column_sweep()
+            moved = balancer.sweep() or balancer.column_sweep() or balancer.forward_sweep()
             total += moved
             if moved == 0:
                 break

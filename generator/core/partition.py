@@ -52,7 +52,8 @@ How a piece is grown (Song 2012, section 4)
   20 pieces) it only bends the pieces into shells, and those searches took many more restarts.
 * Target sizes: the pieces left share the remainder evenly, with the last piece (which stays) counted as
   K / LAST_SHARE pieces (at least LAST_MIN), about a ninth of the volume: a bigger, solid final remainder
-  keeps the last stages feasible.
+  keeps the last stages feasible. The last cut (the piece before the last) tries every seed for a piece of
+  at least MIN_SHARE of its target before it takes the largest smaller one: nothing is planned after it.
 * Cost follows the piece, not the grid: the ray counts of the remainder along the six directions are
   kept up to date line by line (:class:`_Rays`) as pieces are taken out and put back, rooms are counted by
   a search that stops at the target size, and the validity checks read the voxel sets directly; only the
@@ -104,8 +105,8 @@ Before and after the growth search
   in layers starts beside the whole-grid model instead of after it (90 to 100 s instead of 179 s).
 * Once a growth-search puzzle is found, :func:`interlock.core.balance.rebalance` evens out the piece sizes
   (the planned big last piece, and small pieces grown in thin places) by moving boundary voxels, one at a
-  time or as a column along the receiver's direction, to earlier adjacent pieces under the same local
-  conditions (``PartitionOptions.balance``, on by default). The stats
+  time or as a column along the receiver's direction, to earlier adjacent pieces, and single voxels to
+  later adjacent ones, under the same local conditions (``PartitionOptions.balance``, on by default). The stats
   keep ``grown_piece_cv`` (before) and the spread of :func:`piece_size_spread` (after).
 """
 
@@ -171,7 +172,7 @@ STALL_REPLANS = 5
 #: 0.9 of the mean). Re-planned searches accept every size: there the rule cost the 25^3 cube its 500
 #: pieces in 280 s. Thin models accept every size too: walls thinner than the pieces often leave no room
 #: for the planned size (the rule lost the 3x3x12 cylinder at 12 pieces and the 20-voxel fertility model at
-#: 12 in the corpus).
+#: 12 in the corpus). Every search prefers such a piece at its last cut (see :meth:`_Partitioner.extract`).
 MIN_SHARE = 0.5
 #: Restarts cycle LAST_MIN and DEPTH_POWER through these values (the cycles have coprime lengths, so
 #: every pair comes up within 12 restarts); the first restart uses the defaults. Small models often
@@ -996,7 +997,14 @@ class _Partitioner:
         views: dict[int, _RemainderView] = {}
         shared: tuple[list, list] | None = None
         small = size <= SMALL_REMAINDER
-        for seed_voxel, direction in (pool if small else pool[:SEEDS_PER_PIECE]):
+        # The last cut (one piece, then the last piece) looks through every seed for a piece of at least
+        # MIN_SHARE of its target and otherwise takes the largest it found: nothing is planned after it, and
+        # balancing can seldom fill up a small piece there (the 12^3 cube at 50 pieces, seed 1, kept a
+        # 1-voxel piece there). Earlier cuts keep taking the first piece found: waiting for a bigger one
+        # under every first plan lost the 3x3x12 cylinder at 12 pieces (not reached in 60 s, 2.4 s without).
+        final = left == 2
+        fallback: tuple[np.ndarray, int] | None = None
+        for seed_voxel, direction in (pool if small or final else pool[:SEEDS_PER_PIECE]):
             if direction not in views:
                 if shared is None:
                     shared = (cost.ravel().tolist(), remainder.ravel().tolist())
@@ -1017,8 +1025,17 @@ class _Partitioner:
                     remainder.ravel()[cells] = True
                     rays.update(cells)
                     continue
+                if final and cells.size < MIN_SHARE * target:
+                    if fallback is None or cells.size > fallback[0].size:
+                        fallback = (cells, direction)
+                    remainder.ravel()[cells] = True
+                    rays.update(cells)
+                    continue
                 return cells, direction
-        return None
+        if fallback is not None:
+            remainder.ravel()[fallback[0]] = False
+            rays.update(fallback[0])
+        return fallback
 
     def key_seeds(self, remainder: np.ndarray, access: np.ndarray,
                   rng: np.random.Generator) -> list[tuple[int, int]]:
