@@ -225,19 +225,35 @@ class _Balancer:
         return all(self.counts[k] > 0 for k in self.required())
 
     # -- one move ---------------------------------------------------------------------------------------
-    def _ray_blocker(self, v: int, j: int) -> int:
-        """The first voxel of a piece after j on the ray from v along d_j, or -1 when there is none (the
-        grid is padded, so the walk ends at the border)."""
-        d = self.dirs[j]
+    def _ray(self, v: int, d: int) -> range:
+        """The cells from v (not included) along direction d up to the border of the grid."""
         step = self.offsets[d]
         axis = d // 2
         position = (v // self.strides[axis]) % self.shape[axis]
-        end = v + ((self.shape[axis] - 1 - position) if d % 2 == 0 else position) * step
+        count = (self.shape[axis] - 1 - position) if d % 2 == 0 else position
+        return range(v + step, v + (count + 1) * step, step)
+
+    def _ray_blocker(self, v: int, j: int) -> int:
+        """The first voxel of a piece after j on the ray from v along d_j, or -1 when there is none (the
+        grid is padded, so the walk ends at the border)."""
         lab = self.labels
-        for u in range(v + step, end + step, step):
+        for u in self._ray(v, self.dirs[j]):
             if lab[u] > j:
                 return u
         return -1
+
+    def _touches(self, v: int, j: int) -> bool:
+        """Has v a face neighbour in P_j?"""
+        return any(self.labels[v + o] == j for o in self.offsets)
+
+    def _stays_joined(self, v: int, rest: tuple[bool, ...], low: int, high: int, read: list[int]) -> bool:
+        """Do the face neighbours of v labelled in [low, high] (``rest``: which of the 26 cells around v are)
+        stay connected without v: inside the 3x3x3 block around v, or else through :meth:`_joined_without`
+        (which appends the cells it read to ``read``)?"""
+        ok = _LOCAL.get(rest)
+        if ok is None:
+            ok = _local_ok(rest)
+        return ok or self._joined_without(v, low, high, read)
 
     def _joined_without(self, v: int, low: int, high: int, read: list[int]) -> bool:
         """Bounded search (at most ``budget`` voxels) through the cells labelled in [low, high] without v,
@@ -346,18 +362,14 @@ class _Balancer:
         # inside the 3x3x3 block around v, or a bounded search joins them.
         around = [lab[v + o] for o in self.around]
         rest = tuple(map(m.__eq__, around))
-        ok = _LOCAL.get(rest)
-        if not (_local_ok(rest) if ok is None else ok):
-            read: list[int] = []
-            if not self._joined_without(v, m, m, read):
-                return (_LINK, when, m, -1, rest, read, self.searched)
+        read: list[int] = []
+        if not self._stays_joined(v, rest, m, m, read):
+            return (_LINK, when, m, -1, rest, read, self.searched)
         for i in sorted({j} | {lb for lb in around if j < lb < m}):
             rest = tuple(map(i.__lt__, around))   # labels in [i + 1, last]
-            ok = _LOCAL.get(rest)
-            if not (_local_ok(rest) if ok is None else ok):
-                read = []
-                if not self._joined_without(v, i + 1, last, read):
-                    return (_LINK, when, m, i, rest, read, self.searched)
+            read = []
+            if not self._stays_joined(v, rest, i + 1, last, read):
+                return (_LINK, when, m, i, rest, read, self.searched)
         # The witness counters that change: pairs (v, v + e) lose their keys with v in P_m and gain them
         # with v in P_j (the inlined :meth:`_keys`), pairs (v - e, v) likewise with v as the second voxel.
         dirs = self.dirs
@@ -440,7 +452,7 @@ class _Balancer:
         than the column)."""
         m = self.labels[v]
         # the far-end order skips the touch test: v itself must touch P_j
-        if not j < m or not any(self.labels[v + o] == j for o in self.offsets):
+        if not j < m or not self._touches(v, j):
             return 0
         column = self._column(v, j)
         if column is None or len(column) < 2:   # [v] alone: nothing lies on its ray
@@ -527,7 +539,7 @@ class _Balancer:
         lab = self.labels
         m = lab[v]
         offsets = self.offsets
-        if not any(lab[v + o] == j for o in offsets):
+        if not self._touches(v, j):
             return _TOUCH
         last = self.count
         if j < last and self._ray_blocker(v, j) >= 0:
@@ -540,10 +552,7 @@ class _Balancer:
                 behind[d] = self._line_behind(v, d)
             if i in behind[d]:
                 return _RAY
-        around = [lab[v + o] for o in self.around]
-        rest = tuple(map(m.__eq__, around))
-        ok = _LOCAL.get(rest)
-        if not (_local_ok(rest) if ok is None else ok) and not self._joined_without(v, m, m, []):
+        if not self._stays_joined(v, tuple(lab[v + o] == m for o in self.around), m, m, []):
             return _LINK
         delta: dict[int, int] = {}
         for e, o in enumerate(offsets):
@@ -565,13 +574,10 @@ class _Balancer:
         return None
 
     def _line_behind(self, v: int, d: int) -> set[int]:
-        """The labels on the line from v against direction d, up to the border (v itself not included)."""
-        step = self.offsets[d]
-        axis = d // 2
-        position = (v // self.strides[axis]) % self.shape[axis]
-        count = position if d % 2 == 0 else self.shape[axis] - 1 - position
+        """The labels on the line from v against direction d, up to the border (v itself not included): the
+        ray along the opposite direction (d ^ 1, in the order +x -x +y -y +z -z)."""
         lab = self.labels
-        return {lab[v - t * step] for t in range(1, count + 1)}
+        return {lab[u] for u in self._ray(v, d ^ 1)}
 
     def forward_candidates(self) -> list[tuple[int, int]]:
         """The (voxel, later receiver) pairs worth a forward move, largest size difference first, then voxel,

@@ -325,6 +325,16 @@ class _Rays:
                 self._lines[axis][1][direction - 2 * axis][i, j, :] = beyond
                 self._lines[axis][2][direction - 2 * axis][i, j, :] = run
 
+    def take_out(self, cells: np.ndarray) -> None:
+        """Take ``cells`` (flat padded indices) out of the remainder, and their lines with them."""
+        self.remainder.ravel()[cells] = False
+        self.update(cells)
+
+    def put_back(self, cells: np.ndarray) -> None:
+        """Put ``cells`` back into the remainder (undo :meth:`take_out`)."""
+        self.remainder.ravel()[cells] = True
+        self.update(cells)
+
     def gapfree(self, direction: int) -> np.ndarray:
         """Remainder voxels whose ray along ``direction`` is one contiguous run (boolean, padded shape)."""
         return self.remainder & (self.beyond[direction] == self.run[direction])
@@ -962,8 +972,7 @@ class _Partitioner:
                         del failures_at[k]
             for _ in range(undo):
                 cells, _ = pieces.pop()
-                remainder.ravel()[cells] = True
-                rays.update(cells)
+                rays.put_back(cells)
             backups += 1
             self.stats["backups"] += 1
             if self.progress is not None:
@@ -1022,19 +1031,16 @@ class _Partitioner:
                 # finish took the piece out; look one piece ahead: a piece that leaves the next one no
                 # seed is a dead end.
                 if left > 2 and not self.next_seed_exists(rays, (cells, direction)):
-                    remainder.ravel()[cells] = True
-                    rays.update(cells)
+                    rays.put_back(cells)
                     continue
                 if final and cells.size < MIN_SHARE * target:
                     if fallback is None or cells.size > fallback[0].size:
                         fallback = (cells, direction)
-                    remainder.ravel()[cells] = True
-                    rays.update(cells)
+                    rays.put_back(cells)
                     continue
                 return cells, direction
         if fallback is not None:
-            remainder.ravel()[fallback[0]] = False
-            rays.update(fallback[0])
+            rays.take_out(fallback[0])
         return fallback
 
     def key_seeds(self, remainder: np.ndarray, access: np.ndarray,
@@ -1155,11 +1161,9 @@ class _Partitioner:
         remainder = rays.remainder
         if cells.size >= int(np.count_nonzero(remainder)):
             return None
-        remainder.ravel()[cells] = False
-        rays.update(cells)
+        rays.take_out(cells)
         if not _piece_is_valid(self.geometry, cells, rays, pieces, growth.view.direction):
-            remainder.ravel()[cells] = True
-            rays.update(cells)
+            rays.put_back(cells)
             return None
         return cells
 
