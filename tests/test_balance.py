@@ -119,8 +119,8 @@ def test_kept_state_matches_a_recount_and_remembered_refusals_change_nothing(sha
     for budget in (CONNECT_BUDGET, DEEP_CONNECT_BUDGET):
         kept.budget = fresh.budget = budget
         while True:
-            moved = kept.sweep() or kept.column_sweep() or kept.forward_sweep()
-            fresh_moved = fresh.sweep() or fresh.column_sweep() or fresh.forward_sweep()
+            moved = kept.sweep() or kept.column_sweep() or kept.forward_sweep() or kept.group_sweep()
+            fresh_moved = fresh.sweep() or fresh.column_sweep() or fresh.forward_sweep() or fresh.group_sweep()
             assert moved == fresh_moved and kept.labels == fresh.labels
             moves, fresh_moves = moves + moved, fresh_moves + fresh_moved
             if not moved:
@@ -175,6 +175,60 @@ def test_a_column_moves_where_its_single_voxels_cannot() -> None:
     assert len(changed) > 1
     assert all(balancer.labels[v] < single[v] for v in changed)
     _sound_and_verified(balancer, shape, puzzle, directions)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_group_moves_where_its_voxels_cannot_one_by_one(seed: int) -> None:
+    from interlock.core.balance import _Balancer
+
+    shape, puzzle, labels, directions = _web_puzzle(seed=seed)
+    balancer = _Balancer(labels, directions)
+    while balancer.sweep() or balancer.column_sweep() or balancer.forward_sweep():
+        pass
+    # Every other move is exhausted, yet groups still move: among them voxels whose single move was refused
+    # because their piece would come apart without them. (A voxel may move twice in one sweep, so the moves
+    # are counted, not the changed voxels.)
+    before, sizes, cut_points = list(balancer.labels), list(balancer.sizes), set(balancer.split)
+    moved = balancer.group_sweep()
+    changed = {v for v, (a, b) in enumerate(zip(before, balancer.labels)) if a != b}
+    assert moved >= len(changed) > 1
+    assert changed & cut_points
+    assert sum(n * n for n in balancer.sizes) < sum(n * n for n in sizes)
+    _sound_and_verified(balancer, shape, puzzle, directions)
+
+
+def _line_with_branch(length: int, at: int) -> tuple[np.ndarray, int, int]:
+    """The last piece (3) is a line along x with a branch of three voxels along +y at x = ``at``; piece 1
+    (leaving along +z) lies on top of the line's voxel v there, piece 2 (+x) far away. Returns the labels, v and
+    the flat index stride along y."""
+    labels = np.zeros((length + 2, 8, 8), dtype=np.int32)
+    labels[1:length + 1, 2, 2] = 3
+    labels[at, 3:6, 2] = 3
+    labels[at, 2, 3] = 1
+    labels[length, 6, 6] = 2
+    sy, sz = labels.shape[1:]
+    return labels, at * sy * sz + 2 * sz + 2, sz
+
+
+def test_a_group_is_the_voxel_with_what_it_cuts_off_far_end_first() -> None:
+    from interlock.core.balance import MAX_GROUP, _Balancer
+
+    # v at the end of the line: without it the branch comes apart, so it moves along, farthest voxel first.
+    labels, v, y = _line_with_branch(MAX_GROUP + 4, at=1)
+    assert _Balancer(labels, [4, 0])._group(v, 1) == [v + 3 * y, v + 2 * y, v + y, v]
+    # A voxel of the last piece on a ray from the group, right above the branch, goes along too; one above a
+    # gap cannot (it would not be joined to the group), and neither can a later piece there.
+    stacked = labels.copy()
+    stacked[1, 4, 3] = 3
+    z = 1
+    assert _Balancer(stacked, [4, 0])._group(v, 1) == [v + 2 * y + z, v + 3 * y, v + 2 * y, v + y, v]
+    for label in (3, 2):
+        gapped = labels.copy()
+        gapped[1, 4, 4] = label
+        assert _Balancer(gapped, [4, 0])._group(v, 1) is None
+    # v in the middle of the line: both sides are too big to go along.
+    labels, v, y = _line_with_branch(2 * MAX_GROUP + 4, at=MAX_GROUP + 2)
+    assert _Balancer(labels, [4, 0])._group(v, 1) is None
 
 
 def test_searches_that_ran_out_of_budget_are_worked_out_again_deeper() -> None:

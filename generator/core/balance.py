@@ -1,5 +1,5 @@
-"""Even out the piece sizes of a recursive interlocking puzzle by moving voxels, or columns of them, between
-pieces.
+"""Even out the piece sizes of a recursive interlocking puzzle by moving voxels between pieces: one at a time, as a
+column, or as a group with the parts of the piece they hold on.
 
 The growth search (:mod:`interlock.core.partition`) plans a large last piece (about a ninth of the
 volume) because a big, solid final remainder keeps its last stages feasible, and pieces grown in thin places
@@ -8,8 +8,8 @@ from a piece to an adjacent *earlier* piece (one that leaves before it), and fai
 later one, whenever the donor is bigger by the margin, keeping every condition the growth search itself
 relies on, until no such move is left.
 On puzzles of many pieces the last piece is rather a web of one-voxel walls the chain of pieces left behind
-(see BENCHMARKS.md, issue 16): many of its voxels can move only as a column, and the web's own connectivity
-shows only in a longer search (DEEP_CONNECT_BUDGET).
+(see BENCHMARKS.md, issue 16): many of its voxels can move only as a column or together with the parts of
+the web they hold on, and the web's own connectivity shows only in a longer search (DEEP_CONNECT_BUDGET).
 
 Why a move keeps the puzzle valid
 ---------------------------------
@@ -49,6 +49,20 @@ must meet no piece after j. The witness counters change only through the pairs t
 For connectivity only P_m - v can come apart: every remainder R_i (m <= i < j) gains v next to P_j, and the
 others keep or lack v as before.
 
+*Groups.* Most of the web's voxels cannot move alone for another reason: the web is one voxel thin, and
+without v it comes apart (on the 25^3 cube at 500 pieces, 511 of the last piece's 855 voxels left by the
+other moves were such cut points). Once single, column and forward moves are exhausted, v moves with its
+*group*: v, the voxels of P_m further along d_j on rays from the group (which must follow it contiguously),
+and the parts of P_m that would come apart from the rest without the group, closed under both rules (at
+most MAX_GROUP voxels). The group is connected through v, which touches P_j; every ray from it along d_j
+meets only the group and pieces up to j, so once it has moved all its rays are free; and the rest of P_m is
+one part (bounded searches). The voxels move one at a time, farthest from v first (each step leaves the
+rest of the group joined to v, so P_m is one part after every step), with the remainders and witness
+counters tested at every step; a refused step undoes the group. Stage j then holds the same conditions as
+after single moves of every voxel of the group. A group moves only when P_m is bigger than P_j by at least
+twice the group: the sum of squared sizes falls, and the donor does not end up smaller than the receiver
+was (a big group would otherwise leave a new small piece behind).
+
 A puzzle whose counts are not all positive at the start (one from the exact solver, which states the
 definitions instead of these sufficient conditions) is left unchanged. Each move lowers the sum of squared
 piece sizes by at least 2, so the process ends; it is deterministic (fixed scan order, no randomness).
@@ -62,9 +76,9 @@ tries are refused, and most refusals repeat in the next sweep, so a refusal is k
 read: the blocker on the ray, the labels of the voxels around v, the cells a connectivity search visited, the
 counter that would reach zero. It is worked out again only once one of those changed (each move stamps its
 voxel), so the work follows the moves rather than the grid, and the moves made are exactly those of trying
-every candidate afresh. Column tries remember nothing (a column reads many more labels); they run only once a
-sweep of single moves has moved nothing. Connectivity searches stop after CONNECT_BUDGET voxels until nothing
-moves any more, then the sweeps go on with DEEP_CONNECT_BUDGET, and only the refusals whose search ran out
+every candidate afresh. Column and group tries remember nothing (they read many more labels); columns run
+only once a sweep of single moves has moved nothing, and groups once forward moves have not moved either.
+Connectivity searches stop after CONNECT_BUDGET voxels until nothing moves any more, then the sweeps go on with DEEP_CONNECT_BUDGET, and only the refusals whose search ran out
 of budget are worked out again (a search that ran dry has shown the set comes apart).
 """
 
@@ -90,6 +104,9 @@ MAX_SWEEPS = 60
 #: A voxel whose move is refused because its own piece lies further on the receiver's ray moves together
 #: with that contiguous column of its piece, up to this many voxels.
 MAX_COLUMN = 12
+#: A voxel whose move its own piece refuses (by lying further on the receiver's ray, or by coming apart without
+#: it) moves together with those voxels, when they are at most this many with it.
+MAX_GROUP = 32
 
 _FACES = ((1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1))
 _AROUND = tuple((a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1) if (a, b, c) != (0, 0, 0))
@@ -340,10 +357,12 @@ class _Balancer:
             return False
         return kind == _TOUCH or self.counts[refusal[2]] + refusal[3] <= 0
 
-    def _refusal(self, v: int, j: int, touch: bool = True, ray: bool = True) -> tuple | None:
+    def _refusal(self, v: int, j: int, touch: bool = True, ray: bool = True, donor: bool = True) -> tuple | None:
         """Move v (in a piece after j) to P_j and return None, or return why not: (_TOUCH, t), (_RAY, t,
         blocker), (_LINK, t, m, i, pattern, cells read, searched) or (_COUNT, t, counter, change), t the number of
-        moves so far, i = -1 for P_m and i for R_i, pattern the cells of that set around v.
+        moves so far, i = -1 for P_m and i for R_i, pattern the cells of that set around v. Column and group
+        moves skip the tests they show for the whole column or group: ``touch``, ``ray`` and ``donor``
+        (P_m - v stays connected).
         (The checks are independent: they run cheapest and most often failing first.)"""
         lab = self.labels
         m = lab[v]
@@ -363,7 +382,7 @@ class _Balancer:
         around = [lab[v + o] for o in self.around]
         rest = tuple(map(m.__eq__, around))
         read: list[int] = []
-        if not self._stays_joined(v, rest, m, m, read):
+        if donor and not self._stays_joined(v, rest, m, m, read):
             return (_LINK, when, m, -1, rest, read, self.searched)
         for i in sorted({j} | {lb for lb in around if j < lb < m}):
             rest = tuple(map(i.__lt__, around))   # labels in [i + 1, last]
@@ -472,6 +491,101 @@ class _Balancer:
                     self.counts[k] -= change
                 self._relabel(w, m)
         return 0
+
+    def _group(self, v: int, j: int) -> list[int] | None:
+        """The smallest group of v's piece P_m that can move to P_j together with v: v, every voxel of P_m on a
+        ray from the group along d_j (following the group contiguously), and every part of P_m that would
+        come apart from the rest without the group. None unless it holds at most MAX_GROUP voxels, the rays
+        from it along d_j meet no other piece after j, and the rest of P_m stays one part (a bounded search
+        from a voxel of P_m next to the group that runs dry has found a part that comes apart; the others
+        must then be joined by one more bounded search). Ordered far end first, by decreasing distance from
+        v inside the group, so that every voxel still to move stays joined to v."""
+        lab = self.labels
+        m = lab[v]
+        offsets = self.offsets
+        d = self.dirs[j]
+        step = offsets[d]
+        group = {v}
+        new = [v]
+        while new:
+            for w in new:
+                behind = w
+                for u in self._ray(w, d):
+                    if lab[u] > j and u not in group:
+                        if lab[u] != m or behind != u - step:
+                            return None
+                        group.add(u)
+                    if u in group:
+                        behind = u
+            cut_off: set[int] = set()
+            rest: list[int] = []
+            for start in [w + o for w in group for o in offsets]:
+                if lab[start] != m or start in group or start in cut_off or start in rest:
+                    continue
+                room = MAX_GROUP - len(group) - len(cut_off)
+                part = self._part(start, m, group, room)
+                if part is None:
+                    rest.append(start)
+                else:
+                    cut_off |= part
+            if not rest or len(group) + len(cut_off) > MAX_GROUP:
+                return None
+            if len(rest) > 1 and self._part(rest[0], m, group, self.budget, rest[1:]) is None:
+                return None
+            group |= cut_off
+            new = list(cut_off)
+        if len(group) < 2:   # v alone: the single move, tried already
+            return None
+        order = [v]
+        for u in order:
+            order += [u + o for o in offsets if u + o in group and u + o not in order]
+        return order[::-1]
+
+    def _part(self, start: int, m: int, without: set[int], budget: int, targets: list[int] | None = None
+              ) -> set[int] | None:
+        """The voxels of P_m reached from ``start`` without crossing ``without``, by a search of at most
+        ``budget`` voxels: with no ``targets``, the whole part when it runs dry within the budget (else None);
+        with ``targets``, the cells read once all of them are reached (else None)."""
+        lab = self.labels
+        found = {start}
+        queue = [start]
+        wanted = set(targets or ()) - found
+        while queue:
+            if len(found) > budget:
+                return None
+            u = queue.pop()
+            for o in self.offsets:
+                w = u + o
+                if w not in found and w not in without and lab[w] == m:
+                    found.add(w)
+                    queue.append(w)
+                    wanted.discard(w)
+            if targets and not wanted:
+                return found
+        return None if targets else found
+
+    def _move_group(self, v: int, j: int) -> int:
+        """Move v together with its group (:meth:`_group`) to P_j, far end first, one voxel at a time, and
+        return the voxels moved (0 when refused: a refused step undoes the steps before it). Only when P_m is
+        bigger than P_j by at least twice the group (see the module docstring). The group was shown to leave P_m in
+        one part and to have free rays, so those tests and the touch test are skipped at each step; the
+        remainders and the witness counters are tested at every step, as for single moves."""
+        m = self.labels[v]
+        if not j < m or not self._touches(v, j):
+            return 0
+        group = self._group(v, j)
+        if group is None or self.sizes[m] - self.sizes[j] < 2 * len(group):
+            return 0
+        done: list[tuple[int, dict[int, int]]] = []
+        for u in group:
+            if self._refusal(u, j, touch=False, ray=False, donor=False) is not None:
+                for w, delta in reversed(done):
+                    for k, change in delta.items():
+                        self.counts[k] -= change
+                    self._relabel(w, m)
+                return 0
+            done.append((u, self.applied))
+        return len(group)
 
     def _relabel(self, v: int, j: int) -> None:
         """Give v to P_j: labels, sizes, v's stamp, and the boundary groups of v
@@ -604,6 +718,11 @@ class _Balancer:
                 moves += 1
         return moves
 
+    def group_sweep(self) -> int:
+        """One pass of group moves (:meth:`_move_group`) over the boundary voxels; returns the voxels moved.
+        Nothing is remembered between tries, as for columns."""
+        return sum(self._move_group(v, j) for v, j in self.candidates())
+
     def column_sweep(self) -> int:
         """One pass of column moves (:meth:`_move_column`) over the boundary voxels whose single move the ray
         refuses; returns the voxels moved. Nothing is remembered between tries: a column read far more
@@ -634,7 +753,8 @@ def rebalance(labels: np.ndarray, directions: list[int]) -> tuple[np.ndarray, in
     for budget in (CONNECT_BUDGET, DEEP_CONNECT_BUDGET):
         balancer.budget = budget
         for _ in range(MAX_SWEEPS):
-            moved = balancer.sweep() or balancer.column_sweep() or balancer.forward_sweep()
+            moved = (balancer.sweep() or balancer.column_sweep() or balancer.forward_sweep()
+                     or balancer.group_sweep())
             total += moved
             if moved == 0:
                 break

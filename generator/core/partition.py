@@ -105,9 +105,10 @@ Before and after the growth search
   in layers starts beside the whole-grid model instead of after it (90 to 100 s instead of 179 s).
 * Once a growth-search puzzle is found, :func:`interlock.core.balance.rebalance` evens out the piece sizes
   (the planned big last piece, and small pieces grown in thin places) by moving boundary voxels, one at a
-  time or as a column along the receiver's direction, to earlier adjacent pieces, and single voxels to
-  later adjacent ones, under the same local conditions (``PartitionOptions.balance``, on by default). The stats
-  keep ``grown_piece_cv`` (before) and the spread of :func:`piece_size_spread` (after).
+  time, as a column along the receiver's direction or together with the parts of their piece they hold on,
+  to earlier adjacent pieces, and single voxels to later adjacent ones, under the same local conditions
+  (``PartitionOptions.balance``, on by default). The stats keep ``grown_piece_cv`` (before) and the spread
+  of :func:`piece_size_spread` (after).
 """
 
 from __future__ import annotations
