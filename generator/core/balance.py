@@ -486,11 +486,16 @@ class _Balancer:
                 done.append((u, self.applied))
             else:
                 return len(column)
-            for w, delta in reversed(done):
-                for k, change in delta.items():
-                    self.counts[k] -= change
-                self._relabel(w, m)
+            self._undo(done, m)
         return 0
+
+    def _undo(self, done: list[tuple[int, dict[int, int]]], m: int) -> None:
+        """Take back the single moves ``done`` (each voxel with the counter changes it applied), last first,
+        giving their voxels back to P_m."""
+        for w, delta in reversed(done):
+            for k, change in delta.items():
+                self.counts[k] -= change
+            self._relabel(w, m)
 
     def _group(self, v: int, j: int) -> list[int] | None:
         """The smallest group of v's piece P_m that can move to P_j together with v: v, every voxel of P_m on a
@@ -579,10 +584,7 @@ class _Balancer:
         done: list[tuple[int, dict[int, int]]] = []
         for u in group:
             if self._refusal(u, j, touch=False, ray=False, donor=False) is not None:
-                for w, delta in reversed(done):
-                    for k, change in delta.items():
-                        self.counts[k] -= change
-                    self._relabel(w, m)
+                self._undo(done, m)
                 return 0
             done.append((u, self.applied))
         return len(group)
