@@ -197,6 +197,18 @@ def test_a_group_moves_where_its_voxels_cannot_one_by_one(seed: int) -> None:
     _sound_and_verified(balancer, shape, puzzle, directions)
 
 
+def test_rebalance_stops_only_when_no_move_is_left() -> None:
+    from interlock.core.balance import DEEP_CONNECT_BUDGET, _Balancer
+
+    shape, puzzle, labels, directions = _web_puzzle(seed=0)
+    out, moves = rebalance(labels, directions)
+    assert moves > 0
+    # MAX_SWEEPS is only a guard: on the result, no sweep of any kind finds a move any more.
+    balancer = _Balancer(out, directions)
+    balancer.budget = DEEP_CONNECT_BUDGET
+    assert not (balancer.sweep() or balancer.column_sweep() or balancer.forward_sweep() or balancer.group_sweep())
+
+
 def _line_with_branch(length: int, at: int) -> tuple[np.ndarray, int, int]:
     """The last piece (3) is a line along x with a branch of three voxels along +y at x = ``at``; piece 1
     (leaving along +z) lies on top of the line's voxel v there, piece 2 (+x) far away. Returns the labels, v and

@@ -99,8 +99,10 @@ DEEP_CONNECT_BUDGET = 200
 #: A move is made only when the donor is bigger than the receiver by at least this share of the mean
 #: size (and by 2 voxels): sizes end within about this share of each other, with far fewer moves.
 TOLERANCE = 0.2
-#: At most this many sweeps over the piece boundaries (each sweep moves about one layer of voxels).
-MAX_SWEEPS = 60
+#: At most this many sweeps (of any kind) per connectivity budget: only a guard, since every move lowers the
+#: sum of squared sizes and the sweeps end by themselves. (The 25^3 cube at 400 pieces takes 74 and 92; a
+#: cap of 60 stopped it with its last piece at 381 voxels instead of 277.)
+MAX_SWEEPS = 1000
 #: A voxel whose move is refused because its own piece lies further on the receiver's ray moves together
 #: with that contiguous column of its piece, up to this many voxels.
 MAX_COLUMN = 12
