@@ -78,8 +78,9 @@ counter that would reach zero. It is worked out again only once one of those cha
 voxel), so the work follows the moves rather than the grid, and the moves made are exactly those of trying
 every candidate afresh. Column and group tries remember nothing (they read many more labels); columns run
 only once a sweep of single moves has moved nothing, and groups once forward moves have not moved either.
-Connectivity searches stop after CONNECT_BUDGET voxels until nothing moves any more, then the sweeps go on with DEEP_CONNECT_BUDGET, and only the refusals whose search ran out
-of budget are worked out again (a search that ran dry has shown the set comes apart).
+Connectivity searches stop after CONNECT_BUDGET voxels until nothing moves any more, then the sweeps go on
+with DEEP_CONNECT_BUDGET, and only the refusals whose search ran out of budget are worked out again (a search
+that ran dry has shown the set comes apart).
 """
 
 from __future__ import annotations
@@ -552,7 +553,7 @@ class _Balancer:
               ) -> set[int] | None:
         """The voxels of P_m reached from ``start`` without crossing ``without``, by a search of at most
         ``budget`` voxels: with no ``targets``, the whole part when it runs dry within the budget (else None);
-        with ``targets``, the cells read once all of them are reached (else None)."""
+        with ``targets``, the cells reached once all of them are (else None)."""
         lab = self.labels
         found = {start}
         queue = [start]
@@ -574,9 +575,9 @@ class _Balancer:
     def _move_group(self, v: int, j: int) -> int:
         """Move v together with its group (:meth:`_group`) to P_j, far end first, one voxel at a time, and
         return the voxels moved (0 when refused: a refused step undoes the steps before it). Only when P_m is
-        bigger than P_j by at least twice the group (see the module docstring). The group was shown to leave P_m in
-        one part and to have free rays, so those tests and the touch test are skipped at each step; the
-        remainders and the witness counters are tested at every step, as for single moves."""
+        bigger than P_j by at least twice the group (see the module docstring). The group was shown to leave
+        P_m in one part and to have free rays, so those tests and the touch test are skipped at each step;
+        the remainders and the witness counters are tested at every step, as for single moves."""
         m = self.labels[v]
         if not j < m or not self._touches(v, j):
             return 0
