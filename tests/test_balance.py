@@ -119,8 +119,8 @@ def test_kept_state_matches_a_recount_and_remembered_refusals_change_nothing(sha
     for budget in (CONNECT_BUDGET, DEEP_CONNECT_BUDGET):
         kept.budget = fresh.budget = budget
         while True:
-            moved = kept.sweep() or kept.column_sweep() or kept.forward_sweep() or kept.group_sweep()
-            fresh_moved = fresh.sweep() or fresh.column_sweep() or fresh.forward_sweep() or fresh.group_sweep()
+            moved = kept.next_sweep()
+            fresh_moved = fresh.next_sweep()
             assert moved == fresh_moved and kept.labels == fresh.labels
             moves, fresh_moves = moves + moved, fresh_moves + fresh_moved
             if not moved:
@@ -206,7 +206,7 @@ def test_rebalance_stops_only_when_no_move_is_left() -> None:
     # MAX_SWEEPS is only a guard: on the result, no sweep of any kind finds a move any more.
     balancer = _Balancer(out, directions)
     balancer.budget = DEEP_CONNECT_BUDGET
-    assert not (balancer.sweep() or balancer.column_sweep() or balancer.forward_sweep() or balancer.group_sweep())
+    assert balancer.next_sweep() == 0
 
 
 def _line_with_branch(length: int, at: int) -> tuple[np.ndarray, int, int]:

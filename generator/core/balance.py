@@ -728,6 +728,11 @@ class _Balancer:
         Nothing is remembered between tries, as for columns."""
         return sum(self._move_group(v, j) for v, j in self.candidates())
 
+    def next_sweep(self) -> int:
+        """The first kind of sweep that still moves something, in the order of the module docstring (single,
+        column, forward, then group moves); returns the voxels it moved (0: no move is left)."""
+        return self.sweep() or self.column_sweep() or self.forward_sweep() or self.group_sweep()
+
     def column_sweep(self) -> int:
         """One pass of column moves (:meth:`_move_column`) over the boundary voxels whose single move the ray
         refuses; returns the voxels moved. Nothing is remembered between tries: a column read far more
@@ -758,8 +763,7 @@ def rebalance(labels: np.ndarray, directions: list[int]) -> tuple[np.ndarray, in
     for budget in (CONNECT_BUDGET, DEEP_CONNECT_BUDGET):
         balancer.budget = budget
         for _ in range(MAX_SWEEPS):
-            moved = (balancer.sweep() or balancer.column_sweep() or balancer.forward_sweep()
-                     or balancer.group_sweep())
+            moved = balancer.next_sweep()
             total += moved
             if moved == 0:
                 break
