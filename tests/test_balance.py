@@ -107,7 +107,8 @@ class _Forgetful:
 
 @pytest.mark.parametrize(("shape", "pieces", "seed"), [(np.ones((10, 10, 10), bool), 12, 0), (l_shape(), 8, 1),
                                                        (np.ones((12, 12, 12), bool), 30, 0)])
-def test_kept_state_matches_a_recount_and_remembered_refusals_change_nothing(shape, pieces, seed) -> None:
+@pytest.mark.parametrize("order", ["gap", "last_first"])
+def test_kept_state_matches_a_recount_and_remembered_refusals_change_nothing(shape, pieces, seed, order) -> None:
     from interlock.core.balance import CONNECT_BUDGET, DEEP_CONNECT_BUDGET, _Balancer
 
     puzzle = partition(grid(shape), PartitionOptions(pieces=pieces, seed=seed, time_limit=60, balance=False))
@@ -118,13 +119,16 @@ def test_kept_state_matches_a_recount_and_remembered_refusals_change_nothing(sha
     moves = fresh_moves = 0
     for budget in (CONNECT_BUDGET, DEEP_CONNECT_BUDGET):
         kept.budget = fresh.budget = budget
-        while True:
-            moved = kept.next_sweep()
-            fresh_moved = fresh.next_sweep()
-            assert moved == fresh_moved and kept.labels == fresh.labels
-            moves, fresh_moves = moves + moved, fresh_moves + fresh_moved
-            if not moved:
-                break
+        # the donors of each phase of the order (see balance._settle)
+        for donor in ((kept.count, None) if order == "last_first" else (None,)):
+            kept.donor = fresh.donor = donor
+            while True:
+                moved = kept.next_sweep()
+                fresh_moved = fresh.next_sweep()
+                assert moved == fresh_moved and kept.labels == fresh.labels
+                moves, fresh_moves = moves + moved, fresh_moves + fresh_moved
+                if not moved:
+                    break
     assert moves > 0 and kept.refused   # refusals were remembered and reused, with the same outcome
     # The counters, sizes and boundary groups kept up to date move by move equal those of the final labels.
     final = np.asarray(kept.labels, dtype=np.int32).reshape(labels.shape)
@@ -301,3 +305,32 @@ def test_a_forward_move_onto_a_ray_is_refused() -> None:
     # The back end touches piece 2 too but has nothing of the bar behind it: the ray tests pass (another
     # test may still refuse the move).
     assert balancer._forward_refusal(back, 2) not in (_RAY, _TOUCH)
+
+
+@pytest.mark.parametrize(("side", "pieces", "seed", "winner"), [(10, 50, 1, "last_first"), (8, 20, 1, "gap")])
+def test_rebalance_keeps_the_more_even_of_its_orders(monkeypatch, side: int, pieces: int, seed: int,
+                                                      winner: str) -> None:
+    from interlock.core import balance
+    from interlock.core.balance import ORDERS, _balanced, _spread_key
+
+    shape = np.ones((side, side, side), bool)
+    puzzle = partition(grid(shape), PartitionOptions(pieces=pieces, seed=seed, time_limit=60, jobs=1, balance=False))
+    labels = np.pad(puzzle.labels, 1).astype(np.int32)
+    directions = [DIRECTION_NAMES.index(step.direction) for step in puzzle.disassembly]
+    results = {order: _balanced(labels, directions, order) for order in ORDERS}
+    keys = {order: _spread_key(sizes) for order, (_, sizes, _) in results.items()}
+    # The orders end in different places; here one of them is the more even, and each wins once.
+    assert len(set(keys.values())) == len(ORDERS)
+    assert min(keys, key=keys.__getitem__) == winner
+    flat, sizes, moves = results[winner]
+    counts = np.asarray(sizes[1:])
+    under_half, squares = keys[winner]
+    assert under_half == int((counts < counts.mean() / 2).sum()) and squares == int((counts ** 2).sum())
+    serial, serial_moves = rebalance(labels, directions, jobs=1)
+    assert serial.ravel().tolist() == flat and serial_moves == moves
+    # On two processes (forced here for a small model) the same orders give the same bytes.
+    monkeypatch.setattr(balance, "PARALLEL_MIN_VOXELS", 0)
+    parallel, parallel_moves = rebalance(labels, directions, jobs=2)
+    assert parallel.tobytes() == serial.tobytes() and parallel_moves == serial_moves
+    checks = verify_puzzle(serial[1:-1, 1:-1, 1:-1], puzzle.disassembly, shape)
+    assert all(c.ok for c in checks), [c for c in checks if not c.ok]

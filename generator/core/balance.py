@@ -63,6 +63,15 @@ after single moves of every voxel of the group. A group moves only when P_m is b
 twice the group: the sum of squared sizes falls, and the donor does not end up smaller than the receiver
 was (a big group would otherwise leave a new small piece behind).
 
+*Orders.* Where the sweeps stop depends on the order of the moves: every move spends witness pairs and
+rays that another move needed. On the grown 25^3 cube at 500 pieces, seed 2, taking every donor largest
+size difference first left a last piece of 472 voxels (15.1 times the mean); letting only the last piece
+give voxels away until it can give no more, and every piece after that, left 247 (7.9 times). Neither
+order is better everywhere (the bunny at 30 voxels and 150 pieces ends at 1.10 times the mean with the
+first, 2.02 with the second), so :func:`rebalance` runs both (ORDERS) from the same start, on two processes
+for big models, and keeps the result with the fewest pieces under half the mean, then the smallest sum of
+squared sizes, then the first in ORDERS: never less even than either order alone.
+
 A puzzle whose counts are not all positive at the start (one from the exact solver, which states the
 definitions instead of these sufficient conditions) is left unchanged. Each move lowers the sum of squared
 piece sizes by at least 2, so the process ends; it is deterministic (fixed scan order, no randomness).
@@ -87,6 +96,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from functools import partial
 
 import numpy as np
 
@@ -110,6 +120,13 @@ MAX_COLUMN = 12
 #: A voxel whose move its own piece refuses (by lying further on the receiver's ray, or by coming apart without
 #: it) moves together with those voxels, when they are at most this many with it.
 MAX_GROUP = 32
+#: The orders the sweeps run in (see *Orders*): "gap" tries every donor, largest size difference first;
+#: "last_first" lets only the last piece give voxels away until it can give no more, then every piece.
+#: :func:`rebalance` runs both and keeps the more even result.
+ORDERS = ("gap", "last_first")
+#: Models of at least this many voxels run the orders on several processes (``rebalance(jobs=...)``); on
+#: smaller ones starting a process costs more than the sweeps.
+PARALLEL_MIN_VOXELS = 5000
 
 _FACES = ((1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1))
 _AROUND = tuple((a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1) if (a, b, c) != (0, 0, 0))
@@ -180,6 +197,8 @@ class _Balancer:
         self.budget = CONNECT_BUDGET
         self.searched = math.inf
         self.touching = self._boundary(labels.ravel().astype(np.int64))
+        # when set, only this piece gives voxels away (the last-first order, see rebalance)
+        self.donor: int | None = None
 
     def _count_all(self, flat: np.ndarray) -> list[int]:
         """Every witnessing pair (x, x + e) counted once: the vectorised form of :meth:`_keys`."""
@@ -637,6 +656,8 @@ class _Balancer:
         table = []
         for pair, members in self.touching.items():
             m, j = divmod(pair, stride)
+            if self.donor is not None and m != self.donor:
+                continue
             gap = sizes[m] - sizes[j]
             if gap >= self.gap:
                 base = (top - gap) * spread + j
@@ -709,6 +730,8 @@ class _Balancer:
         for o in self.offsets:
             ly = flat[x + o]
             keep = (ly > lx) & (sizes[lx] - sizes[ly] >= self.gap)
+            if self.donor is not None:
+                keep &= lx == self.donor
             found.append(np.stack([sizes[ly[keep]] - sizes[lx[keep]], x[keep], ly[keep]], axis=1))
         table = np.unique(np.concatenate(found), axis=0)
         return [(v, j) for _, v, j in table.tolist()]
@@ -740,7 +763,38 @@ class _Balancer:
         return sum(self._move_column(v, j) for v, j in self.candidates())
 
 
-def rebalance(labels: np.ndarray, directions: list[int]) -> tuple[np.ndarray, int]:
+def _settle(balancer: _Balancer, order: str) -> int:
+    """Run the sweeps of ``balancer`` in ``order`` (one of ORDERS) until no move is left under either connectivity
+    budget; returns the voxels moved."""
+    total = 0
+    for budget in (CONNECT_BUDGET, DEEP_CONNECT_BUDGET):
+        balancer.budget = budget
+        for donor in ((balancer.count, None) if order == "last_first" else (None,)):
+            balancer.donor = donor
+            for _ in range(MAX_SWEEPS):
+                moved = balancer.next_sweep()
+                total += moved
+                if moved == 0:
+                    break
+    return total
+
+
+def _balanced(labels: np.ndarray, directions: list[int], order: str) -> tuple[list[int], list[int], int]:
+    """One rebalancing of ``labels`` in ``order``: the flat labels, the piece sizes (index 0: empty) and the
+    voxels moved."""
+    balancer = _Balancer(np.array(labels, dtype=np.int32), list(directions))
+    moves = _settle(balancer, order)
+    return balancer.labels, balancer.sizes, moves
+
+
+def _spread_key(sizes: list[int]) -> tuple[int, int]:
+    """How uneven piece sizes (index 0: empty) are, smaller is better: the pieces under half the mean, then the
+    sum of squared sizes."""
+    pieces = np.asarray(sizes[1:], dtype=np.int64)
+    return int(np.count_nonzero(2 * pieces * pieces.size < pieces.sum())), int((pieces * pieces).sum())
+
+
+def rebalance(labels: np.ndarray, directions: list[int], jobs: int | None = 1) -> tuple[np.ndarray, int]:
     """Move voxels to adjacent pieces (earlier ones first) while that evens the sizes and keeps the puzzle sound.
 
     Parameters
@@ -749,22 +803,25 @@ def rebalance(labels: np.ndarray, directions: list[int]) -> tuple[np.ndarray, in
         Piece ids 1..K (0 empty), with at least one empty cell on every side (a padded grid).
     directions : list of int
         Direction index (order of :data:`interlock.puzzle.DIRECTION_NAMES`) of pieces 1..K-1.
+    jobs : int or None
+        Processes for the orders of ORDERS on models of at least PARALLEL_MIN_VOXELS voxels (None: every core;
+        :func:`interlock.parallel.map_ordered`). The result does not depend on it.
 
     Returns
     -------
     (labels, moves)
-        The new labels (a new array; the input is not changed) and the number of voxels moved. A puzzle
-        that does not meet the local conditions of the module docstring is returned unchanged with 0.
+        The new labels (a new array; the input is not changed) and the number of voxels moved: of the order
+        whose result has the fewest pieces under half the mean, then the smallest sum of squared sizes, then
+        comes first in ORDERS. A puzzle that does not meet the local conditions of the module docstring is
+        returned unchanged with 0.
     """
-    balancer = _Balancer(np.asarray(labels, dtype=np.int32), list(directions))
+    from ..parallel import map_ordered
+
+    labels = np.asarray(labels, dtype=np.int32)
+    balancer = _Balancer(labels, list(directions))
     if balancer.count < 3 or not balancer.sound():
         return np.array(labels, copy=True), 0
-    total = 0
-    for budget in (CONNECT_BUDGET, DEEP_CONNECT_BUDGET):
-        balancer.budget = budget
-        for _ in range(MAX_SWEEPS):
-            moved = balancer.next_sweep()
-            total += moved
-            if moved == 0:
-                break
-    return np.asarray(balancer.labels, dtype=np.int32).reshape(balancer.shape), total
+    workers = jobs if sum(balancer.sizes[1:]) >= PARALLEL_MIN_VOXELS else 1
+    results = map_ordered(partial(_balanced, labels, list(directions)), ORDERS, jobs=workers, chunks_per_job=1)
+    flat, _, moves = min(results, key=lambda result: _spread_key(result[1]))
+    return np.asarray(flat, dtype=np.int32).reshape(labels.shape), moves

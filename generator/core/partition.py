@@ -107,8 +107,9 @@ Before and after the growth search
   (the planned big last piece, and small pieces grown in thin places) by moving boundary voxels, one at a
   time, as a column along the receiver's direction or together with the parts of their piece they hold on,
   to earlier adjacent pieces, and single voxels to later adjacent ones, under the same local conditions
-  (``PartitionOptions.balance``, on by default). The stats keep ``grown_piece_cv`` (before) and the spread
-  of :func:`piece_size_spread` (after).
+  (``PartitionOptions.balance``, on by default). It runs its moves in two orders (on ``jobs`` processes for
+  big models) and keeps the more even result. The stats keep ``grown_piece_cv`` (before) and the spread of
+  :func:`piece_size_spread` (after).
 """
 
 from __future__ import annotations
@@ -1324,7 +1325,7 @@ def partition(grid: VoxelGrid, options: PartitionOptions, progress: ProgressCall
         # Even out the sizes (the plan leaves a big last piece; see interlock.core.balance).
         stats["grown_piece_cv"] = piece_size_spread([cells.size for cells, _ in pieces])["piece_cv"]
         balance_started = time.monotonic()
-        padded, stats["balance_moves"] = rebalance(padded, [d for _, d in pieces[:-1]])
+        padded, stats["balance_moves"] = rebalance(padded, [d for _, d in pieces[:-1]], jobs=options.jobs)
         stats["balance_seconds"] = round(time.monotonic() - balance_started, 3)
     labels = np.ascontiguousarray(padded[1:-1, 1:-1, 1:-1])
     sizes = np.bincount(labels.ravel(), minlength=len(pieces) + 1)[1:]
