@@ -1,5 +1,5 @@
 """The built wheel carries every data file the package reads at run time, and setuptools builds it without
-warning about package data it would drop."""
+warning about package data it would drop or configuration it will stop accepting."""
 
 from __future__ import annotations
 
@@ -43,6 +43,9 @@ def test_wheel_holds_every_data_file_without_a_packaging_warning(tmp_path):
         pytest.skip("pip could not fetch setuptools for the isolated build (no package registry)")
     assert built.returncode == 0, log[-2000:]
     assert "Package would be ignored" not in log, "a data folder is not listed in [tool.setuptools] packages"
+    # setuptools announces what it will stop building (the license as a table did so, with a date): fix it now.
+    deprecated = [line.strip() for line in log.splitlines() if "BuildBackendWarning" in line and "Editable" not in line]
+    assert not deprecated, f"setuptools warns about the configuration: {deprecated[0]}"
     (wheel,) = (tmp_path / "dist").glob("interlock-*.whl")
     names = set(zipfile.ZipFile(wheel).namelist())
     missing = [name for name in _data_files() if name not in names]
