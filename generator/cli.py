@@ -286,7 +286,7 @@ def _preload_stages(formats: tuple[str, ...], render: bool) -> None:
     names = ["interlock.core.default_model", "interlock.core.load", "interlock.core.voxelize",
              "interlock.core.partition", "interlock.core.verify", "interlock.solids.erosion", "interlock.export.stl",
              "interlock.puzzle_file", "interlock.show.report", "manifold3d", "scipy.sparse.csgraph",
-             "interlock.core.partition_exact", "interlock.parallel", "concurrent.futures.process"]
+             "interlock.core.partition_exact", "interlock.parallel", "multiprocessing.connection"]
     names += preload_modules(formats)
     if render:
         names += ["interlock.show.render", "interlock.show.viewer", "pyvista", "pyvista.plotting"]

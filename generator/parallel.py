@@ -2,16 +2,19 @@
 
 Design notes:
 
-* ``fork`` workers (``concurrent.futures.ProcessPoolExecutor`` with the fork context): a worker starts with
-  the parent's memory, so the function and the items are never pickled, only the item's index goes out
-  and the result comes back. Results come back in input order, so a caller that writes them in that
-  order writes the same bytes as a serial run; callers keep every item's work independent of which
-  process does it (no shared counters, no state carried from one item to the next).
+* ``fork`` workers (daemonic ``multiprocessing`` processes, one pipe each): a worker starts with the parent's
+  memory, so the function and the items are never pickled, only a range of item indices goes out and its
+  results come back. The parent hands the next range to whichever worker reports, and keeps the results in
+  input order, so a caller that writes them in that order writes the same bytes as a serial run; callers
+  keep every item's work independent of which process does it (no shared counters, no state carried from
+  one item to the next).
 * ``jobs=1``, a single item, a platform without fork, or a daemonic process (a ``multiprocessing`` pool
   worker, which may not have children) runs the items in this process, the same calls in the same order.
 * Workers ignore Ctrl-C and take SIGTERM's default action: the parent alone turns an interrupt (or a
-  failed item) into an exception; it then cancels the queued items and terminates the workers, so an
-  interrupted run stops at once instead of finishing the queue.
+  failed item) into an exception; it then terminates and joins the workers, so an interrupted run stops at
+  once instead of finishing the queue. (No ``concurrent.futures`` pool: on Python 3.11 its manager thread,
+  after ``shutdown(wait=False)`` and terminated workers, could keep the interpreter from exiting, CPython
+  gh-132969; the interrupted run printed its line and then hung.)
 * :func:`first_stop` runs an open-ended sequence of tries (restarts of a search) instead of a list: try i
   always runs on worker i mod jobs, each worker takes its tries in increasing order, and the caller gets
   the lowest-numbered try that ends the sequence, only once every lower try has reported; so it is the
@@ -27,11 +30,11 @@ import multiprocessing.connection
 import os
 import signal
 import time
+import traceback
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor
 from typing import Any, TypeVar
 
-__all__ = ["default_jobs", "first_stop", "map_ordered"]
+__all__ = ["WorkerTraceback", "default_jobs", "first_stop", "map_ordered"]
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -50,10 +53,40 @@ def _worker_init() -> None:
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
-def _run(index: int) -> Any:
+class WorkerTraceback(Exception):
+    """The traceback of an error raised in a worker of :func:`map_ordered`, attached as its ``__cause__``."""
+
+    def __str__(self) -> str:
+        return "\n" + str(self.args[0]) if self.args else ""
+
+
+def _serve(conn: Any, parent_ends: list[Any]) -> None:
+    """Worker of :func:`map_ordered`: runs the ranges of items the parent sends until it sends None, and sends
+    back ``(True, results)`` or ``(False, error)`` for each. ``parent_ends`` are the parent's ends of the pipes
+    open at the fork, this worker's among them: closed here, so that the worker reads the end of its pipe
+    (and exits) once the parent is gone, whatever stopped the parent."""
+    _worker_init()
+    for end in parent_ends:
+        end.close()
     assert _TASK is not None, "map_ordered's task is missing in the worker"
     fn, items = _TASK
-    return fn(items[index])
+    try:
+        while (task := conn.recv()) is not None:
+            start, stop = task
+            try:
+                conn.send((True, [fn(items[n]) for n in range(start, stop)]))
+            except BaseException as error:  # reported to the parent, which raises it
+                where = traceback.format_exc()
+                try:
+                    conn.send((False, (error, where)))
+                except Exception:  # noqa: BLE001 - the error itself does not pickle
+                    conn.send((False, (RuntimeError(f"{type(error).__name__}: {error}"), where)))
+                break
+    except (EOFError, OSError):
+        pass  # the parent is gone or stopped this worker
+    finally:
+        conn.close()
+        os._exit(0)
 
 
 def map_ordered(fn: Callable[[T], R], items: Sequence[T], jobs: int | None = None,
@@ -64,7 +97,8 @@ def map_ordered(fn: Callable[[T], R], items: Sequence[T], jobs: int | None = Non
     pickled either); ``jobs`` the number of processes (None: :func:`default_jobs`; 1: this process);
     ``chunks_per_job`` how many batches each process gets (more balances uneven items better).
     Returns the results in input order; each must pickle. Raises whatever ``fn`` raised for the first
-    failing item in input order (the pool is shut down first), and ValueError for ``jobs`` below 1.
+    failing item in input order (the workers are stopped first), RuntimeError when a worker died without
+    a result, and ValueError for ``jobs`` below 1.
     """
     global _TASK
     items = list(items)
@@ -75,23 +109,67 @@ def map_ordered(fn: Callable[[T], R], items: Sequence[T], jobs: int | None = Non
     if (workers <= 1 or "fork" not in multiprocessing.get_all_start_methods() or _TASK is not None
             or multiprocessing.current_process().daemon):
         return [fn(item) for item in items]
-    chunk = max(1, -(-len(items) // (workers * max(1, chunks_per_job))))
+    size = max(1, -(-len(items) // (workers * max(1, chunks_per_job))))
+    ranges = [(start, min(start + size, len(items))) for start in range(0, len(items), size)]
+    context = multiprocessing.get_context("fork")
+    done: list[list[R] | None] = [None] * len(ranges)
+    failed: dict[int, BaseException] = {}
+    running: dict[Any, int] = {}   # pipe -> the range its worker is on
+    processes = []
+    completed = False
     _TASK = (fn, items)
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("fork"),
-                               initializer=_worker_init)
     try:
-        results = list(pool.map(_run, range(len(items)), chunksize=chunk))
-    except BaseException:
-        # an item failed, or Ctrl-C / SIGTERM: drop the queued items and stop the workers now, rather
-        # than let the pool's normal shutdown run everything still queued
-        pool.shutdown(wait=False, cancel_futures=True)
-        for process in list((getattr(pool, "_processes", None) or {}).values()):
-            process.terminate()
-        raise
+        for _ in range(min(workers, len(ranges))):
+            parent, child = context.Pipe()
+            process = context.Process(target=_serve, args=(child, [parent, *running]), daemon=True)
+            processes.append(process)
+            running[parent] = len(running)
+            process.start()
+            child.close()
+            parent.send(ranges[running[parent]])
+        following = len(running)
+        while running:
+            for conn in multiprocessing.connection.wait(list(running)):
+                index = running.pop(conn)
+                try:
+                    ok, value = conn.recv()
+                except EOFError:
+                    raise RuntimeError(f"a worker ended without the results of items {ranges[index]}") from None
+                if not ok:
+                    error, where = value
+                    error.__cause__ = WorkerTraceback(where)   # shown under the error with --debug
+                    failed[index] = error   # the worker has ended
+                    conn.close()
+                    continue
+                done[index] = value
+                if not failed and following < len(ranges):
+                    running[conn] = following
+                    conn.send(ranges[following])
+                    following += 1
+                else:
+                    try:
+                        conn.send(None)
+                    except OSError:
+                        pass  # the worker has died since it reported: nothing of it is needed any more
+                    conn.close()
+            if failed:
+                # The first failure in input order: every lower range has been handed out already; wait
+                # only for those still running, then stop the rest.
+                lowest = min(failed)
+                if all(index > lowest for index in running.values()):
+                    raise failed[lowest]
+        completed = True
     finally:
         _TASK = None
-    pool.shutdown(wait=True)
-    return results
+        for process in processes:
+            if process.pid is None:
+                continue   # interrupted before it started
+            if not completed and process.is_alive():
+                process.terminate()   # a failure or an interrupt: stop the rest of the queue now
+            process.join()
+        for conn in running:
+            conn.close()
+    return [result for chunk in done for result in chunk]
 
 
 def _try_loop(fn: Callable[[int], tuple[bool, Any]], first: int, step: int, conn: Any) -> None:

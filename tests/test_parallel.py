@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 import pytest
 
@@ -142,3 +143,77 @@ def test_first_stop_starts_the_other_processes_only_after_the_stagger(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["try0"]
     assert first_stop(mark, jobs=2, stagger=0.0) == (0, 0, [])
     assert sorted(p.name for p in tmp_path.iterdir()) == ["try0", "try1"]
+
+
+def _fail_on_three(n: int) -> int:
+    import time
+
+    if n == 3:
+        raise ValueError("three")
+    time.sleep(0.01)
+    return n
+
+
+@pytest.mark.parametrize("fn", [_fail_on_three, lambda n: n * n], ids=["failed", "done"])
+def test_nothing_is_left_running_when_map_ordered_ends(fn):
+    """After map_ordered returns or raises, its workers are joined and no helper thread is left: a pool whose
+    manager thread outlived an interrupt kept the interpreter from exiting (interrupted runs hung after their
+    last line)."""
+    import multiprocessing
+    import threading
+
+    threads = set(threading.enumerate())
+    try:
+        map_ordered(fn, range(60), jobs=2, chunks_per_job=10)
+    except ValueError:
+        pass
+    assert set(threading.enumerate()) - threads == set()
+    assert multiprocessing.active_children() == []
+
+
+_ORPHAN_SCRIPT = """
+import os, sys, time
+from interlock.parallel import map_ordered
+
+def work(n):
+    with open(os.path.join(sys.argv[1], str(os.getpid())), "w"):
+        pass
+    time.sleep(0.05)
+    return n
+
+map_ordered(work, range(100000), jobs=2, chunks_per_job=5000)
+"""
+
+
+def test_workers_end_when_their_parent_is_killed(tmp_path):
+    """A killed run (SIGKILL: no clean-up runs) leaves no worker behind: each reads the end of its pipe."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    marks = tmp_path / "pids"
+    marks.mkdir()
+    parent = subprocess.Popen([sys.executable, "-c", _ORPHAN_SCRIPT, str(marks)])
+    end = time.monotonic() + 60
+    while len(list(marks.iterdir())) < 2 and time.monotonic() < end:
+        time.sleep(0.05)
+    workers = [int(p.name) for p in marks.iterdir()]
+    assert len(workers) == 2, "the two workers did not start"
+    parent.send_signal(signal.SIGKILL)
+    parent.wait(timeout=60)
+
+    def alive(pid: int) -> bool:
+        try:
+            state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+        except OSError:
+            return False
+        return state != "Z"
+
+    end = time.monotonic() + 30
+    while any(map(alive, workers)) and time.monotonic() < end:
+        time.sleep(0.1)
+    left = [pid for pid in workers if alive(pid)]
+    for pid in left:
+        os.kill(pid, signal.SIGKILL)
+    assert not left, f"workers {left} outlived their killed parent"
