@@ -12,9 +12,10 @@ Design notes:
   worker, which may not have children) runs the items in this process, the same calls in the same order.
 * Workers ignore Ctrl-C and take SIGTERM's default action: the parent alone turns an interrupt (or a
   failed item) into an exception; it then terminates and joins the workers, so an interrupted run stops at
-  once instead of finishing the queue. (No ``concurrent.futures`` pool: on Python 3.11 its manager thread,
-  after ``shutdown(wait=False)`` and terminated workers, could keep the interpreter from exiting, CPython
-  gh-132969; the interrupted run printed its line and then hung.)
+  once instead of finishing the queue. (No ``concurrent.futures`` pool: on Python 3.11 its
+  ``shutdown(wait=False)`` forgets its processes, so none was terminated, and the interpreter's exit joined a
+  worker still waiting for a task: an interrupted run printed its line and then hung.) A worker also dies
+  with its parent, however the parent ends (SIGKILL included): see :func:`_worker_init`.
 * :func:`first_stop` runs an open-ended sequence of tries (restarts of a search) instead of a list: try i
   always runs on worker i mod jobs, each worker takes its tries in increasing order, and the caller gets
   the lowest-numbered try that ends the sequence, only once every lower try has reported; so it is the
@@ -29,6 +30,7 @@ import multiprocessing
 import multiprocessing.connection
 import os
 import signal
+import sys
 import time
 import traceback
 from collections.abc import Callable, Sequence
@@ -48,9 +50,26 @@ def default_jobs() -> int:
     return max(1, os.cpu_count() or 1)
 
 
-def _worker_init() -> None:
+#: Linux's prctl option that sends the calling process a signal when its parent ends (<linux/prctl.h>).
+_PR_SET_PDEATHSIG = 1
+
+
+def _worker_init(parent: int) -> None:
+    """A worker ignores Ctrl-C, takes SIGTERM's default action, and dies with its parent (pid ``parent``): on
+    Linux the kernel sends it SIGKILL when the parent ends, however it ends (a killed run must not leave a
+    search burning a core until its time limit). Elsewhere the pipes show the end (map_ordered), or the next
+    report fails (first_stop)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+        except (OSError, AttributeError):
+            pass
+    if os.getppid() != parent:   # the parent ended before the request took effect
+        os._exit(0)
 
 
 class WorkerTraceback(Exception):
@@ -60,12 +79,12 @@ class WorkerTraceback(Exception):
         return "\n" + str(self.args[0]) if self.args else ""
 
 
-def _serve(conn: Any, parent_ends: list[Any]) -> None:
+def _serve(conn: Any, parent_ends: list[Any], parent: int) -> None:
     """Worker of :func:`map_ordered`: runs the ranges of items the parent sends until it sends None, and sends
     back ``(True, results)`` or ``(False, error)`` for each. ``parent_ends`` are the parent's ends of the pipes
     open at the fork, this worker's among them: closed here, so that the worker reads the end of its pipe
     (and exits) once the parent is gone, whatever stopped the parent."""
-    _worker_init()
+    _worker_init(parent)
     for end in parent_ends:
         end.close()
     assert _TASK is not None, "map_ordered's task is missing in the worker"
@@ -121,7 +140,8 @@ def map_ordered(fn: Callable[[T], R], items: Sequence[T], jobs: int | None = Non
     try:
         for _ in range(min(workers, len(ranges))):
             parent, child = context.Pipe()
-            process = context.Process(target=_serve, args=(child, [parent, *running]), daemon=True)
+            process = context.Process(target=_serve, args=(child, [parent, *running], os.getpid()),
+                                      daemon=True)
             processes.append(process)
             running[parent] = len(running)
             process.start()
@@ -172,9 +192,9 @@ def map_ordered(fn: Callable[[T], R], items: Sequence[T], jobs: int | None = Non
     return [result for chunk in done for result in chunk]
 
 
-def _try_loop(fn: Callable[[int], tuple[bool, Any]], first: int, step: int, conn: Any) -> None:
+def _try_loop(fn: Callable[[int], tuple[bool, Any]], first: int, step: int, conn: Any, parent: int) -> None:
     """Worker of :func:`first_stop`: tries first, first + step, ... until one ends the sequence."""
-    _worker_init()
+    _worker_init(parent)
     index = first
     try:
         while True:
@@ -220,7 +240,8 @@ def first_stop(fn: Callable[[int], tuple[bool, R]], jobs: int | None = None,
 
     def start() -> None:
         receive, send = context.Pipe(duplex=False)
-        process = context.Process(target=_try_loop, args=(fn, len(workers), jobs, send), daemon=True)
+        process = context.Process(target=_try_loop, args=(fn, len(workers), jobs, send, os.getpid()),
+                                  daemon=True)
         process.start()
         send.close()
         workers.append((process, receive))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import sys
 from pathlib import Path
 
 import pytest
@@ -171,6 +172,9 @@ def test_nothing_is_left_running_when_map_ordered_ends(fn):
     assert multiprocessing.active_children() == []
 
 
+#: The tests that look at processes through /proc (the parent-death signal is Linux's too).
+_LINUX = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc; the parent-death signal is Linux's")
+
 _ORPHAN_SCRIPT = """
 import os, sys, time
 from interlock.parallel import map_ordered
@@ -185,11 +189,11 @@ map_ordered(work, range(100000), jobs=2, chunks_per_job=5000)
 """
 
 
+@_LINUX
 def test_workers_end_when_their_parent_is_killed(tmp_path):
     """A killed run (SIGKILL: no clean-up runs) leaves no worker behind: each reads the end of its pipe."""
     import signal
     import subprocess
-    import sys
     import time
 
     marks = tmp_path / "pids"
@@ -202,18 +206,59 @@ def test_workers_end_when_their_parent_is_killed(tmp_path):
     assert len(workers) == 2, "the two workers did not start"
     parent.send_signal(signal.SIGKILL)
     parent.wait(timeout=60)
-
-    def alive(pid: int) -> bool:
-        try:
-            state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-        except OSError:
-            return False
-        return state != "Z"
-
     end = time.monotonic() + 30
-    while any(map(alive, workers)) and time.monotonic() < end:
+    while any(map(_alive, workers)) and time.monotonic() < end:
         time.sleep(0.1)
-    left = [pid for pid in workers if alive(pid)]
+    left = [pid for pid in workers if _alive(pid)]
     for pid in left:
         os.kill(pid, signal.SIGKILL)
     assert not left, f"workers {left} outlived their killed parent"
+
+
+_ORPHAN_SEARCH_SCRIPT = """
+import os, sys, time
+from interlock.parallel import first_stop
+
+def one(index):
+    open(os.path.join(sys.argv[1], str(os.getpid())), "w").close()
+    time.sleep(600)   # a long restart of a search
+    return False, index
+
+first_stop(one, jobs=2)
+"""
+
+
+@_LINUX
+def test_search_workers_end_when_their_parent_is_killed(tmp_path):
+    """first_stop's workers only write to their pipe: without the parent-death signal a killed run left its
+    restarts running until each ended (up to the time limit)."""
+    import signal
+    import subprocess
+    import time
+
+    marks = tmp_path / "pids"
+    marks.mkdir()
+    parent = subprocess.Popen([sys.executable, "-c", _ORPHAN_SEARCH_SCRIPT, str(marks)])
+    end = time.monotonic() + 60
+    while len(list(marks.iterdir())) < 2 and time.monotonic() < end:
+        time.sleep(0.05)
+    workers = [int(p.name) for p in marks.iterdir()]
+    assert len(workers) == 2, "the two workers did not start"
+    parent.send_signal(signal.SIGKILL)
+    parent.wait(timeout=60)
+    end = time.monotonic() + 30
+    while any(map(_alive, workers)) and time.monotonic() < end:
+        time.sleep(0.1)
+    left = [pid for pid in workers if _alive(pid)]
+    for pid in left:
+        os.kill(pid, signal.SIGKILL)
+    assert not left, f"workers {left} outlived their killed parent"
+
+
+def _alive(pid: int) -> bool:
+    """Is process ``pid`` running (not gone, not a zombie)?"""
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
