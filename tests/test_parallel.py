@@ -175,47 +175,19 @@ def test_nothing_is_left_running_when_map_ordered_ends(fn):
 #: The tests that look at processes through /proc (the parent-death signal is Linux's too).
 _LINUX = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc; the parent-death signal is Linux's")
 
-_ORPHAN_SCRIPT = """
+#: A script whose two workers each leave a file named by their pid in argv[1] and then keep working.
+_MAP_SCRIPT = """
 import os, sys, time
 from interlock.parallel import map_ordered
 
 def work(n):
-    with open(os.path.join(sys.argv[1], str(os.getpid())), "w"):
-        pass
+    open(os.path.join(sys.argv[1], str(os.getpid())), "w").close()
     time.sleep(0.05)
     return n
 
 map_ordered(work, range(100000), jobs=2, chunks_per_job=5000)
 """
-
-
-@_LINUX
-def test_workers_end_when_their_parent_is_killed(tmp_path):
-    """A killed run (SIGKILL: no clean-up runs) leaves no worker behind: each reads the end of its pipe."""
-    import signal
-    import subprocess
-    import time
-
-    marks = tmp_path / "pids"
-    marks.mkdir()
-    parent = subprocess.Popen([sys.executable, "-c", _ORPHAN_SCRIPT, str(marks)])
-    end = time.monotonic() + 60
-    while len(list(marks.iterdir())) < 2 and time.monotonic() < end:
-        time.sleep(0.05)
-    workers = [int(p.name) for p in marks.iterdir()]
-    assert len(workers) == 2, "the two workers did not start"
-    parent.send_signal(signal.SIGKILL)
-    parent.wait(timeout=60)
-    end = time.monotonic() + 30
-    while any(map(_alive, workers)) and time.monotonic() < end:
-        time.sleep(0.1)
-    left = [pid for pid in workers if _alive(pid)]
-    for pid in left:
-        os.kill(pid, signal.SIGKILL)
-    assert not left, f"workers {left} outlived their killed parent"
-
-
-_ORPHAN_SEARCH_SCRIPT = """
+_SEARCH_SCRIPT = """
 import os, sys, time
 from interlock.parallel import first_stop
 
@@ -229,16 +201,18 @@ first_stop(one, jobs=2)
 
 
 @_LINUX
-def test_search_workers_end_when_their_parent_is_killed(tmp_path):
-    """first_stop's workers only write to their pipe: without the parent-death signal a killed run left its
-    restarts running until each ended (up to the time limit)."""
+@pytest.mark.parametrize("script", [_MAP_SCRIPT, _SEARCH_SCRIPT], ids=["map_ordered", "first_stop"])
+def test_workers_end_when_their_parent_is_killed(tmp_path, script):
+    """A killed run (SIGKILL: no clean-up runs) leaves no worker behind. Without the parent-death signal,
+    map_ordered's workers waited on their pipes forever (each held the parent's end too) and first_stop's,
+    which only write, ran their restart to its end (up to the time limit)."""
     import signal
     import subprocess
     import time
 
     marks = tmp_path / "pids"
     marks.mkdir()
-    parent = subprocess.Popen([sys.executable, "-c", _ORPHAN_SEARCH_SCRIPT, str(marks)])
+    parent = subprocess.Popen([sys.executable, "-c", script, str(marks)])
     end = time.monotonic() + 60
     while len(list(marks.iterdir())) < 2 and time.monotonic() < end:
         time.sleep(0.05)
