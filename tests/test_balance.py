@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from interlock.core.balance import rebalance
+from interlock.core.balance import ORDERS, rebalance
 from interlock.core.partition import PartitionOptions, partition
 from interlock.core.verify import verify_puzzle
 from interlock.puzzle import DIRECTION_NAMES, VoxelGrid
@@ -107,7 +107,7 @@ class _Forgetful:
 
 @pytest.mark.parametrize(("shape", "pieces", "seed"), [(np.ones((10, 10, 10), bool), 12, 0), (l_shape(), 8, 1),
                                                        (np.ones((12, 12, 12), bool), 30, 0)])
-@pytest.mark.parametrize("order", ["gap", "last_first"])
+@pytest.mark.parametrize("order", ORDERS)
 def test_kept_state_matches_a_recount_and_remembered_refusals_change_nothing(shape, pieces, seed, order) -> None:
     from interlock.core.balance import CONNECT_BUDGET, DEEP_CONNECT_BUDGET, _Balancer
 
@@ -119,8 +119,7 @@ def test_kept_state_matches_a_recount_and_remembered_refusals_change_nothing(sha
     moves = fresh_moves = 0
     for budget in (CONNECT_BUDGET, DEEP_CONNECT_BUDGET):
         kept.budget = fresh.budget = budget
-        # the donors of each phase of the order (see balance._settle)
-        for donor in ((kept.count, None) if order == "last_first" else (None,)):
+        for donor in kept.donor_phases(order):
             kept.donor = fresh.donor = donor
             while True:
                 moved = kept.next_sweep()
@@ -311,7 +310,7 @@ def test_a_forward_move_onto_a_ray_is_refused() -> None:
 def test_rebalance_keeps_the_more_even_of_its_orders(monkeypatch, side: int, pieces: int, seed: int,
                                                       winner: str) -> None:
     from interlock.core import balance
-    from interlock.core.balance import ORDERS, _balanced, _spread_key
+    from interlock.core.balance import _balanced, _spread_key
 
     shape = np.ones((side, side, side), bool)
     puzzle = partition(grid(shape), PartitionOptions(pieces=pieces, seed=seed, time_limit=60, jobs=1, balance=False))

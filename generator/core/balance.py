@@ -751,6 +751,11 @@ class _Balancer:
         Nothing is remembered between tries, as for columns."""
         return sum(self._move_group(v, j) for v, j in self.candidates())
 
+    def donor_phases(self, order: str) -> tuple[int | None, ...]:
+        """The donors of the phases of ``order`` (one of ORDERS), run one after the other: the last piece alone,
+        then every piece (None), for "last_first"; every piece for "gap"."""
+        return (self.count, None) if order == "last_first" else (None,)
+
     def next_sweep(self) -> int:
         """The first kind of sweep that still moves something, in the order of the module docstring (single,
         column, forward, then group moves); returns the voxels it moved (0: no move is left)."""
@@ -769,7 +774,7 @@ def _settle(balancer: _Balancer, order: str) -> int:
     total = 0
     for budget in (CONNECT_BUDGET, DEEP_CONNECT_BUDGET):
         balancer.budget = budget
-        for donor in ((balancer.count, None) if order == "last_first" else (None,)):
+        for donor in balancer.donor_phases(order):
             balancer.donor = donor
             for _ in range(MAX_SWEEPS):
                 moved = balancer.next_sweep()
