@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from interlock.core.balance import ORDERS, rebalance
+from interlock.core.balance import ORDERS, drain_walls, rebalance
 from interlock.core.partition import PartitionOptions, partition
 from interlock.core.verify import verify_puzzle
-from interlock.puzzle import DIRECTION_NAMES, VoxelGrid
+from interlock.puzzle import DIRECTION_NAMES, DisassemblyStep, VoxelGrid
 
 
 def grid(filled: np.ndarray) -> VoxelGrid:
@@ -333,3 +333,52 @@ def test_rebalance_keeps_the_more_even_of_its_orders(monkeypatch, side: int, pie
     assert parallel.tobytes() == serial.tobytes() and parallel_moves == serial_moves
     checks = verify_puzzle(serial[1:-1, 1:-1, 1:-1], puzzle.disassembly, shape)
     assert all(c.ok for c in checks), [c for c in checks if not c.ok]
+
+
+def _partial_puzzle(side: int, pieces: int, keep: int) -> tuple[np.ndarray, np.ndarray, list[int]]:
+    """A grown cube of ``pieces`` pieces with every piece after ``keep`` merged into the last: the partial
+    puzzle [P1, ..., P_keep, R_keep] the growth search holds at that point (merging the last pieces of a puzzle
+    keeps it valid). Returns the solid, the padded labels and the directions of the first ``keep`` pieces."""
+    shape = np.ones((side, side, side), bool)
+    puzzle = partition(grid(shape), PartitionOptions(pieces=pieces, seed=0, time_limit=60, balance=False, jobs=1))
+    labels = np.pad(np.minimum(puzzle.labels, keep + 1), 1)
+    return shape, labels, [DIRECTION_NAMES.index(step.direction) for step in puzzle.disassembly[:keep]]
+
+
+def _thin(mask: np.ndarray) -> int:
+    """Voxels of ``mask`` with no voxel of it on either side along some axis (walls one voxel thin)."""
+    thin = np.zeros_like(mask)
+    for axis in range(3):
+        thin |= mask & ~np.roll(mask, 1, axis) & ~np.roll(mask, -1, axis)
+    return int(thin.sum())
+
+
+def test_draining_gives_the_remainders_thin_walls_to_earlier_pieces_and_keeps_it_a_puzzle() -> None:
+    shape, labels, directions = _partial_puzzle(12, 60, 45)
+    copy = labels.copy()
+    last = len(directions) + 1
+    before = np.bincount(labels.ravel(), minlength=last + 1)
+    cap = int(before[1:last].mean()) + 2
+    drained, moves = drain_walls(labels, directions, cap)
+    assert np.array_equal(labels, copy)
+    changed = drained != labels
+    assert moves == int(changed.sum()) > 0
+    # Only the remainder gave voxels away, only to earlier pieces that were under the cap.
+    assert (labels[changed] == last).all() and (drained[changed] < last).all()
+    assert (before[np.unique(drained[changed])] < cap).all()
+    assert _thin(drained == last) < _thin(labels == last)
+    steps = [DisassemblyStep(piece=i + 1, direction=DIRECTION_NAMES[d]) for i, d in enumerate(directions)]
+    checks = verify_puzzle(drained[1:-1, 1:-1, 1:-1], steps, shape)
+    assert all(c.ok for c in checks), [c for c in checks if not c.ok]
+    again, moves_again = drain_walls(labels, directions, cap)
+    assert again.tobytes() == drained.tobytes() and moves_again == moves
+
+
+def test_draining_leaves_a_partial_puzzle_it_cannot_vouch_for_unchanged() -> None:
+    from interlock.core.balance import _Balancer
+
+    _, labels, directions = _partial_puzzle(10, 20, 12)
+    directions[3] = directions[2]   # a stage whose counters are not all positive any more
+    assert not _Balancer(labels, directions).sound()
+    drained, moves = drain_walls(labels, directions, 10**6)
+    assert moves == 0 and np.array_equal(drained, labels)

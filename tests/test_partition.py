@@ -313,12 +313,35 @@ def test_parallel_restarts_report_the_best_depth_when_out_of_time(monkeypatch):
 
 
 def test_a_stalled_search_replans_smaller_pieces_and_reaches_the_count() -> None:
-    """The 12^3 cube at 60 pieces: the first plan stalls (the search before re-planning ended at 58 pieces
-    after 60 s); planning the pieces still to come smaller, with a bigger last piece, reaches 60."""
+    """The 12^3 cube at 80 pieces: the first plan stalls (without re-planning the search ended at 78 pieces
+    after 60 s); planning the pieces still to come smaller, with a bigger last piece, reaches 80. (At 60
+    pieces it stalled too until the walls were drained, DRAIN_EVERY.)"""
+    shape = cube(12)
+    puzzle = partition(grid(shape), PartitionOptions(pieces=80, seed=0, time_limit=120, jobs=1))
+    assert_valid(puzzle, shape, 80)
+    assert puzzle.stats["replans"] >= 1
+
+
+def test_draining_the_walls_spares_the_search_its_replans() -> None:
+    """The 12^3 cube at 60 pieces re-planned before the remainder's walls one voxel thin were drained every
+    DRAIN_EVERY pieces; now the first plan holds."""
     shape = cube(12)
     puzzle = partition(grid(shape), PartitionOptions(pieces=60, seed=0, time_limit=120, jobs=1))
     assert_valid(puzzle, shape, 60)
-    assert puzzle.stats["replans"] >= 1
+    assert puzzle.stats["replans"] == 0
+    assert puzzle.stats["drained_voxels"] > 0
+
+
+@pytest.mark.slow
+def test_the_25_cube_at_500_pieces_has_no_piece_under_half_the_mean_and_a_last_piece_under_three() -> None:
+    """Issue 16, item 4, on Song's largest row: before the walls were drained the search re-planned eight times
+    and the balanced last piece held 9.1 times the mean, with six pieces under half of it."""
+    shape = cube(25)
+    puzzle = partition(grid(shape), PartitionOptions(pieces=500, seed=0, time_limit=300, jobs=1))
+    assert_valid(puzzle, shape, 500)
+    sizes = np.bincount(puzzle.labels.ravel())[1:]
+    assert sizes.min() >= 0.5 * sizes.mean()
+    assert sizes[-1] <= 3 * sizes.mean()
 
 
 def test_pieces_are_cut_from_the_outside_in() -> None:

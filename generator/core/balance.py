@@ -72,6 +72,16 @@ first, 2.02 with the second), so :func:`rebalance` runs both (ORDERS) from the s
 for big models, and keeps the result with the fewest pieces under half the mean, then the smallest sum of
 squared sizes, then the first in ORDERS: never less even than either order alone.
 
+*Draining walls during the growth.* The growth search leaves walls of its remainder one voxel thin (the strip a
+piece leaves between itself and the hole of an older piece beside it) and no later piece takes them again; on
+the 25^3 cube at 500 pieces they turned the remainder into a sponge on which the search stalled and re-planned
+its last piece bigger eight times, and that last piece (2,884 voxels) was mostly such walls. :func:`drain_walls`
+runs the same moves on the partial puzzle [P1, ..., Pk, R_k] the search holds, the remainder R_k standing as its
+last piece: only R_k gives voxels away, only those one voxel thin along some axis (with what their columns and
+groups bring along), and only to pieces under a size cap. The growth guarantees that the partial puzzle meets
+the conditions above, so it still does after the moves, and the search goes on from the smaller R_k: its
+conditions for P_{k+1} read only P_k and R_k, and every earlier stage only unions of later pieces.
+
 A puzzle whose counts are not all positive at the start (one from the exact solver, which states the
 definitions instead of these sufficient conditions) is left unchanged. Each move lowers the sum of squared
 piece sizes by at least 2, so the process ends; it is deterministic (fixed scan order, no randomness).
@@ -199,6 +209,9 @@ class _Balancer:
         self.touching = self._boundary(labels.ravel().astype(np.int64))
         # when set, only this piece gives voxels away (the last-first order, see rebalance)
         self.donor: int | None = None
+        # when set (drain_walls), only these voxels are tried, and only receivers smaller than receiver_cap
+        self.movable: set[int] | None = None
+        self.receiver_cap: int | None = None
 
     def _count_all(self, flat: np.ndarray) -> list[int]:
         """Every witnessing pair (x, x + e) counted once: the vectorised form of :meth:`_keys`."""
@@ -659,9 +672,12 @@ class _Balancer:
             if self.donor is not None and m != self.donor:
                 continue
             gap = sizes[m] - sizes[j]
-            if gap >= self.gap:
-                base = (top - gap) * spread + j
-                table += [base + v * stride for v in members]
+            if gap < self.gap or (self.receiver_cap is not None and sizes[j] >= self.receiver_cap):
+                continue
+            if self.movable is not None:
+                members = members & self.movable
+            base = (top - gap) * spread + j
+            table += [base + v * stride for v in members]
         table.sort()
         return [divmod(key % spread, stride) for key in table]
 
@@ -830,3 +846,42 @@ def rebalance(labels: np.ndarray, directions: list[int], jobs: int | None = 1) -
     results = map_ordered(partial(_balanced, labels, list(directions)), ORDERS, jobs=workers, chunks_per_job=1)
     flat, _, moves = min(results, key=lambda result: _spread_key(result[1]))
     return np.asarray(flat, dtype=np.int32).reshape(labels.shape), moves
+
+
+def drain_walls(labels: np.ndarray, directions: list[int], receiver_cap: int) -> tuple[np.ndarray, int]:
+    """Give the last piece's voxels that are one voxel thin to the earlier pieces beside them (see *Draining walls
+    during the growth*): the growth search calls it on its partial puzzle, the remainder standing as the last piece.
+
+    Parameters
+    ----------
+    labels : (X, Y, Z) int array
+        Piece ids 1..K (0 empty) of a padded grid, as for :func:`rebalance`; piece K is the remainder.
+    directions : list of int
+        Direction index of pieces 1..K-1.
+    receiver_cap : int
+        A piece receives voxels only while it holds fewer than this many.
+
+    Returns
+    -------
+    (labels, moves)
+        The new labels (a new array) and the number of voxels moved; the input unchanged and 0 when the puzzle
+        does not meet the local conditions of the module docstring.
+    """
+    labels = np.asarray(labels, dtype=np.int32)
+    balancer = _Balancer(labels, list(directions))
+    if balancer.count < 3 or not balancer.sound():
+        return np.array(labels, copy=True), 0
+    last = labels == balancer.count
+    thin = np.zeros_like(last)
+    for axis in range(3):   # the grid is padded, so rolling brings in empty cells only
+        thin |= last & ~np.roll(last, 1, axis) & ~np.roll(last, -1, axis)
+    balancer.donor = balancer.count
+    balancer.movable = set(np.flatnonzero(thin.ravel()).tolist())
+    balancer.receiver_cap = receiver_cap
+    moves = 0
+    for _ in range(MAX_SWEEPS):
+        moved = balancer.sweep() or balancer.column_sweep() or balancer.group_sweep()
+        moves += moved
+        if moved == 0:
+            break
+    return np.asarray(balancer.labels, dtype=np.int32).reshape(labels.shape), moves

@@ -54,6 +54,12 @@ How a piece is grown (Song 2012, section 4)
   K / LAST_SHARE pieces (at least LAST_MIN), about a ninth of the volume: a bigger, solid final remainder
   keeps the last stages feasible. The last cut (the piece before the last) tries every seed for a piece of
   at least MIN_SHARE of its target before it takes the largest smaller one: nothing is planned after it.
+* Walls drained: each piece leaves walls of the remainder one voxel thin between itself and the holes of
+  older pieces beside it, and no later piece takes them again, so after some hundreds of pieces the
+  remainder is a sponge on which the search stalls. Every DRAIN_EVERY pieces the search hands its partial
+  puzzle [P1, ..., Pk, R_k] to :func:`interlock.core.balance.drain_walls`, which gives those walls to the
+  earlier pieces beside them under the balancer's conditions (up to DRAIN_CAP times the mean piece size):
+  the partial puzzle is sound before and after, and the growth of P_{k+1} reads only P_k and R_k.
 * Cost follows the piece, not the grid: the ray counts of the remainder along the six directions are
   kept up to date line by line (:class:`_Rays`) as pieces are taken out and put back, rooms are counted by
   a search that stops at the target size, and the validity checks read the voxel sets directly; only the
@@ -126,7 +132,7 @@ from scipy import ndimage
 
 from ..errors import BadInputError, UnreachableError, param
 from ..puzzle import DIRECTION_NAMES, DIRECTIONS, DisassemblyStep, Puzzle, VoxelGrid
-from .balance import rebalance
+from .balance import drain_walls, rebalance
 
 #: (axis, sign) of each direction index, in the order of DIRECTION_NAMES: +x -x +y -y +z -z.
 _AXIS_SIGN = tuple((d.axis, d.sign) for d in DIRECTIONS)
@@ -168,6 +174,16 @@ LAYER_MIN_RATIO = 1.5
 #: 482, 148 and 70 pieces.)
 STALL_LAST_GROWTH = 1.5
 STALL_REPLANS = 5
+#: Every DRAIN_EVERY pieces the remainder's walls one voxel thin go to the earlier pieces beside them
+#: (:func:`interlock.core.balance.drain_walls`), each receiving while it holds less than DRAIN_CAP times the
+#: mean piece size. On the 25^3 cube at 500 pieces, seed 0, the search then re-plans no more (8 times
+#: before) and the balanced last piece holds 2.9 times the mean instead of 9.1 (seeds 1 and 2: 1.9 and 4.4
+#: instead of 7.5 and 7.9). Tried on seeds 0-3: without the group moves it still re-planned on three seeds
+#: (last piece 4.0 to 6.9 times the mean); every 10 pieces was less even (5.6 times on average, against 3.9),
+#: every 15 as even (4.1) but left the 20-voxel bunny at 75 pieces uneven (last piece 5.3 times the mean,
+#: 1.5 now); every 50 was less even on both bunnies (and re-planned on the cube without the group moves).
+DRAIN_EVERY = 25
+DRAIN_CAP = 1.5
 #: Under the first plan, on a model cut in layers (LAYER_MIN_RATIO), a grown piece of less than MIN_SHARE of
 #: its target size is refused (another seed or growth is tried): balancing can seldom fill such a piece up
 #: (the 25^3 cube at 100 pieces kept a 4-voxel piece, 0.026 of the mean; with the rule its smallest holds
@@ -764,7 +780,7 @@ class _Partitioner:
         # Layered cutting (the onion order and the half-target rule) only on models thicker than their pieces.
         self.layered = _thicker_than_pieces(float(self.model_depth.max()), self.total, options.pieces)
         self.key_direction = DIRECTION_NAMES.index(options.key_direction)
-        self.stats = {"restarts": 0, "backups": 0, "failed_pieces": 0, "replans": 0}
+        self.stats = {"restarts": 0, "backups": 0, "failed_pieces": 0, "replans": 0, "drained_voxels": 0}
         self.grid = grid   # [records] for the growth runs of grown()
         self.exact_allowed = True   # [records] False in the growth runs that the exact extension starts from
 
@@ -830,7 +846,8 @@ class _Partitioner:
             self.progress = progress if restart % jobs == 0 else None
             before = dict(self.stats)
             pieces = self.restart_attempt(restart, deadline)
-            spent = {k: self.stats[k] - before.get(k, 0) for k in ("backups", "failed_pieces", "replans")}
+            spent = {k: self.stats[k] - before.get(k, 0)
+                     for k in ("backups", "failed_pieces", "replans", "drained_voxels")}
             stop = pieces is not None or time.monotonic() > deadline
             return stop, (pieces, self.best, spent)
 
@@ -945,6 +962,9 @@ class _Partitioner:
             if piece is not None:
                 # extract leaves the accepted piece taken out of the remainder (and its rays).
                 pieces.append(piece)
+                if len(pieces) % DRAIN_EVERY == 0 and len(pieces) < count - 2:
+                    remainder = self.drain(pieces, remainder)
+                    rays = _Rays(self.geometry, remainder)
                 if len(pieces) > deepest:
                     deepest, stalled = len(pieces), 0
                 # [P1..Pj, Rj] is itself a recursive interlocking puzzle of j + 1 pieces.
@@ -982,6 +1002,22 @@ class _Partitioner:
         last = np.flatnonzero(remainder.ravel())
         pieces.append((last, -1))
         return pieces
+
+    def drain(self, pieces: list[tuple[np.ndarray, int]], remainder: np.ndarray) -> np.ndarray:
+        """Give the remainder's walls one voxel thin to the earlier pieces beside them (DRAIN_EVERY,
+        :func:`interlock.core.balance.drain_walls`); updates ``pieces`` in place and returns the new remainder."""
+        labels = np.zeros(self.geometry.size, dtype=np.int32)
+        for index, (cells, _) in enumerate(pieces, start=1):
+            labels[cells] = index
+        labels[remainder.ravel()] = len(pieces) + 1
+        drained, moves = drain_walls(labels.reshape(remainder.shape), [d for _, d in pieces],
+                                     int(DRAIN_CAP * self.total / self.options.pieces))
+        flat = drained.ravel()
+        for label in np.unique(flat[flat != labels]).tolist():   # the pieces that received voxels
+            if label <= len(pieces):
+                pieces[label - 1] = (np.flatnonzero(flat == label), pieces[label - 1][1])
+        self.stats["drained_voxels"] += moves
+        return drained == len(pieces) + 1
 
     # -- one piece --------------------------------------------------------------------------------------
     def extract(self, rays: _Rays, pieces: list[tuple[np.ndarray, int]],
