@@ -880,6 +880,7 @@ def drain_walls(labels: np.ndarray, directions: list[int], receiver_cap: int) ->
     balancer.receiver_cap = receiver_cap
     moves = 0
     for _ in range(MAX_SWEEPS):
+        # next_sweep without the forward moves: those give to later pieces, the remainder among them.
         moved = balancer.sweep() or balancer.column_sweep() or balancer.group_sweep()
         moves += moved
         if moved == 0:

@@ -939,10 +939,7 @@ class _Partitioner:
             pieces = search.run()
         except UnreachableError:
             return None
-        labels = np.zeros(self.geometry.size, dtype=np.int32)
-        for index, (cells, _) in enumerate(pieces, start=1):
-            labels[cells] = index
-        return labels.reshape(self.filled.shape), tuple(d for _, d in pieces[:-1])
+        return _piece_labels(self.geometry.size, pieces).reshape(self.filled.shape), tuple(d for _, d in pieces[:-1])
 
     def attempt(self, rng: np.random.Generator, deadline: float) -> list[tuple[np.ndarray, int]] | None:
         """One search from scratch; None when it backs up past the key or runs out of patience."""
@@ -963,8 +960,7 @@ class _Partitioner:
                 # extract leaves the accepted piece taken out of the remainder (and its rays).
                 pieces.append(piece)
                 if len(pieces) % DRAIN_EVERY == 0 and len(pieces) < count - 2:
-                    remainder = self.drain(pieces, remainder)
-                    rays = _Rays(self.geometry, remainder)
+                    self.drain(pieces, rays)
                 if len(pieces) > deepest:
                     deepest, stalled = len(pieces), 0
                 # [P1..Pj, Rj] is itself a recursive interlocking puzzle of j + 1 pieces.
@@ -1003,21 +999,22 @@ class _Partitioner:
         pieces.append((last, -1))
         return pieces
 
-    def drain(self, pieces: list[tuple[np.ndarray, int]], remainder: np.ndarray) -> np.ndarray:
+    def drain(self, pieces: list[tuple[np.ndarray, int]], rays: _Rays) -> None:
         """Give the remainder's walls one voxel thin to the earlier pieces beside them (DRAIN_EVERY,
-        :func:`interlock.core.balance.drain_walls`); updates ``pieces`` in place and returns the new remainder."""
-        labels = np.zeros(self.geometry.size, dtype=np.int32)
-        for index, (cells, _) in enumerate(pieces, start=1):
-            labels[cells] = index
-        labels[remainder.ravel()] = len(pieces) + 1
-        drained, moves = drain_walls(labels.reshape(remainder.shape), [d for _, d in pieces],
+        :func:`interlock.core.balance.drain_walls`): ``pieces`` gain the voxels, which ``rays`` takes out of the
+        remainder (only the lines through them are recomputed)."""
+        remainder_label = len(pieces) + 1
+        labels = _piece_labels(self.geometry.size, pieces)
+        labels[rays.remainder.ravel()] = remainder_label
+        drained, moves = drain_walls(labels.reshape(rays.remainder.shape), [d for _, d in pieces],
                                      int(DRAIN_CAP * self.total / self.options.pieces))
-        flat = drained.ravel()
-        for label in np.unique(flat[flat != labels]).tolist():   # the pieces that received voxels
-            if label <= len(pieces):
-                pieces[label - 1] = (np.flatnonzero(flat == label), pieces[label - 1][1])
+        moved = np.flatnonzero(drained.ravel() != labels)
+        receivers = drained.ravel()[moved]   # only the remainder gives, so each is an earlier piece
+        for label in np.unique(receivers).tolist():
+            cells, direction = pieces[label - 1]
+            pieces[label - 1] = (np.union1d(cells, moved[receivers == label]), direction)
+        rays.take_out(moved)
         self.stats["drained_voxels"] += moves
-        return drained == len(pieces) + 1
 
     # -- one piece --------------------------------------------------------------------------------------
     def extract(self, rays: _Rays, pieces: list[tuple[np.ndarray, int]],
@@ -1206,6 +1203,14 @@ class _Partitioner:
         return cells
 
 
+def _piece_labels(size: int, pieces: list[tuple[np.ndarray, int]]) -> np.ndarray:
+    """Flat int32 labels of ``size`` cells: 1..K for the cells of ``pieces`` (flat indices, in order), 0 elsewhere."""
+    labels = np.zeros(size, dtype=np.int32)
+    for index, (cells, _) in enumerate(pieces, start=1):
+        labels[cells] = index
+    return labels
+
+
 def _rooms(geometry: _Geometry, gapfree: np.ndarray, seeds: list[int], target: float) -> list[int]:
     """For each seed, the size of its face-connected component of ``gapfree``, counted up to ``target``
     (a component that reaches ``target`` is reported as that many). One search per component."""
@@ -1349,14 +1354,10 @@ def partition(grid: VoxelGrid, options: PartitionOptions, progress: ProgressCall
     started = time.monotonic()
     search = _Partitioner(grid, options, progress)
     pieces = search.run()
-    labels_flat = np.zeros(search.geometry.size, dtype=np.int32)
-    steps = []
-    for index, (cells, direction) in enumerate(pieces, start=1):
-        labels_flat[cells] = index
-        if direction >= 0:
-            steps.append(DisassemblyStep(piece=index, direction=DIRECTION_NAMES[direction]))
+    steps = [DisassemblyStep(piece=index, direction=DIRECTION_NAMES[direction])
+             for index, (_, direction) in enumerate(pieces, start=1) if direction >= 0]
     stats = dict(search.stats)
-    padded = labels_flat.reshape(search.geometry.padded)
+    padded = _piece_labels(search.geometry.size, pieces).reshape(search.geometry.padded)
     if options.balance and search.stats.get("exact") != "found":
         # Even out the sizes (the plan leaves a big last piece; see interlock.core.balance).
         stats["grown_piece_cv"] = piece_size_spread([cells.size for cells, _ in pieces])["piece_cv"]
